@@ -1,0 +1,13 @@
+"""The one njit policy of the package.
+
+cache=True so compiled kernels survive between processes (first calls compile for seconds);
+fastmath=False because force balance to 1e-10 and bit-exact reruns matter more than speed.
+"""
+import numba
+
+njit = numba.njit(cache=True, nogil=True, fastmath=False)
+
+
+def njit_parallel(fn):
+    """For order-independent loops only (results must not depend on the thread count)."""
+    return numba.njit(cache=True, nogil=True, fastmath=False, parallel=True)(fn)

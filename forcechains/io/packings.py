@@ -1,0 +1,48 @@
+"""Packings in the store: /packings/<set>/<index>, one group per packing."""
+from __future__ import annotations
+
+from ..records import Packing
+from .store import group_names, read_group, write_group
+
+
+def set_name(law, pressure, polydispersity, n_particles, friction=None):
+    """Canonical parameter-set name, e.g. 'hertz_p1e-03_d0.20_n10000'."""
+    name = f"{law}_p{pressure:.0e}_d{polydispersity:.2f}_n{n_particles}"
+    if friction is not None:
+        name += f"_mu{friction:g}"
+    return name
+
+
+def write_packing(f, set_, index, packing: Packing):
+    """Write one packing atomically to /packings/<set_>/<index:06d>."""
+    write_group(
+        f,
+        f"packings/{set_}/{index:06d}",
+        {"positions": packing.positions, "radii": packing.radii},
+        {
+            "box_length": packing.box_length,
+            "law": packing.law,
+            "params": packing.params,
+            "info": packing.info,
+        },
+    )
+
+
+def read_packing(f, path) -> Packing:
+    arrays, attrs = read_group(f, path)
+    return Packing(
+        positions=arrays["positions"],
+        radii=arrays["radii"],
+        box_length=attrs["box_length"],
+        law=attrs["law"],
+        params=attrs.get("params", {}),
+        info=attrs.get("info", {}),
+    )
+
+
+def read_packings(f, set_=None):
+    """Yield (set name, index, Packing) for every packing, or those of one set."""
+    sets = [set_] if set_ is not None else group_names(f, "packings")
+    for s in sets:
+        for idx in group_names(f, f"packings/{s}"):
+            yield s, int(idx), read_packing(f, f"packings/{s}/{idx}")

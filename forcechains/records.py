@@ -1,0 +1,126 @@
+"""Frozen records passed between stages: Packing -> ContactNetwork.
+
+Units (SCIENCE.md section 4): lengths in the mean radius R; forces in E'R^2 (Hertz) or kR
+(harmonic); pressure p = p_2D / (2R) in E' (Hertz) or p_2D / k (harmonic), where
+p_2D = (1 / 2A) sum_c F_c l_c is the virial pressure of the periodic cell.
+Arrays are owned, read-only, C-contiguous float64 / int64 and validated once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _check
+from .errors import InvalidInputError
+
+FORCE_LAWS = ("hertz", "harmonic", "hertz-mindlin")
+
+
+@dataclass(frozen=True, slots=True)
+class Packing:
+    """Disks in a periodic square cell of side `box_length`.
+
+    positions : (n, 2) float64, wrapped into [0, box_length)
+    radii : (n,) float64
+    law : force law, one of FORCE_LAWS
+    params : the parameters it was made with (target pressure, polydispersity, seed, ...)
+    info : convergence figures (iterations, residual, pressure error, wall_s, ...)
+    """
+
+    positions: np.ndarray
+    radii: np.ndarray
+    box_length: float
+    law: str
+    params: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        pos = _check.array("positions", self.positions, np.float64, (None, 2))
+        n = pos.shape[0]
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "radii", _check.array("radii", self.radii, np.float64, (n,)))
+        object.__setattr__(self, "box_length", _check.real("box_length", self.box_length, 0.0, low_open=True))
+        _check.choice("law", self.law, FORCE_LAWS)
+        if np.any(self.radii <= 0):
+            raise InvalidInputError("radii: expected positive values, got a radius <= 0")
+
+    @property
+    def n_particles(self) -> int:
+        return self.positions.shape[0]
+
+
+@dataclass(frozen=True, slots=True)
+class ContactNetwork:
+    """Bonds (i, j, force) between `n_nodes` grains: what every force source produces.
+
+    i, j : (m,) int64 grain indices in [0, n_nodes)
+    force : (m,) float64 normal force magnitude, >= 0 (units of the source; the sweep rescales
+        by the sample's own mean)
+    tangential : (m,) float64 tangential force magnitude, or None (frictionless sources)
+    branch : (m, 2) float64 vector from i to j's nearest image, or None
+    image : (m, 2) int64 periodic image of j seen from i (branch = x_j + image * box - x_i),
+        or None; used to detect wrapping clusters on a torus
+    positions : (n_nodes, 2) float64 or None; radii : (n_nodes,) float64 or None
+    box : (2,) float64 cell or piece extent (lx, ly), or None
+    origin : (2,) float64 lower-left corner of the piece (open samples), or None
+    periodic : True for a periodic full cell, False for an open sample
+    boundary : (n_nodes,) int64 bit mask of the sides a grain touches in an open sample
+        (1 left, 2 right, 4 bottom, 8 top), or None
+    rattler : (n_nodes,) bool, or None
+    source : what produced it ("packing", "snooker", "qmodel", "percolation", "csv", ...)
+    """
+
+    n_nodes: int
+    i: np.ndarray
+    j: np.ndarray
+    force: np.ndarray
+    tangential: np.ndarray | None = None
+    branch: np.ndarray | None = None
+    image: np.ndarray | None = None
+    positions: np.ndarray | None = None
+    radii: np.ndarray | None = None
+    box: np.ndarray | None = None
+    origin: np.ndarray | None = None
+    periodic: bool = False
+    boundary: np.ndarray | None = None
+    rattler: np.ndarray | None = None
+    source: str = "unknown"
+
+    def __post_init__(self):
+        n = _check.integer("n_nodes", self.n_nodes, minimum=0)
+        i = _check.array("i", self.i, np.int64, (None,))
+        m = i.shape[0]
+        j = _check.array("j", self.j, np.int64, (m,))
+        force = _check.array("force", self.force, np.float64, (m,))
+        if m and (i.min() < 0 or j.min() < 0 or i.max() >= n or j.max() >= n):
+            bad = int(np.concatenate([i, j])[np.argmax((np.concatenate([i, j]) < 0) | (np.concatenate([i, j]) >= n))])
+            raise InvalidInputError(f"i, j: expected grain indices in [0, {n}), got {bad}")
+        if m and force.min() < 0:
+            raise InvalidInputError(f"force: expected values >= 0, got {force.min()!r}")
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("n_nodes", n)
+        set_("i", i)
+        set_("j", j)
+        set_("force", force)
+        optional = {
+            "tangential": (np.float64, (m,)),
+            "branch": (np.float64, (m, 2)),
+            "image": (np.int64, (m, 2)),
+            "positions": (np.float64, (n, 2)),
+            "radii": (np.float64, (n,)),
+            "box": (np.float64, (2,)),
+            "origin": (np.float64, (2,)),
+            "boundary": (np.int64, (n,)),
+            "rattler": (np.bool_, (n,)),
+        }
+        for name, (dtype, shape) in optional.items():
+            value = getattr(self, name)
+            if value is not None:
+                set_(name, _check.array(name, value, dtype, shape))
+        set_("periodic", bool(self.periodic))
+
+    @property
+    def n_contacts(self) -> int:
+        """N of the paper: the number of bonds."""
+        return self.i.shape[0]
