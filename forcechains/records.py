@@ -26,6 +26,9 @@ class Packing:
     law : force law, one of FORCE_LAWS
     params : the parameters it was made with (target pressure, polydispersity, seed, ...)
     info : convergence figures (iterations, residual, pressure error, wall_s, ...)
+    spring_pairs : (m, 2) int64 contacts (i, j) carrying a tangential (Mindlin) force, or None
+    spring_forces : (m, 2) float64 tangential force on i from j at those contacts, or None;
+        frictional packings need them because F_t is history dependent, not a function of positions
     """
 
     positions: np.ndarray
@@ -34,6 +37,8 @@ class Packing:
     law: str
     params: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    spring_pairs: np.ndarray | None = None
+    spring_forces: np.ndarray | None = None
 
     def __post_init__(self):
         pos = _check.array("positions", self.positions, np.float64, (None, 2))
@@ -44,6 +49,14 @@ class Packing:
         _check.choice("law", self.law, FORCE_LAWS)
         if np.any(self.radii <= 0):
             raise InvalidInputError("radii: expected positive values, got a radius <= 0")
+        if (self.spring_pairs is None) != (self.spring_forces is None):
+            raise InvalidInputError("spring_pairs, spring_forces: expected both or neither, got one")
+        if self.spring_pairs is not None:
+            pairs = _check.array("spring_pairs", self.spring_pairs, np.int64, (None, 2))
+            object.__setattr__(self, "spring_pairs", pairs)
+            object.__setattr__(
+                self, "spring_forces", _check.array("spring_forces", self.spring_forces, np.float64, (pairs.shape[0], 2))
+            )
 
     @property
     def n_particles(self) -> int:
@@ -124,3 +137,55 @@ class ContactNetwork:
     def n_contacts(self) -> int:
         """N of the paper: the number of bonds."""
         return self.i.shape[0]
+
+
+@dataclass(frozen=True, slots=True)
+class M2Table:
+    """m2(f, N) of one parameter set at several sizes on a common threshold grid.
+
+    The interface between the sweep (network.py) and the collapse (scaling.py).
+    f : (k,) float64 thresholds in units of the sample's own mean normal force, increasing
+    sizes : (s,) float64 N per size = mean number of bonds of that size's samples, increasing
+    m2, m2_err : (s, k) float64 ensemble mean of m2 and its standard error
+    samples : per size a (n_samples, k) float64 array of per-sample m2, or None (a table read
+        from CSV carries only means and errors)
+    groups : per size a (n_samples,) int64 id of the independent unit a sample comes from
+        (the packing or chain; subsystem pieces of one packing share it) for the bootstrap,
+        or None
+    f_span : per size a (n_samples,) float64 spanning threshold per sample, or None
+    set_name : the parameter set, e.g. 'hertz_p1e-03_d0.20_n10000'
+    variant : 'sum_excl_largest_over_N' (default, SCIENCE.md section 1) or 'mean_s2_over_clusters'
+    """
+
+    f: np.ndarray
+    sizes: np.ndarray
+    m2: np.ndarray
+    m2_err: np.ndarray
+    samples: tuple | None = None
+    groups: tuple | None = None
+    f_span: tuple | None = None
+    set_name: str = "default"
+    variant: str = "sum_excl_largest_over_N"
+
+    def __post_init__(self):
+        f = _check.array("f", self.f, np.float64, (None,))
+        sizes = _check.array("sizes", self.sizes, np.float64, (None,))
+        s, k = sizes.shape[0], f.shape[0]
+        if k and np.any(np.diff(f) <= 0):
+            raise InvalidInputError("f: expected strictly increasing thresholds, got a non-increasing grid")
+        if s and np.any(np.diff(sizes) <= 0):
+            raise InvalidInputError("sizes: expected strictly increasing sizes, got " + str(sizes.tolist()))
+        object.__setattr__(self, "f", f)
+        object.__setattr__(self, "sizes", sizes)
+        object.__setattr__(self, "m2", _check.array("m2", self.m2, np.float64, (s, k)))
+        object.__setattr__(self, "m2_err", _check.array("m2_err", self.m2_err, np.float64, (s, k)))
+        for name in ("samples", "groups", "f_span"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if len(value) != s:
+                raise InvalidInputError(f"{name}: expected one array per size ({s}), got {len(value)}")
+            dtype = np.int64 if name == "groups" else np.float64
+            shape = (None, k) if name == "samples" else (None,)
+            object.__setattr__(self, name, tuple(_check.array(f"{name}[{q}]", a, dtype, shape) for q, a in enumerate(value)))
+        _check.choice("variant", self.variant, ("sum_excl_largest_over_N", "mean_s2_over_clusters"))

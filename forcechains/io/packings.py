@@ -15,10 +15,14 @@ def set_name(law, pressure, polydispersity, n_particles, friction=None):
 
 def write_packing(f, set_, index, packing: Packing):
     """Write one packing atomically to /packings/<set_>/<index:06d>."""
+    arrays = {"positions": packing.positions, "radii": packing.radii}
+    if packing.spring_pairs is not None:
+        arrays["spring_pairs"] = packing.spring_pairs
+        arrays["spring_forces"] = packing.spring_forces
     write_group(
         f,
         f"packings/{set_}/{index:06d}",
-        {"positions": packing.positions, "radii": packing.radii},
+        arrays,
         {
             "box_length": packing.box_length,
             "law": packing.law,
@@ -37,6 +41,8 @@ def read_packing(f, path) -> Packing:
         law=attrs["law"],
         params=attrs.get("params", {}),
         info=attrs.get("info", {}),
+        spring_pairs=arrays.get("spring_pairs"),
+        spring_forces=arrays.get("spring_forces"),
     )
 
 
