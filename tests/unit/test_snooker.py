@@ -1,0 +1,115 @@
+"""Snooker geometry, wheel moves and the flat-ensemble chain: exactness, determinism, bad input."""
+import numpy as np
+import pytest
+
+from forcechains.errors import InvalidInputError
+from forcechains.sources import snooker as sk
+
+
+@pytest.mark.parametrize("n", [4, 5, 6, 9])
+def test_geometry_counts_and_ranks(n):
+    g = sk.snooker_geometry(n)
+    assert g.n_disks == n * (n + 1) // 2
+    assert g.n_bonds == 3 * n * (n - 1) // 2
+    assert g.wall_disk.shape == (3 * n,)
+    assert g.n_wheels == (n - 2) * (n - 3) // 2
+    b = sk.balance_matrix(g).toarray()
+    # rank 2 disks - 3 (global translations and rotation are fixed by the walls) ...
+    assert np.linalg.matrix_rank(b) == 2 * g.n_disks - 3
+    # ... so the null space has dimension n_bonds - rank = number of interior disks
+    assert g.n_bonds - np.linalg.matrix_rank(b) == g.n_wheels
+    w = sk.wheel_matrix(g).toarray()
+    assert np.linalg.matrix_rank(w) == g.n_wheels
+
+
+def test_every_wheel_move_is_in_the_null_space():
+    g = sk.snooker_geometry(8)
+    b = sk.balance_matrix(g)
+    assert np.abs(b @ sk.wheel_matrix(g)).max() < 1e-14
+    # the opposite sign convention (spokes +t, rims +t) is not balanced
+    bad = np.abs(sk.wheel_matrix(g)).toarray()
+    assert np.abs(b @ bad).max() > 0.5
+    # a wheel conserves the sum of internal forces
+    assert np.abs(np.asarray(sk.wheel_matrix(g).sum(axis=0))).max() == 0
+
+
+def test_uniform_start_is_balanced_with_sqrt3_walls():
+    g = sk.snooker_geometry(7)
+    assert sk.balance_residual(g, np.ones(g.n_bonds)).max() < 1e-14
+    # any other wall force leaves the boundary disks unbalanced
+    net = sk.balance_matrix(g) @ np.ones(g.n_bonds) + sk.wall_load(g, 1.5)
+    assert np.abs(net).max() > 0.1
+
+
+def _naive_moves(forces, tau, wheels, rng, n_moves):
+    for _ in range(n_moves):
+        w = rng.integers(0, wheels.shape[0])
+        lo, hi = forces[wheels[w, 6:]].min(), forces[wheels[w, :6]].min()
+        t = (lo + hi) * rng.random() - lo
+        forces[wheels[w, :6]] -= t
+        forces[wheels[w, 6:]] += t
+        tau[w] += t
+
+
+def test_kernel_matches_naive_reference_bit_for_bit():
+    chain = sk.SnookerChain(7, seed=3)
+    f = chain.forces.copy()
+    tau = chain.tau.copy()
+    _naive_moves(f, tau, chain.geometry.wheels, np.random.default_rng(3), 500)
+    chain.advance(500)
+    np.testing.assert_array_equal(chain.forces, f)
+    np.testing.assert_array_equal(chain.tau, tau)
+
+
+def test_chain_stays_exact_positive_and_mean_invariant():
+    chain = sk.SnookerChain(12, seed=11)
+    chain.advance(2_000_000)
+    fig = sk.check_forces(chain.geometry, chain.forces)
+    assert fig["max_residual_rel"] < 1e-12
+    assert fig["min_force"] >= 0
+    assert abs(fig["mean_force"] - 1.0) < 1e-12
+    # the chain moved far from the uniform start
+    assert chain.forces.std() > 0.3
+    change = chain.reproject()
+    assert change < 1e-11
+    assert sk.check_forces(chain.geometry, chain.forces)["max_residual_rel"] < 1e-12
+
+
+def test_deterministic_and_independent_chains():
+    a = sk.run_snooker_chain(6, n_samples=3, thin=2, burn_in=5, seed=7)
+    b = sk.run_snooker_chain(6, n_samples=3, thin=2, burn_in=5, seed=7)
+    c = sk.run_snooker_chain(6, n_samples=3, thin=2, burn_in=5, seed=8)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.force, y.force)
+    assert not np.array_equal(a[-1].force, c[-1].force)
+    s1, s2 = sk.chain_seeds(5, 2)
+    assert not np.array_equal(
+        sk.run_snooker_chain(6, 1, 1, 3, s1)[0].force, sk.run_snooker_chain(6, 1, 1, 3, s2)[0].force
+    )
+
+
+def test_network_record():
+    net = sk.run_snooker_chain(5, n_samples=1, thin=1, burn_in=2, seed=0)[0]
+    g = sk.snooker_geometry(5)
+    assert net.n_contacts == 30 and net.n_nodes == 15 and net.source == "snooker"
+    assert not net.periodic
+    np.testing.assert_allclose(np.linalg.norm(net.branch, axis=1), 2.0)
+    assert net.boundary[g.wall_disk].min() > 0
+    assert np.count_nonzero(net.boundary & 1) == np.count_nonzero(net.boundary & 2) == 5
+    assert np.count_nonzero(net.boundary & 4) == 5
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda: sk.snooker_geometry(3), "n_rows: expected an integer >= 4, got 3"),
+        (lambda: sk.snooker_geometry(5.0), "n_rows: expected an integer"),
+        (lambda: sk.SnookerChain(6, 0).sweep(-1), "n_sweeps: expected an integer >= 0, got -1"),
+        (lambda: sk.run_snooker_chain(6, 2, 1, -5, 0), "burn_in: expected an integer >= 0, got -5"),
+        (lambda: sk.run_snooker_chain(6, 2, 0, 1, 0), "thin: expected an integer >= 1, got 0"),
+        (lambda: sk.run_snooker_chain(6, -2, 1, 1, 0), "n_samples: expected an integer >= 0, got -2"),
+    ],
+)
+def test_bad_input(call, match):
+    with pytest.raises(InvalidInputError, match=match):
+        call()
