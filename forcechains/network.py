@@ -1,0 +1,380 @@
+"""Force-network clusters at every threshold: ContactNetwork -> Sweep -> M2Table.
+
+Units: thresholds f are in units of the sample's own mean normal force <F> (SCIENCE.md section
+1); cluster sizes s are numbers of bonds; N is the sample's number of bonds.
+
+At threshold f the bonds with F > f are kept; clusters are sets of kept bonds connected through
+shared grains. The sweep adds bonds in order of decreasing force with union-find (Newman & Ziff,
+PRE 64, 016706 (2001)); exactly tied forces enter as one step. After every step it records
+
+- m2 = (sum over clusters except one largest of s^2) / N   (variant 'sum_excl_largest_over_N',
+  the default, percolation's mean cluster size chi);
+- m2_clusters = the same sum divided by the number of clusters minus one (variant
+  'mean_s2_over_clusters', <s^2> over the clusters other than the largest; 0 with < 2 clusters);
+- s_max, the number of clusters, and whether a cluster spans the sample.
+
+Spanning: a periodic network with bond images (network.periodic and network.image) spans when a
+cluster wraps the torus in any direction (each grain's image relative to its root is tracked); an
+open network with network.boundary spans when one cluster touches left and right, or bottom and
+top (the virtual-boundary-node construction, done with side bit masks so cluster sizes are not
+altered). Otherwise f_span is nan.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _check
+from ._network_kernels import SPAN_NONE, SPAN_OPEN, SPAN_WRAP, _labels_kernel, _sweep_kernel
+from .errors import InvalidInputError
+from .records import ContactNetwork, M2Table
+
+VARIANTS = ("sum_excl_largest_over_N", "mean_s2_over_clusters")
+FORCES = ("normal", "magnitude")
+
+#: Default common threshold grid, in units of <F>: 0, 0.01, ..., 4 (401 points). m2 of force
+#: networks and of percolation with U(0,1) forces is negligible above 4 <F>.
+DEFAULT_F_GRID = np.linspace(0.0, 4.0, 401)
+
+
+@dataclass(frozen=True, slots=True)
+class Sweep:
+    """Cluster statistics of one sample at each of its distinct thresholds.
+
+    thresholds : (k,) float64 distinct forces / mean_force, decreasing; after step q the bonds
+        with F >= thresholds[q] are present (so for thresholds[q+1] <= f < thresholds[q] the
+        state kept at threshold f, bonds with F > f, is that of step q)
+    m2 : (k,) float64 sum_{C != largest} s_C^2 / N
+    m2_clusters : (k,) float64 sum_{C != largest} s_C^2 / (n_clusters - 1), 0 if < 2 clusters
+    s_max, n_clusters : (k,) int64
+    f_span : largest f at which a cluster spans or wraps, in units of <F> (nan if never or if
+        the network carries no spanning information)
+    n_bonds : N; mean_force : <F> in the source's force units (0 for an empty network)
+    variant : the m2 definition that m2_on_grid and ensemble_table use for this sweep
+    """
+
+    thresholds: np.ndarray
+    m2: np.ndarray
+    m2_clusters: np.ndarray
+    s_max: np.ndarray
+    n_clusters: np.ndarray
+    f_span: float
+    n_bonds: int
+    mean_force: float
+    variant: str = "sum_excl_largest_over_N"
+
+    def observable(self) -> np.ndarray:
+        """The per-threshold m2 of this sweep's variant."""
+        return self.m2 if self.variant == VARIANTS[0] else self.m2_clusters
+
+
+def _readonly(a):
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+def _force_values(network, force):
+    _check.choice("force", force, FORCES)
+    if force == "normal":
+        return network.force
+    if network.tangential is None:
+        raise InvalidInputError("force: expected 'normal' for a network without tangential forces, got 'magnitude'")
+    return np.hypot(network.force, network.tangential)
+
+
+def _span_mode(network):
+    if network.periodic and network.image is not None:
+        return SPAN_WRAP
+    if not network.periodic and network.boundary is not None:
+        return SPAN_OPEN
+    return SPAN_NONE
+
+
+def _sweep_pieces(network, forces, piece, n_pieces, boundary, mode, variant, order=None):
+    """Sweep every piece of `network` (bonds with piece id p form sample p) after one sort.
+
+    Returns a list of n_pieces Sweeps. `boundary` is the (n_nodes,) side mask for mode SPAN_OPEN.
+    """
+    if order is None:
+        order = np.argsort(-forces)
+    image = network.image if network.image is not None else np.zeros((1, 2), np.int64)
+    if boundary is None:
+        boundary = np.zeros(1, np.int64)
+    start, n_steps, step_force, s2, smax, ncl, fsum, nb, span = _sweep_kernel(
+        order, network.i, network.j, forces, piece, n_pieces, network.n_nodes, boundary, image, mode
+    )
+    out = []
+    for p in range(n_pieces):
+        n = int(nb[p])
+        lo, hi = start[p], start[p] + n_steps[p]
+        mean = fsum[p] / n if n else 0.0
+        if n and mean <= 0.0:
+            raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
+        if n:
+            thresholds = step_force[lo:hi] / mean
+        else:
+            thresholds = np.empty(0)
+        q2, qmax, qcl = s2[lo:hi], smax[lo:hi], ncl[lo:hi]
+        rest = (q2 - qmax * qmax).astype(np.float64)
+        m2 = rest / n if n else np.empty(0)
+        m2c = np.where(qcl > 1, rest / np.maximum(qcl - 1, 1), 0.0)
+        f_span = float(span[p] / mean) if n and not np.isnan(span[p]) else float("nan")
+        out.append(
+            Sweep(
+                thresholds=_readonly(thresholds),
+                m2=_readonly(m2),
+                m2_clusters=_readonly(m2c),
+                s_max=_readonly(qmax.copy()),
+                n_clusters=_readonly(qcl.copy()),
+                f_span=f_span,
+                n_bonds=n,
+                mean_force=float(mean),
+                variant=variant,
+            )
+        )
+    return out
+
+
+def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", force: str = "normal") -> Sweep:
+    """Cluster statistics of `network` at every distinct threshold, exactly.
+
+    Parameters
+    ----------
+    network : ContactNetwork
+    variant : 'sum_excl_largest_over_N' (default) or 'mean_s2_over_clusters'; both are always
+        computed, the variant says which one m2_on_grid / ensemble_table use
+    force : 'normal' (default) or 'magnitude' (|F| = sqrt(F_n^2 + F_t^2), frictional networks;
+        thresholds then in units of the mean |F|)
+
+    Returns
+    -------
+    Sweep
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from forcechains.records import ContactNetwork
+    >>> net = ContactNetwork(4, np.array([0, 1, 2]), np.array([1, 2, 3]), np.array([3.0, 1.0, 2.0]))
+    >>> s = sweep(net)
+    >>> s.thresholds.tolist(), s.s_max.tolist(), s.m2.tolist()
+    ([1.5, 1.0, 0.5], [1, 1, 3], [0.0, 0.3333333333333333, 0.0])
+    """
+    if not isinstance(network, ContactNetwork):
+        raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
+    _check.choice("variant", variant, VARIANTS)
+    forces = _force_values(network, force)
+    mode = _span_mode(network)
+    piece = np.zeros(network.n_contacts, np.int64)
+    return _sweep_pieces(network, forces, piece, 1, network.boundary, mode, variant)[0]
+
+
+def m2_on_grid(sweep: Sweep, f_grid) -> np.ndarray:
+    """m2 of one sample on a threshold grid (a step function), shape (len(f_grid),).
+
+    At grid value f the kept bonds are those with F > f, i.e. the state of the last step whose
+    threshold is strictly above f; m2 = 0 for f at or above the largest force.
+    """
+    if not isinstance(sweep, Sweep):
+        raise InvalidInputError(f"sweep: expected a Sweep, got {type(sweep).__name__}")
+    grid = _check.array("f_grid", f_grid, np.float64, (None,))
+    values = sweep.observable()
+    # thresholds decrease; number of thresholds > f = index into the steps
+    n_above = np.searchsorted(-sweep.thresholds, -grid, side="left")
+    out = np.zeros(grid.shape[0])
+    ok = n_above > 0
+    out[ok] = values[n_above[ok] - 1]
+    return out
+
+
+def ensemble_table(
+    sweeps_per_size,
+    f_grid=None,
+    groups=None,
+    set_name: str = "default",
+    variant: str | None = None,
+) -> M2Table:
+    """Ensemble mean of m2 per size on a common grid, with standard errors: an M2Table.
+
+    Parameters
+    ----------
+    sweeps_per_size : list (one entry per size) of lists of Sweep
+    f_grid : (k,) increasing thresholds in units of <F>; default DEFAULT_F_GRID (0 ... 4, 401)
+    groups : list (per size) of (n_samples,) int ids of the independent unit (packing, chain)
+        each sample comes from; default: every sample its own unit
+    set_name : the parameter set
+    variant : m2 definition; default the variant of the sweeps (they must agree)
+
+    Notes
+    -----
+    Sizes are the mean number of bonds N of each size's samples; sizes are reordered to be
+    increasing. The standard error is that of the mean over independent units (the mean of each
+    unit's samples, then std / sqrt(n_units)), so correlated pieces of one packing are not
+    counted as independent. With a single unit the error is undefined and is stored as 0.
+    """
+    f = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
+    if not isinstance(sweeps_per_size, (list, tuple)) or not sweeps_per_size:
+        raise InvalidInputError("sweeps_per_size: expected a non-empty list of lists of Sweep, got " + repr(type(sweeps_per_size).__name__))
+    variants = set()
+    for q, level in enumerate(sweeps_per_size):
+        if not isinstance(level, (list, tuple)) or not level or not all(isinstance(s, Sweep) for s in level):
+            raise InvalidInputError(f"sweeps_per_size[{q}]: expected a non-empty list of Sweep, got {level!r:.60}")
+        variants.update(s.variant for s in level)
+    if variant is None:
+        if len(variants) != 1:
+            raise InvalidInputError(f"variant: expected sweeps of one variant, got {sorted(variants)}")
+        variant = variants.pop()
+    _check.choice("variant", variant, VARIANTS)
+    if groups is None:
+        groups = [np.arange(len(level)) for level in sweeps_per_size]
+    if len(groups) != len(sweeps_per_size):
+        raise InvalidInputError(f"groups: expected one array per size ({len(sweeps_per_size)}), got {len(groups)}")
+    rows = []
+    for q, level in enumerate(sweeps_per_size):
+        g = _check.array(f"groups[{q}]", groups[q], np.int64, (len(level),))
+        samples = np.array([m2_on_grid(_with_variant(s, variant), f) for s in level])
+        n_mean = float(np.mean([s.n_bonds for s in level]))
+        units, inverse = np.unique(g, return_inverse=True)
+        unit_means = np.zeros((units.shape[0], f.shape[0]))
+        np.add.at(unit_means, inverse, samples)
+        unit_means /= np.bincount(inverse)[:, None]
+        mean = samples.mean(axis=0)
+        if units.shape[0] > 1:
+            err = unit_means.std(axis=0, ddof=1) / np.sqrt(units.shape[0])
+        else:
+            err = np.zeros(f.shape[0])
+        f_span = np.array([s.f_span for s in level])
+        rows.append((n_mean, mean, err, samples, g, f_span))
+    rows.sort(key=lambda r: r[0])
+    sizes = np.array([r[0] for r in rows])
+    if np.any(np.diff(sizes) <= 0):
+        raise InvalidInputError(f"sweeps_per_size: expected sizes with distinct mean N, got {sizes.tolist()}")
+    return M2Table(
+        f=f,
+        sizes=sizes,
+        m2=np.array([r[1] for r in rows]).reshape(len(rows), f.shape[0]),
+        m2_err=np.array([r[2] for r in rows]).reshape(len(rows), f.shape[0]),
+        samples=tuple(r[3] for r in rows),
+        groups=tuple(r[4] for r in rows),
+        f_span=tuple(r[5] for r in rows),
+        set_name=set_name,
+        variant=variant,
+    )
+
+
+def _with_variant(s, variant):
+    if s.variant == variant:
+        return s
+    from dataclasses import replace
+
+    return replace(s, variant=variant)
+
+
+class LabelIndex:
+    """Cluster labels of one network at any threshold, cheaply (the app's live slider).
+
+    The force order and the sweep are computed once; `labels(f)` re-runs union-find over the
+    bonds kept at f only (no sort), and `summary(f)` reads the sweep, so both agree exactly with
+    sweep(network). Thresholds f in units of the network's mean normal force.
+    """
+
+    def __init__(self, network: ContactNetwork, *, force: str = "normal"):
+        if not isinstance(network, ContactNetwork):
+            raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
+        self.network = network
+        forces = _force_values(network, force)
+        self._order = np.argsort(-forces)
+        piece = np.zeros(network.n_contacts, np.int64)
+        self.sweep = _sweep_pieces(
+            network, forces, piece, 1, network.boundary, _span_mode(network), VARIANTS[0], order=self._order
+        )[0]
+        mean = self.sweep.mean_force
+        # forces in units of <F>, decreasing along the order (the same division as the sweep)
+        self._sorted_f = forces[self._order] / mean if network.n_contacts else np.empty(0)
+
+    def n_kept(self, f) -> int:
+        """Number of bonds with F > f (f in units of <F>)."""
+        f = _check.real("f", f)
+        return int(np.searchsorted(-self._sorted_f, -f, side="left"))
+
+    def labels(self, f) -> np.ndarray:
+        """(m,) int64 cluster id of each bond at threshold f; -1 for bonds with F <= f.
+
+        Ids are 0 for the largest cluster, then by decreasing size (ties: the cluster holding
+        the stronger bond first).
+        """
+        k = self.n_kept(f)
+        net = self.network
+        labels, sizes = _labels_kernel(self._order, k, net.i, net.j, net.n_nodes)
+        if sizes.shape[0] > 1:
+            rank = np.empty(sizes.shape[0], np.int64)
+            rank[np.argsort(-sizes, kind="stable")] = np.arange(sizes.shape[0])
+            kept = labels >= 0
+            labels[kept] = rank[labels[kept]]
+        return labels
+
+    def summary(self, f) -> dict:
+        """n_clusters, s_max, m2, m2_clusters and spans at threshold f (from the sweep)."""
+        s = self.sweep
+        f = _check.real("f", f)
+        q = int(np.searchsorted(-s.thresholds, -f, side="left"))
+        if q == 0:
+            return {"n_clusters": 0, "s_max": 0, "m2": 0.0, "m2_clusters": 0.0, "spans": False, "n_kept": 0}
+        step = q - 1
+        return {
+            "n_clusters": int(s.n_clusters[step]),
+            "s_max": int(s.s_max[step]),
+            "m2": float(s.m2[step]),
+            "m2_clusters": float(s.m2_clusters[step]),
+            "spans": bool(not np.isnan(s.f_span) and s.thresholds[step] <= s.f_span),
+            "n_kept": self.n_kept(f),
+        }
+
+
+def force_histogram(networks, bins=100, *, component: str = "normal", f_max=None):
+    """P(F / <F>) pooled over networks, each scaled by its own mean normal force.
+
+    Parameters
+    ----------
+    networks : ContactNetwork or list of them
+    bins : number of bins on [0, f_max] or (b+1,) increasing edges in units of <F>
+    component : 'normal', 'tangential' (|F_t| / <F_n>) or 'magnitude' (|F| / <F_n>)
+    f_max : upper edge when bins is an int; default the largest value found
+
+    Returns
+    -------
+    edges : (b+1,) float64; density : (b,) float64 = counts / (total count * bin width), so
+        values outside the edges are not renormalised away.
+    """
+    if isinstance(networks, ContactNetwork):
+        networks = [networks]
+    _check.choice("component", component, ("normal", "tangential", "magnitude"))
+    values = []
+    for q, net in enumerate(networks):
+        if not isinstance(net, ContactNetwork):
+            raise InvalidInputError(f"networks[{q}]: expected a ContactNetwork, got {type(net).__name__}")
+        if net.n_contacts == 0:
+            continue
+        mean = net.force.mean()
+        if mean <= 0:
+            raise InvalidInputError(f"networks[{q}]: expected a positive mean force, got {mean}")
+        if component == "normal":
+            v = net.force
+        else:
+            if net.tangential is None:
+                raise InvalidInputError(f"component: expected 'normal' for networks without tangential forces, got {component!r}")
+            v = net.tangential if component == "tangential" else np.hypot(net.force, net.tangential)
+        values.append(v / mean)
+    values = np.concatenate(values) if values else np.empty(0)
+    if isinstance(bins, (int, np.integer)) and not isinstance(bins, bool):
+        nb = _check.integer("bins", int(bins), minimum=1)
+        top = _check.real("f_max", f_max, 0.0, low_open=True) if f_max is not None else (float(values.max()) if values.size and values.max() > 0 else 1.0)
+        edges = np.linspace(0.0, top, nb + 1)
+    else:
+        edges = _check.array("bins", bins, np.float64, (None,))
+        if edges.shape[0] < 2 or np.any(np.diff(edges) <= 0):
+            raise InvalidInputError("bins: expected an int or at least two increasing edges, got " + str(edges.tolist()[:5]))
+    counts, _ = np.histogram(values, bins=edges)
+    total = max(values.size, 1)
+    return edges, counts / (total * np.diff(edges))
