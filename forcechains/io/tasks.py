@@ -1,0 +1,153 @@
+"""Ensemble jobs in the store: the recorded job spec, one group per task, resume bookkeeping.
+
+Layout (docs/cluster.md):
+
+- ``/job`` (attrs ``kind = "forcechains-ensemble"``, ``spec`` canonical JSON, ``created``;
+  dataset ``f_grid``) and ``/runs/<n>`` (one group per invocation: ranks, times, counts);
+- ``/tasks/<kind>/<set>/<index>``: attrs ``task`` (JSON: kind, set, index, params, seeds),
+  ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``rank``; datasets
+  (ok tasks) ``level, piece, n_bonds, mean_force, f_span`` (rows,) and ``m2, m2_clusters``
+  (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``;
+- ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing.
+
+A task group at its final name is the commit mark of a task: it is written last, atomically
+(forcechains.io.store.write_group), so a task counts as done only when everything it produced is
+in the file; a packing without its task group (a crash between the two writes) is replaced when
+the task is rerun. Units: forcechains.records and forcechains.tasks.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+
+import numpy as np
+
+from ..errors import InvalidInputError, SchemaError
+from ..tasks import ROW_ARRAYS, TaskResult, m2_table, table_key
+from .packings import write_packing
+from .store import group_names, open_store, read_group, write_group
+
+JOB_KIND = "forcechains-ensemble"
+
+
+def _now():
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def read_job(path):
+    """The recorded job of an output file: None for a missing file, else a dict with 'spec'
+    (canonical dict), 'f_grid', 'done' {task id: ok} and 'runs' (list of dicts).
+
+    Raises SchemaError for a forcechains file that holds something else than an ensemble job.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        return None
+    with open_store(path, "r") as f:
+        if "job" not in f:
+            content = ", ".join(sorted(k for k in f.keys() if not k.startswith("_"))) or "nothing"
+            if content == "nothing":
+                return None
+            raise SchemaError(f"{path}: expected an ensemble job file (with /job), got a forcechains file holding {content}")
+        arrays, attrs = read_group(f, "job")
+        if attrs.get("kind") != JOB_KIND:
+            raise SchemaError(f"{path}: expected /job of kind {JOB_KIND!r}, got {attrs.get('kind')!r}")
+        runs = [read_group(f, f"runs/{r}")[1] for r in group_names(f, "runs")]
+        return {"spec": json.loads(attrs["spec"]) if isinstance(attrs["spec"], str) else attrs["spec"],
+                "f_grid": arrays["f_grid"], "done": _done(f), "runs": runs}
+
+
+def _done(f):
+    done = {}
+    for kind in group_names(f, "tasks"):
+        for set_ in group_names(f, f"tasks/{kind}"):
+            g = f[f"tasks/{kind}/{set_}"]
+            for index in group_names(f, f"tasks/{kind}/{set_}"):
+                done[f"{kind}/{set_}/{index}"] = bool(g[index].attrs["ok"])
+    return done
+
+
+def record_job(f, spec_json: str, f_grid) -> None:
+    """Write (or, when a spec is extended, rewrite) the job record /job."""
+    created = read_group(f, "job")[1].get("created", _now()) if "job" in f else _now()
+    write_group(f, "job", {"f_grid": np.asarray(f_grid, np.float64)},
+                {"kind": JOB_KIND, "spec": spec_json, "created": created}, replace=True)
+
+
+def write_run(f, run: dict, name=None) -> str:
+    """Write (or replace) one invocation's record under /runs; returns its name."""
+    if name is None:
+        name = f"{len(group_names(f, 'runs')):06d}"
+    write_group(f, f"runs/{name}", {}, run, replace=True)
+    return name
+
+
+def write_task(f, result: TaskResult, rank: int = 0, host: str = "") -> None:
+    """Write one task's result: its packing (packing tasks) and then its task group."""
+    task = result.task
+    path = f"tasks/{task.task_id}"
+    attrs = {
+        "task": task.to_dict(),
+        "ok": bool(result.ok),
+        "error": result.error,
+        "traceback": result.traceback,
+        "summary": result.summary,
+        "wall_s": float(result.wall_s),
+        "rank": int(rank),
+        "host": host,
+        "finished": _now(),
+    }
+    if result.ok and result.packing is not None:
+        packing_path = f"packings/{task.set_name}/{task.index:06d}"
+        if packing_path in f:  # left by a crash between the packing and its task group
+            del f[packing_path]
+            f.flush()
+        write_packing(f, task.set_name, task.index, result.packing)
+        attrs["packing"] = "/" + packing_path
+    arrays = {k: result.arrays[k] for k in ROW_ARRAYS} if result.ok else {}
+    write_group(f, path, arrays, attrs, replace=True)
+
+
+def read_task(f, task_id):
+    """(arrays, attrs) of one task group."""
+    path = f"tasks/{task_id}"
+    if path not in f:
+        raise InvalidInputError(f"task: expected a task recorded in the file, got {task_id!r}")
+    return read_group(f, path)
+
+
+def read_tables(path, variant="sum_excl_largest_over_N") -> dict:
+    """The M2Tables of a job file: {table key: M2Table} (see forcechains.tasks.table_key).
+
+    A packing set gives one table whose sizes are its subsystem levels (groups = packing index);
+    sets of other kinds that differ only in system size form one table (groups = task index).
+    Failed tasks are left out.
+    """
+    column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
+    if column is None:
+        raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
+    with open_store(path, "r") as f:
+        if "job" not in f:
+            raise SchemaError(f"{path}: expected an ensemble job file (with /job), got none")
+        f_grid = f["job/f_grid"][()]
+        sizes = {}  # table key -> {size key -> list of (m2, n_bonds, group, f_span)}
+        for kind in group_names(f, "tasks"):
+            for set_ in group_names(f, f"tasks/{kind}"):
+                for index in group_names(f, f"tasks/{kind}/{set_}"):
+                    arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
+                    if not attrs["ok"]:
+                        continue
+                    key = table_key(kind, attrs["task"]["params"])
+                    levels = arrays["level"] if kind == "packings" else np.zeros(arrays["level"].shape[0], np.int64)
+                    for level in np.unique(levels):
+                        rows = levels == level
+                        size_key = (set_, int(level))
+                        sizes.setdefault(key, {}).setdefault(size_key, []).append(
+                            (arrays[column][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)), arrays["f_span"][rows])
+                        )
+    tables = {}
+    for key, per_size in sizes.items():
+        rows = [tuple(np.concatenate([part[c] for part in parts]) for c in range(4)) for parts in per_size.values()]
+        tables[key] = m2_table(f_grid, rows, key.split("/", 1)[-1], variant)
+    return tables
