@@ -27,10 +27,10 @@ def _dem_steps_kernel(
         skin, r_max, r_min, unused]
     fixed_rate : if True the strain rate box[1] is held, otherwise set by the pressure loop
 
-    Returns (steps done, list invalid, kinetic energy, pressure, potential energy,
-    max |static force|, max |static torque|, sum of F_n, contacts, sliding contacts).
-    The static force and torque are the elastic normal plus spring parts (no dashpot, no drag),
-    evaluated at the last step.
+    Returns (steps done, list invalid, kinetic energy, pressure, Hertz energy, max |static
+    force|, max |static torque|, sum of F_n, contacts, sliding contacts) after the last step
+    done. The static force and torque are the elastic normal plus spring parts (no dashpot, no
+    drag); they are evaluated only if all n_steps were done (else -1).
     """
     dt = coef[0]
     mu = coef[1]
@@ -150,6 +150,8 @@ def _dem_steps_kernel(
             trq[i] += ri * ftot
             trq[j] += rj * ftot
             virial += fn_el * r
+            upot += (4.0 / 15.0) * a * ov * ov
+            fsum += fn_el
             ncon += 1
             if last:
                 sxi = -fn_el * nx - ft[k] * ny
@@ -160,8 +162,6 @@ def _dem_steps_kernel(
                 fs[j, 1] -= syi
                 ts[i] += ri * ft[k]
                 ts[j] += rj * ft[k]
-                upot += (4.0 / 15.0) * a * ov * ov
-                fsum += fn_el
         for i in range(n):
             vel[i, 0] += half * frc[i, 0] / mass[i]
             vel[i, 1] += half * frc[i, 1] / mass[i]
