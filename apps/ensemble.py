@@ -1,0 +1,179 @@
+"""Read-only access to one ensemble HDF5 file for the explorer, with per-sample caches.
+
+Nothing here imports Panel: the file is read into library records (Packing, ContactNetwork,
+M2Table) and the per-sample work a live threshold slider needs (contacts, subsystem pieces, the
+library's `LabelIndex`) is computed once per sample and kept in a small LRU cache, shared by all
+browser sessions of one server process.
+
+Units: thresholds f in units of the sample's own mean normal force <F> (SCIENCE.md section 1);
+lengths in the mean radius R; forces in the units of the file (E'R^2 or kR).
+"""
+from __future__ import annotations
+
+import functools
+import os
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcechains.errors import ForceChainsError, InvalidInputError, SchemaError
+from forcechains.io import group_names, open_store, read_packing
+
+MIN_PIECE_GRAINS = 40  # halving stops before a piece holds fewer grains than this
+MAX_LEVELS = 5  # the paper's five sizes
+HIST_PACKINGS = 20  # P(F) of a set uses at most this many packings (each needs a contact search)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One packing's contact network cut into subsystem levels (level 0 = the periodic cell)."""
+
+    set_name: str
+    index: int
+    pieces: tuple  # pieces[level][piece] -> ContactNetwork
+
+
+def _read_tables(f, path):
+    """{name: M2Table} of every m2 table in the file (empty when it holds none)."""
+    try:
+        from forcechains.io import sweeps
+    except ImportError:
+        return {}
+    reader = getattr(sweeps, "read_tables", None)
+    if reader is None:
+        return {}
+    return dict(reader(f))
+
+
+class Ensemble:
+    """The packings and m2 tables of one forcechains file.
+
+    Raises InvalidInputError (missing file, nothing to show) or SchemaError (another schema, a
+    corrupt file) with a one-line message naming the file.
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        try:
+            with open_store(self.path) as f:
+                self.packing_sets = {
+                    s: [int(k) for k in group_names(f, f"packings/{s}")] for s in group_names(f, "packings")
+                }
+                self.packing_sets = {s: v for s, v in self.packing_sets.items() if v}
+                self.tables = _read_tables(f, self.path)
+        except ForceChainsError:
+            raise
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
+            raise SchemaError(f"{self.path}: expected a readable forcechains file, got a corrupt one ({exc})") from None
+        if not self.packing_sets and not self.tables:
+            raise InvalidInputError(f"{self.path}: expected packings or m2 tables, got neither")
+        self._lock = threading.RLock()
+        self._samples = {}
+        self._order = []
+        self._label_index = {}
+        self._hist = {}
+
+    # ------------------------------------------------------------------ what the file holds
+    @property
+    def set_names(self) -> list:
+        """Parameter sets with packings, then sets that only have tables."""
+        return list(self.packing_sets) + [t for t in self.tables if t not in self.packing_sets]
+
+    @property
+    def other_sources(self) -> list:
+        """Tables of force sources without packings in the file (snooker, q-model, percolation)."""
+        return [t for t in self.tables if t not in self.packing_sets]
+
+    @property
+    def no_sweeps_message(self) -> str:
+        return (
+            f"{os.path.basename(self.path)}: no m2 tables (sweeps) in this file; "
+            f"add them with `forcechains sweep {self.path}`"
+        )
+
+    # ------------------------------------------------------------------ per-sample work, cached
+    def packing(self, set_name, index):
+        with open_store(self.path) as f:
+            return read_packing(f, f"packings/{set_name}/{index:06d}")
+
+    def sample(self, set_name, index, levels=None) -> Sample:
+        """Contacts and subsystem pieces of one packing (cached, at most 4 samples)."""
+        key = (set_name, int(index))
+        with self._lock:
+            if key in self._samples:
+                self._order.remove(key)
+                self._order.append(key)
+                return self._samples[key]
+        from forcechains.contacts import find_contacts
+        from forcechains.subsystems import halve
+
+        network = find_contacts(self.packing(set_name, index))
+        if levels is None:
+            levels = self.levels(set_name, network.n_nodes)
+        pieces = tuple(tuple(level) for level in halve(network, levels=levels)) if levels > 1 else ((network,),)
+        sample = Sample(set_name, int(index), pieces)
+        with self._lock:
+            self._samples[key] = sample
+            self._order.append(key)
+            while len(self._order) > 4:
+                old = self._order.pop(0)
+                del self._samples[old]
+                self._label_index = {k: v for k, v in self._label_index.items() if k[:2] != old}
+        return sample
+
+    def levels(self, set_name, n_grains) -> int:
+        """Subsystem levels to offer: the table's number of sizes, else halve while pieces stay large."""
+        table = self.tables.get(set_name)
+        if table is not None:
+            return max(1, min(MAX_LEVELS, len(table.sizes)))
+        levels = 1
+        while levels < MAX_LEVELS and n_grains / 2**levels >= MIN_PIECE_GRAINS:
+            levels += 1
+        return levels
+
+    def label_index(self, set_name, index, level, piece):
+        """The library's LabelIndex of one piece: labels and summary at any f without a new sweep."""
+        from forcechains.network import LabelIndex
+
+        key = (set_name, int(index), int(level), int(piece))
+        with self._lock:
+            if key in self._label_index:
+                return self._label_index[key]
+        network = self.sample(set_name, index).pieces[level][piece]
+        li = LabelIndex(network)
+        with self._lock:
+            self._label_index[key] = li
+        return li
+
+    def force_histogram(self, set_name, bins):
+        """P(F/<F>) of a set over at most HIST_PACKINGS packings: (edges, density, n_packings)."""
+        key = (set_name, tuple(np.asarray(bins, float).tolist()))
+        if key in self._hist:
+            return self._hist[key]
+        from forcechains.contacts import find_contacts
+        from forcechains.network import force_histogram
+
+        indices = self.packing_sets.get(set_name, [])[:HIST_PACKINGS]
+        networks = [find_contacts(self.packing(set_name, k)) for k in indices]
+        if not networks:
+            raise InvalidInputError(f"set: expected a set with packings, got {set_name!r}")
+        result = force_histogram(networks, np.asarray(bins, float))
+        edges, density = result[0], result[1]
+        out = (np.asarray(edges, float), np.asarray(density, float), len(networks))
+        self._hist[key] = out
+        return out
+
+
+@functools.lru_cache(maxsize=4)
+def _load(path, mtime, size):
+    return Ensemble(path)
+
+
+def load(path) -> Ensemble:
+    """An Ensemble for `path`, shared by sessions until the file changes on disk."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise InvalidInputError(f"input: expected an existing file, got {path!r}")
+    st = os.stat(path)
+    return _load(os.path.abspath(path), st.st_mtime_ns, st.st_size)

@@ -1,0 +1,386 @@
+"""The forcechains explorer: Panel layout and wiring over apps.state and apps.views.
+
+Serve it with `forcechains app [FILE]` or `panel serve apps/explorer.py --args FILE`; with no
+FILE it opens the default ensemble (forcechains.data, generated once and cached). Query
+arguments: `?backend=webgl` draws with WebGL instead of the canvas (faster on a real GPU,
+slower on a headless box).
+
+Three views share the controls on the left: the packing (disks at their radii, bonds of width
+proportional to F, bonds with F > f coloured by cluster, the largest black), m2(f) with P(F),
+and the finite-size-scaling collapse with the Houdayer-Hartmann quality S and an auto-fit.
+Units: f, f_c in units of the sample's own mean normal force <F>; lengths in the mean radius.
+"""
+from __future__ import annotations
+
+import io
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import panel as pn
+
+_ROOT = Path(__file__).resolve().parents[1]
+if str(_ROOT) not in sys.path:  # `panel serve apps/explorer.py` puts only apps/ on the path
+    sys.path.insert(0, str(_ROOT))
+
+from apps import views  # noqa: E402
+from apps.state import ExplorerState  # noqa: E402
+from forcechains.errors import ForceChainsError  # noqa: E402
+
+pn.extension(notifications=False)
+
+TIMING = os.environ.get("FORCECHAINS_APP_TIMING") == "1"  # apps/bench_redraw.py reads these lines
+DEFAULT_BOOTSTRAP = 20
+
+
+def _log_error(message):
+    print(f"forcechains app: error: {message}", file=sys.stderr, flush=True)
+
+
+def _timing(what, t0):
+    if TIMING:
+        print(f"APP_TIMING {what} {1000 * (time.perf_counter() - t0):.2f} ms {time.time():.3f}", flush=True)
+
+
+class Explorer:
+    """One browser session: the state, its widgets, figures and callbacks."""
+
+    def __init__(self, path=None, backend="canvas"):
+        self.backend = backend
+        self.state = ExplorerState()
+        s = self.state
+        self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
+                                   sizing_mode="stretch_width")
+        self.file_input = pn.widgets.TextInput(name="Ensemble file (HDF5)", value=str(path or ""), width=280,
+                                               css_classes=["file-input"])
+        self.open_button = pn.widgets.Button(name="Open", button_type="primary", width=80)
+        self.open_button.on_click(lambda e: self.open(self.file_input.value))
+
+        self.set_select = pn.widgets.Select.from_param(s.param.set_name, name="Parameter set", width=280)
+        self.sample_select = pn.widgets.Select.from_param(s.param.sample, name="Sample (packing)", width=280)
+        self.level_select = pn.widgets.Select.from_param(s.param.level, name="Subsystem level (2^level open pieces)",
+                                                         width=280, css_classes=["level-select"])
+        self.piece_select = pn.widgets.Select.from_param(s.param.piece, name="Piece", width=280,
+                                                         css_classes=["piece-select"])
+        self.f_slider = pn.widgets.FloatSlider.from_param(s.param.threshold, name="f / ⟨F⟩ (keep F > f)",
+                                                          start=0.0, end=4.0, step=0.01, width=280,
+                                                          css_classes=["f-slider"])
+        self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
+        self.info = pn.pane.HTML("", css_classes=["info"], width=640, min_height=44)
+        self.packing_pane = pn.pane.Bokeh(None, css_classes=["packing-pane"])
+        self.bonds = None
+
+        self.m2_fig, self.m2_src, self.m2_marker = views.m2_figure(backend=backend)
+        self.pf_fig, self.pf_src, self.pf_marker = views.hist_figure(backend=backend)
+        self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], width=520)
+        self.m2_pane = pn.pane.Bokeh(self.m2_fig)
+        self.pf_pane = pn.pane.Bokeh(self.pf_fig)
+
+        self.phi_slider = pn.widgets.FloatSlider.from_param(s.param.phi, name="φ", start=0.0, end=2.0, step=0.005,
+                                                            width=240, css_classes=["phi-slider"])
+        self.nu_slider = pn.widgets.FloatSlider.from_param(s.param.nu, name="ν", start=0.3, end=5.0, step=0.01,
+                                                           width=240, css_classes=["nu-slider"])
+        self.fc_slider = pn.widgets.FloatSlider.from_param(s.param.f_c, name="f_c / ⟨F⟩", start=0.0, end=4.0,
+                                                           step=0.005, width=240, css_classes=["fc-slider"])
+        self.xmax_slider = pn.widgets.FloatSlider.from_param(s.param.x_max, name="window |x| ≤ x_max", start=0.1,
+                                                             end=max(10.0, s.x_max), step=0.05, width=240,
+                                                             css_classes=["xmax-slider"])
+        self.quality_pane = pn.pane.HTML("", css_classes=["quality"], width=620)
+        self.fit_button = pn.widgets.Button(name="Auto-fit (library fit + bootstrap)", button_type="success",
+                                            css_classes=["fit-button"], width=260)
+        self.bootstrap = pn.widgets.IntInput(name="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+                                             width=140)
+        self.fit_button.on_click(self._start_fit)
+        self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
+        self.csv_download = pn.widgets.FileDownload(callback=self._collapsed_csv, filename="collapse.csv",
+                                                    label="Download collapsed table (CSV)", button_type="default",
+                                                    width=260, css_classes=["csv-download"])
+        self.collapse_pane = pn.pane.Bokeh(None, css_classes=["collapse-pane"])
+        self.collapse_src = []
+        self.collapse_window = None
+        self.collapse_note = pn.pane.HTML("", width=620, css_classes=["collapse-note"])
+
+        s.param.watch(self._on_selection, ["set_name", "sample", "level", "piece"])
+        s.param.watch(self._on_threshold, ["threshold"])
+        s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
+        s.param.watch(self._on_message, ["message"])
+        if path:
+            self.open(path)
+
+    # ------------------------------------------------------------------ file
+    def open(self, path):
+        t0 = time.perf_counter()
+        try:
+            ok = self.state.load(path)
+        except ForceChainsError as exc:  # e.g. a piece of the file that cannot be read
+            self.state.message = str(exc)
+            ok = False
+        if ok:
+            self._rebuild_all()
+        _timing("open", t0)
+
+    def _on_message(self, event):
+        msg = event.new
+        self.alert.object = msg
+        self.alert.visible = bool(msg)
+        if msg:
+            _log_error(msg)
+
+    def _guard(self, fn, *args):
+        """Run a redraw; a library error becomes a message in the page and the terminal."""
+        try:
+            return fn(*args)
+        except ForceChainsError as exc:
+            self.state.message = str(exc)
+
+    def _rebuild_all(self):
+        self._guard(self._rebuild_packing)
+        self._guard(self._rebuild_m2)
+        self._guard(self._rebuild_collapse)
+
+    # ------------------------------------------------------------------ packing view
+    def _on_selection(self, *events):
+        if self.state.ensemble is None:
+            return
+        t0 = time.perf_counter()
+        with pn.io.hold():
+            self._guard(self._rebuild_packing)
+            self._guard(self._rebuild_m2)
+            if any(e.name == "set_name" for e in events):
+                self._guard(self._rebuild_collapse)
+        _timing("selection", t0)
+
+    def _rebuild_packing(self):
+        s = self.state
+        if not s.has_packing:
+            self.packing_pane.object = None
+            self.info.object = "<i>this set has no packings in the file (tables only)</i>"
+            self.bonds = None
+            return
+        network = s.network()
+        fig, self.bonds = views.packing_figure(network, backend=self.backend)
+        fig.title.text = f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}"
+        mean = float(network.force.mean()) if network.n_contacts else 1.0
+        top = float(network.force.max() / mean) if network.n_contacts else 1.0
+        self.f_slider.end = round(max(1.0, min(top, 8.0)), 2)
+        kind = "periodic cell" if network.periodic else "open piece"
+        self.size_note.object = (f"<small>this sample: {kind}, {network.n_nodes} grains, N = {network.n_contacts} bonds,"
+                                 f" ⟨F⟩ = {mean:.4g} (force units of the file)</small>")
+        self.packing_pane.object = fig
+        self._on_threshold(None)
+
+    def _on_threshold(self, event):
+        s = self.state
+        if self.bonds is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            colours, summary, kept = s.clusters_at()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        order = self.bonds.data["bond"]
+        network = s.network()
+        with pn.io.hold():
+            self.bonds.data["c"] = colours[order]
+            self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
+                                               self._f_span())
+            self.m2_marker.location = s.threshold
+            self.pf_marker.location = s.threshold
+        _timing("threshold", t0)
+
+    def _f_span(self):
+        sweep = getattr(self, "_sweep", None)
+        return None if sweep is None else float(sweep.f_span)
+
+    # ------------------------------------------------------------------ m2 and P(F)
+    def _rebuild_m2(self):
+        s = self.state
+        notes = []
+        self._sweep = None
+        if s.has_packing:
+            self._sweep = s.sample_sweep()
+            self.m2_src["sample"].data = views.step_columns(self._sweep.thresholds, self._sweep.m2)
+        else:
+            self.m2_src["sample"].data = {"f": [], "m2": []}
+        table = s.table()
+        if table is None:
+            self.m2_src["mean"].data = {"f": [], "m2": []}
+            self.m2_src["band"].data = {"f": [], "lo": [], "hi": []}
+            notes.append(s.ensemble.no_sweeps_message)
+        else:
+            q = s.size_index()
+            q = len(table.sizes) - 1 if q is None else q
+            m, e = table.m2[q], table.m2_err[q]
+            self.m2_src["mean"].data = {"f": table.f, "m2": m}
+            self.m2_src["band"].data = {"f": table.f, "lo": m - e, "hi": m + e}
+            n_samples = "?" if table.samples is None else table.samples[q].shape[0]
+            notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
+        self.m2_fig.title.text = f"m₂(f) · {s.set_name}"
+        if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
+            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, np.linspace(0.0, 6.0, 61))
+            self.pf_src.data = views.hist_columns(edges, density)
+            self.pf_fig.title.text = f"P(F/⟨F⟩) · {s.set_name} · {n_pack} packings"
+        else:
+            self.pf_src.data = {"left": [], "right": [], "top": [], "bottom": []}
+        self.m2_note.object = "<br>".join(notes)
+
+    # ------------------------------------------------------------------ the collapse
+    def _rebuild_collapse(self):
+        s = self.state
+        table = s.table()
+        if table is None:
+            self.collapse_pane.object = None
+            self.collapse_src = []
+            self.collapse_note.object = s.ensemble.no_sweeps_message if s.ensemble else ""
+            self.quality_pane.object = ""
+            return
+        fig, self.collapse_src, _, self.collapse_window = views.collapse_figure(len(table.sizes), backend=self.backend)
+        for item, n in zip(fig.legend[0].items, table.sizes):
+            item.label = {"value": f"N = {n:.0f}"}
+        fig.title.text = f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
+        self.collapse_note.object = ""
+        self.collapse_pane.object = fig
+        self._on_collapse(None)
+
+    def _on_collapse(self, event):
+        s = self.state
+        if not self.collapse_src or s.table() is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            x, y, dy, idx = s.collapsed()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        cols = views.collapse_columns(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(idx),
+                                      len(self.collapse_src))
+        quality, why = s.quality()
+        with pn.io.hold():
+            for src, c in zip(self.collapse_src, cols):
+                src.data = c
+            self.collapse_window.left = -s.x_max
+            self.collapse_window.right = s.x_max
+            text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
+            self.quality_pane.object = (
+                f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
+                f" S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, f_c = {s.f_c:.4f} ⟨F⟩"
+            )
+        _timing("collapse", t0)
+
+    def _start_fit(self, event):
+        s = self.state
+        if s.table() is None:
+            self.fit_pane.object = "no table to fit"
+            return
+        doc = pn.state.curdoc
+        k = int(self.bootstrap.value or 0)
+        self.fit_button.disabled = True
+        self.fit_pane.object = f"<i class='fit-running'>fitting φ, ν, f_c with {k} bootstrap resamples…</i>"
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                fit, err = s.run_fit(bootstrap=k), None
+            except ForceChainsError as exc:
+                fit, err = None, str(exc)
+            wall = time.perf_counter() - t0
+
+            def done():
+                self.fit_button.disabled = False
+                if err:
+                    self.fit_pane.object = f"fit failed: {err}"
+                    _log_error(err)
+                    return
+                s.apply_fit(fit)
+                self.fit_pane.object = _fit_html(fit, k, wall)
+
+            if doc is not None:
+                doc.add_next_tick_callback(done)
+            else:
+                done()
+
+        threading.Thread(target=work, daemon=True, name="forcechains-fit").start()
+
+    def _collapsed_csv(self):
+        s = self.state
+        buf = io.StringIO()
+        table = s.table()
+        if table is None:
+            return buf
+        x, y, dy, idx = (np.asarray(a) for a in s.collapsed())
+        k = len(table.f)
+        f = np.tile(table.f, len(table.sizes))[: len(x)] if len(x) == k * len(table.sizes) else np.full(len(x), np.nan)
+        buf.write(f"# set={table.set_name} phi={s.phi:.6g} nu={s.nu:.6g} f_c={s.f_c:.6g} x_max={s.x_max:.6g}\n")
+        buf.write("N,f,x,y,dy\n")
+        for q, xv, yv, dv, fv in zip(idx, x, y, dy, f):
+            buf.write(f"{table.sizes[int(q)]:.6g},{fv:.6g},{xv:.10g},{yv:.10g},{dv:.6g}\n")
+        buf.seek(0)
+        return buf
+
+    # ------------------------------------------------------------------ layout
+    def layout(self):
+        controls = pn.Column(
+            "### forcechains explorer",
+            self.file_input, self.open_button,
+            self.set_select, self.sample_select, self.level_select, self.piece_select,
+            pn.layout.Divider(), self.f_slider, self.size_note,
+            width=320,
+        )
+        packing_tab = pn.Column(self.info, self.packing_pane, name="Packing")
+        m2_tab = pn.Column(self.m2_note, self.m2_pane, self.pf_pane, name="m2(f) and P(F)")
+        collapse_tab = pn.Column(
+            pn.Row(pn.Column(self.phi_slider, self.nu_slider), pn.Column(self.fc_slider, self.xmax_slider)),
+            self.quality_pane,
+            pn.Row(self.fit_button, self.bootstrap, self.csv_download),
+            self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse",
+        )
+        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, css_classes=["views"], dynamic=False)
+        return pn.Column(self.alert, pn.Row(controls, tabs))
+
+
+def _fit_html(fit, bootstrap, wall):
+    def pm(name, value, err):
+        e = "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
+        return f"{name} = <b>{value:.4f}</b>{e}"
+
+    return (
+        f"<span class='fit-done'>auto-fit ({bootstrap} bootstrap resamples, {wall:.1f} s):</span> "
+        + ", ".join([pm("φ", fit.phi, getattr(fit, "phi_err", None)), pm("ν", fit.nu, getattr(fit, "nu_err", None)),
+                     pm("f_c", fit.f_c, getattr(fit, "f_c_err", None))])
+        + f", S = {fit.quality:.3g}"
+    )
+
+
+def default_path():
+    """The embedded default ensemble (generated and cached on first use)."""
+    from forcechains.data import default_ensemble
+
+    return default_ensemble()
+
+
+def create_app(path=None, backend="canvas"):
+    """The explorer for `path` (None: the default ensemble), as a Panel layout."""
+    if path is None:
+        try:
+            path = default_path()
+        except ForceChainsError as exc:
+            _log_error(exc)
+            path = ""
+    return Explorer(path, backend=backend).layout()
+
+
+def _args():
+    args = [a for a in sys.argv[1:] if a]
+    q = pn.state.session_args or {}
+    backend = q.get("backend", [b"canvas"])[0].decode()
+    return (args[0] if args else None), (backend if backend in ("canvas", "webgl", "svg") else "canvas")
+
+
+if pn.state.served:  # `panel serve apps/explorer.py --args FILE`: runs once per browser session
+    _path, _backend = _args()
+    create_app(_path, backend=_backend).servable(title="forcechains explorer")

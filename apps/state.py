@@ -1,0 +1,192 @@
+"""What the explorer has selected, as a `param` model (no Panel import; unit-tested without a browser).
+
+One ExplorerState per browser session. Selecting a file, a parameter set, a packing (sample), a
+subsystem level and piece picks one ContactNetwork; `threshold` is f in units of that network's
+own mean normal force <F>. The collapse parameters (phi, nu, f_c, x_max) act on the set's M2Table
+through the library (`forcechains.scaling`); the app never re-implements a sweep or a fit.
+
+Units: f, f_c in <F>; x_max in units of the scaling variable x = (f - f_c) N^(1/(2 nu)).
+"""
+from __future__ import annotations
+
+import inspect
+import math
+
+import numpy as np
+import param
+
+from forcechains.errors import ForceChainsError
+
+from . import ensemble as _ensemble
+from .views import cluster_colours
+
+
+def _default_x_max():
+    """The library's default fit window, so the app's auto-fit equals `forcechains collapse`."""
+    try:
+        from forcechains.scaling import fit_collapse
+    except ImportError:
+        return 1.0
+    p = inspect.signature(fit_collapse).parameters.get("x_max")
+    if p is None or not isinstance(p.default, (int, float)) or not math.isfinite(p.default):
+        return 1.0
+    return float(p.default)
+
+
+class ExplorerState(param.Parameterized):
+    """The selection and the live parameters of one explorer session."""
+
+    path = param.String(default="", doc="the ensemble HDF5 file")
+    message = param.String(default="", doc="a readable error about the file, '' when it loaded")
+    set_name = param.Selector(default=None, objects=[], allow_None=True, doc="parameter set")
+    sample = param.Selector(default=None, objects=[], allow_None=True, doc="packing index in the set")
+    level = param.Selector(default=0, objects=[0], doc="subsystem level: 2**level pieces, 0 = the periodic cell")
+    piece = param.Selector(default=0, objects=[0], doc="piece of that level")
+    threshold = param.Number(default=1.0, bounds=(0.0, None), doc="f in units of the sample's <F>")
+    phi = param.Number(default=0.89, bounds=(-2.0, 4.0), doc="phi: m2 ~ N^phi")
+    nu = param.Number(default=1.5, bounds=(0.05, 20.0), doc="nu: scaling variable (f - f_c) N^(1/(2 nu))")
+    f_c = param.Number(default=1.4, bounds=(0.0, 10.0), doc="f_c in <F>")
+    x_max = param.Number(default=1.0, bounds=(0.01, None), doc="fit window |x| <= x_max")
+    fit = param.Parameter(default=None, doc="the last CollapseFit of the auto-fit")
+    fit_status = param.String(default="")
+
+    def __init__(self, path="", **params):
+        params.setdefault("x_max", _default_x_max())
+        super().__init__(**params)
+        self.ensemble = None
+        if path:
+            self.load(path)
+
+    # ------------------------------------------------------------------ file and selection
+    def load(self, path):
+        """Open `path`; on failure keep serving and put the one-line reason in `message`."""
+        self.path = str(path)
+        try:
+            ens = _ensemble.load(path)
+        except ForceChainsError as exc:
+            self.ensemble = None
+            self.message = str(exc)
+            self.param.set_name.objects = []
+            self.param.sample.objects = []
+            self.param.update(set_name=None, sample=None)
+            return False
+        self.ensemble = ens
+        self.message = ""
+        names = ens.set_names
+        self.param.set_name.objects = names
+        first = next(iter(ens.packing_sets), names[0])
+        if self.set_name == first:
+            self._on_set()
+        else:
+            self.set_name = first
+        return True
+
+    @param.depends("set_name", watch=True)
+    def _on_set(self):
+        ens = self.ensemble
+        if ens is None or self.set_name is None:
+            return
+        indices = ens.packing_sets.get(self.set_name, [])
+        self.param.sample.objects = indices
+        table = ens.tables.get(self.set_name)
+        if table is not None and self.fit is None:
+            self._seed_collapse(table)
+        with param.parameterized.batch_call_watchers(self):
+            self.sample = indices[0] if indices else None
+            self.level = 0
+            self.piece = 0
+        self._update_level_bounds()
+
+    def _seed_collapse(self, table):
+        """Start f_c at the peak of the largest size's m2 (a rough guess until a fit is run)."""
+        k = int(np.argmax(table.m2[-1]))
+        f_c = float(np.clip(table.f[k], *self.param.f_c.bounds))
+        self.f_c = f_c
+
+    @param.depends("sample", watch=True)
+    def _update_level_bounds(self):
+        ens = self.ensemble
+        if ens is None or self.sample is None:
+            self.param.level.objects = [0]
+            return
+        sample = ens.sample(self.set_name, self.sample)
+        self.param.level.objects = list(range(len(sample.pieces)))
+        if self.level not in self.param.level.objects:
+            self.level = 0
+        self._update_piece_bounds()
+
+    @param.depends("level", watch=True)
+    def _update_piece_bounds(self):
+        n = 2**self.level
+        self.param.piece.objects = list(range(n))
+        if self.piece not in self.param.piece.objects:
+            self.piece = 0
+
+    # ------------------------------------------------------------------ the selected network
+    @property
+    def has_packing(self) -> bool:
+        return self.ensemble is not None and self.sample is not None
+
+    def network(self):
+        """The selected piece's ContactNetwork."""
+        return self.ensemble.sample(self.set_name, self.sample).pieces[self.level][self.piece]
+
+    def label_index(self):
+        return self.ensemble.label_index(self.set_name, self.sample, self.level, self.piece)
+
+    def clusters_at(self, f=None):
+        """(colour index per bond, library summary dict, number of kept bonds) at threshold f."""
+        f = self.threshold if f is None else f
+        li = self.label_index()
+        labels = np.asarray(li.labels(f))
+        return cluster_colours(labels), dict(li.summary(f)), int(np.count_nonzero(labels >= 0))
+
+    def sample_sweep(self):
+        """The library's sweep of the selected piece (thresholds decreasing, m2 per step)."""
+        from forcechains.network import sweep
+
+        return sweep(self.network())
+
+    # ------------------------------------------------------------------ tables and the collapse
+    def table(self):
+        """The selected set's M2Table, or None (the file has no sweeps for it)."""
+        if self.ensemble is None or self.set_name is None:
+            return None
+        return self.ensemble.tables.get(self.set_name)
+
+    def size_index(self):
+        """Index of the table size closest (in log N) to the selected piece's number of bonds."""
+        table = self.table()
+        if table is None or not self.has_packing:
+            return None
+        n = max(self.network().n_contacts, 1)
+        return int(np.argmin(np.abs(np.log(table.sizes) - math.log(n))))
+
+    def collapsed(self):
+        """(x, y, dy, size index) of the set's table at the current phi, nu, f_c (library)."""
+        from forcechains.scaling import collapsed
+
+        return collapsed(self.table(), self.phi, self.nu, self.f_c)
+
+    def quality(self):
+        """Houdayer-Hartmann S at the current parameters, or nan with the reason."""
+        from forcechains.scaling import quality
+
+        try:
+            return float(quality(self.table(), self.phi, self.nu, self.f_c, x_max=self.x_max)), ""
+        except ForceChainsError as exc:
+            return math.nan, str(exc)
+
+    def run_fit(self, bootstrap=0, seed=0):
+        """The library's fit_collapse on the set's table (blocking: the app runs it in a thread)."""
+        from forcechains.scaling import fit_collapse
+
+        return fit_collapse(self.table(), x_max=self.x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
+
+    def apply_fit(self, fit):
+        """Move phi, nu, f_c to a fit's result."""
+        with param.parameterized.batch_call_watchers(self):
+            self.fit = fit
+            self.phi = float(fit.phi)
+            self.nu = float(fit.nu)
+            self.f_c = float(fit.f_c)

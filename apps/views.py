@@ -1,0 +1,211 @@
+"""Bokeh figures of the explorer and the column data they show, built from library records.
+
+The figures are built once per selection; a slider step then replaces only the columns that
+change (the bond colour index for the threshold, x/y for the collapse), which is what keeps the
+browser redraw cheap (measured in apps/bench_redraw.py). No Panel import here.
+
+Units: lengths in the mean radius R (axes x/R, y/R); thresholds and forces in units of the
+sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers of bonds).
+"""
+from __future__ import annotations
+
+import numpy as np
+from bokeh.models import BoxAnnotation, ColumnDataSource, LinearColorMapper, Range1d, Span
+from bokeh.plotting import figure
+
+BELOW = "#d4d4d4"  # bonds with F <= f
+LARGEST = "#111111"  # the largest cluster
+CLUSTER_COLOURS = [  # qualitative, no grey or black (those mean "below f" and "largest")
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+    "#bcbd22", "#17becf", "#3b4cc0", "#f5a623", "#00a087",
+]
+PALETTE = [BELOW, LARGEST] + CLUSTER_COLOURS
+SIZE_COLOURS = ["#440154", "#3b528b", "#21918c", "#5ec962", "#e5a000", "#d62728", "#8c564b", "#7f7f7f"]
+OVERLAY_COLOURS = ["#9e9e9e", "#c7a27c", "#9fb7d0", "#b49fd0"]
+TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
+
+
+def cluster_colours(labels) -> np.ndarray:
+    """Colour index per bond from the library's cluster labels (-1 = below the threshold).
+
+    0 below the threshold, 1 the largest cluster (most bonds; the lowest label on a tie),
+    2.. one of CLUSTER_COLOURS, fixed per label so a cluster keeps its colour while f moves.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    out = np.zeros(labels.shape[0], dtype=np.int32)
+    kept = labels >= 0
+    if not kept.any():
+        return out
+    counts = np.bincount(labels[kept])
+    largest = int(np.argmax(counts))
+    out[kept] = 2 + (labels[kept] * 7919 % len(CLUSTER_COLOURS)).astype(np.int32)
+    out[labels == largest] = 1
+    return out
+
+
+def bond_width_scale(network, plot_width) -> float:
+    """Pixels per unit F/<F>: a bond carrying the mean force is drawn 0.3 mean radii wide (0.4-4 px)."""
+    extent = float(np.max(network.box)) if network.box is not None else 1.0
+    px_per_length = plot_width / max(extent, 1e-12)
+    radius = float(np.mean(network.radii)) if network.radii is not None and network.n_nodes else 1.0
+    return float(np.clip(0.3 * radius * px_per_length, 0.4, 4.0))
+
+
+def bond_columns(network, scale) -> dict:
+    """Segment columns of a network's bonds, weakest first so strong chains are drawn on top.
+
+    Bonds across the periodic boundary are drawn from grain i along the minimum-image branch
+    vector (so they leave the cell instead of crossing it). `bond` is the bond's index in the
+    network, `w` the line width in pixels, proportional to F / <F>.
+    """
+    mean = float(network.force.mean()) if network.n_contacts else 1.0
+    order = np.argsort(network.force, kind="stable")
+    pos = network.positions
+    x0 = pos[network.i[order]]
+    if network.branch is not None:
+        x1 = x0 + network.branch[order]
+    else:
+        x1 = pos[network.j[order]]
+    return {
+        "x0": x0[:, 0].copy(), "y0": x0[:, 1].copy(), "x1": x1[:, 0].copy(), "y1": x1[:, 1].copy(),
+        "w": (scale * network.force[order] / (mean if mean > 0 else 1.0)).astype(np.float32),
+        "bond": order.astype(np.int32),
+        "c": np.zeros(order.shape[0], dtype=np.int32),
+    }
+
+
+def packing_figure(network, width=620, backend="canvas"):
+    """Disks at their true radii and bonds as segments; returns (figure, bond source)."""
+    box = network.box if network.box is not None else np.ptp(network.positions, axis=0)
+    lx, ly = float(box[0]), float(box[1])
+    pad = 0.04 * max(lx, ly)
+    height = int(round(width * (ly + 2 * pad) / (lx + 2 * pad)))
+    fig = figure(
+        width=width, height=max(height, 200), output_backend=backend, tools=TOOLS, match_aspect=True,
+        x_range=Range1d(-pad, lx + pad), y_range=Range1d(-pad, ly + pad),
+        x_axis_label="x / R̄", y_axis_label="y / R̄", name="packing",
+    )
+    fig.grid.visible = False
+    fig.toolbar.logo = None
+    rattler = network.rattler if network.rattler is not None else np.zeros(network.n_nodes, bool)
+    disks = ColumnDataSource(
+        {"x": network.positions[:, 0], "y": network.positions[:, 1], "r": network.radii,
+         "fill": np.where(rattler, "#ffffff", "#efefef")},
+        name="disks",
+    )
+    fig.circle("x", "y", radius="r", source=disks, fill_color="fill", line_color="#a8a8a8", line_width=0.6)
+    fig.quad(left=0, right=lx, bottom=0, top=ly, fill_alpha=0, line_color="#555555", line_dash="dashed")
+    scale = bond_width_scale(network, width)
+    bonds = ColumnDataSource(bond_columns(network, scale), name="bonds")
+    cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
+    fig.segment("x0", "y0", "x1", "y1", source=bonds, line_width="w", line_cap="round",
+                line_color={"field": "c", "transform": cmap})
+    return fig, bonds
+
+
+def info_html(summary, f, n_bonds, kept, f_span=None) -> str:
+    """The numbers beside the packing: clusters, largest size, m2, spanning."""
+    spans = bool(summary.get("spans", False))
+    span = "yes" if spans else "no"
+    if f_span is not None and np.isfinite(f_span):
+        span += f" (f_span = {f_span:.3f} ⟨F⟩)"
+    return (
+        f"<b>f = {f:.3f} ⟨F⟩</b> &nbsp; bonds kept (F &gt; f): {kept} of N = {n_bonds}<br>"
+        f"clusters: <b class='n-clusters'>{int(summary['n_clusters'])}</b> &nbsp; "
+        f"largest: <b>{int(summary['s_max'])}</b> bonds &nbsp; "
+        f"m2 = <b>{float(summary['m2']):.4g}</b> &nbsp; spanning: <b>{span}</b>"
+    )
+
+
+# ---------------------------------------------------------------------- m2(f) and P(F)
+def m2_figure(width=520, height=330, backend="canvas"):
+    """m2(f): the sample's curve, the set's mean with its error band, a marker at f."""
+    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="m2",
+                 x_axis_label="f / ⟨F⟩", y_axis_label="m₂(f)  (largest cluster excluded, per bond)")
+    fig.toolbar.logo = None
+    src = {
+        "band": ColumnDataSource({"f": [], "lo": [], "hi": []}, name="m2_band"),
+        "mean": ColumnDataSource({"f": [], "m2": []}, name="m2_mean"),
+        "sample": ColumnDataSource({"f": [], "m2": []}, name="m2_sample"),
+    }
+    fig.varea("f", "lo", "hi", source=src["band"], fill_color="#3b528b", fill_alpha=0.25,
+              legend_label="ensemble mean ± s.e.")
+    fig.line("f", "m2", source=src["mean"], line_color="#3b528b", line_width=2, legend_label="ensemble mean")
+    fig.step("f", "m2", source=src["sample"], mode="after", line_color="#d62728", line_width=1.5,
+             legend_label="this sample")
+    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5)
+    fig.add_layout(marker)
+    fig.legend.location = "top_right"
+    fig.legend.label_text_font_size = "9pt"
+    return fig, src, marker
+
+
+def hist_figure(width=520, height=260, backend="canvas"):
+    """P(F/<F>) of the set, log scale, with the threshold marked."""
+    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, y_axis_type="log",
+                 name="pf", x_axis_label="F / ⟨F⟩", y_axis_label="P(F / ⟨F⟩)")
+    fig.toolbar.logo = None
+    src = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_hist")
+    fig.quad(left="left", right="right", top="top", bottom="bottom", source=src,
+             fill_color="#21918c", fill_alpha=0.6, line_color="#21918c")
+    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5)
+    fig.add_layout(marker)
+    return fig, src, marker
+
+
+def hist_columns(edges, density) -> dict:
+    """Quad columns of a histogram on a log axis (empty bins dropped)."""
+    edges = np.asarray(edges, float)
+    density = np.asarray(density, float)
+    keep = density > 0
+    floor = density[keep].min() / 10 if keep.any() else 1e-6
+    return {"left": edges[:-1][keep], "right": edges[1:][keep], "top": density[keep],
+            "bottom": np.full(int(keep.sum()), floor)}
+
+
+def step_columns(thresholds, m2) -> dict:
+    """A sweep's m2 at its distinct thresholds as an increasing-f step curve."""
+    t = np.asarray(thresholds, float)[::-1]
+    v = np.asarray(m2, float)[::-1]
+    return {"f": t, "m2": v}
+
+
+# ---------------------------------------------------------------------- the collapse
+def collapse_figure(n_sizes, n_overlays=0, width=620, height=430, backend="canvas"):
+    """N^-phi m2 against (f - f_c) N^(1/(2 nu)): one source per size, plus overlay slots."""
+    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="collapse",
+                 x_axis_label="x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]",
+                 y_axis_label="y = N^(−φ) · m₂")
+    fig.toolbar.logo = None
+    window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
+    fig.add_layout(window)
+    sources = []
+    for q in range(n_sizes):
+        colour = SIZE_COLOURS[q % len(SIZE_COLOURS)]
+        s = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": []}, name=f"collapse_{q}")
+        fig.segment("x", "lo", "x", "hi", source=s, line_color=colour, line_alpha=0.5)
+        fig.line("x", "y", source=s, line_color=colour, line_width=1.2, legend_label=f"size {q}")
+        fig.scatter("x", "y", source=s, size=3.5, color=colour)
+        sources.append(s)
+    overlays = []
+    for q in range(n_overlays):
+        colour = OVERLAY_COLOURS[q % len(OVERLAY_COLOURS)]
+        s = ColumnDataSource({"x": [], "y": []}, name=f"overlay_{q}")
+        fig.line("x", "y", source=s, line_color=colour, line_width=2.5, line_dash="dotdash",
+                 legend_label=f"overlay {q}")
+        overlays.append(s)
+    fig.legend.location = "top_left"
+    fig.legend.label_text_font_size = "9pt"
+    fig.legend.click_policy = "hide"
+    return fig, sources, overlays, window
+
+
+def collapse_columns(x, y, dy, size_index, n_sizes) -> list:
+    """Per size, the sorted collapse columns of the library's `collapsed(...)` output."""
+    out = []
+    for q in range(n_sizes):
+        sel = size_index == q
+        o = np.argsort(x[sel], kind="stable")
+        xs, ys, ds = x[sel][o], y[sel][o], dy[sel][o]
+        out.append({"x": xs, "y": ys, "lo": ys - ds, "hi": ys + ds})
+    return out

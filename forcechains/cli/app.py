@@ -1,0 +1,76 @@
+"""`forcechains app [FILE]`: serve the Panel explorer (apps/explorer.py) on localhost.
+
+With no FILE the default ensemble is opened (generated once into the user cache directory, with
+a progress bar, then reused). A FILE that cannot be read is reported here on the terminal and in
+the page, and the server keeps serving: another file can be opened from the page.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from pathlib import Path
+
+from .. import _check
+from ..errors import ForceChainsError, InvalidInputError
+
+EXPLORER = Path(__file__).resolve().parents[2] / "apps" / "explorer.py"
+
+
+def register(sub):
+    p = sub.add_parser("app", help="serve the interactive explorer (Panel) on localhost", description=__doc__)
+    p.add_argument("file", nargs="?", default=None, help="ensemble HDF5 file (default: the embedded ensemble)")
+    p.add_argument("--port", type=int, default=5006, help="TCP port, 0 = any free port (default 5006)")
+    p.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1, localhost only)")
+    p.add_argument("--no-show", action="store_true", help="do not open a browser tab")
+    p.add_argument("--backend", default="canvas", choices=("canvas", "webgl"),
+                   help="Bokeh output backend (webgl is faster with a real GPU)")
+    p.set_defaults(run=run)
+
+
+def _free_port(address):
+    with socket.socket() as s:
+        s.bind((address, 0))
+        return s.getsockname()[1]
+
+
+def _import_explorer():
+    if not EXPLORER.exists():
+        raise InvalidInputError(f"app: expected the explorer at {EXPLORER}, got no such file (use an editable install)")
+    root = str(EXPLORER.parents[1])
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    from apps import explorer
+
+    return explorer
+
+
+def run(args):
+    port = _check.integer("--port", args.port, minimum=0, maximum=65535)
+    path = args.file
+    if path is None:
+        from ..data import default_ensemble
+
+        path = default_ensemble(progress=True)
+    else:
+        path = os.path.abspath(path)
+    explorer = _import_explorer()
+    try:  # report a bad file on the terminal now; the page shows it too and the server stays up
+        from apps.ensemble import load
+
+        load(path)
+    except ForceChainsError as exc:
+        print(f"forcechains app: error: {exc} (serving anyway: open another file in the page)", file=sys.stderr)
+    import panel as pn
+
+    if port == 0:
+        port = _free_port(args.address)
+    origins = [f"{args.address}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
+    print(f"forcechains app: serving {path} at http://{args.address}:{port}/explorer", file=sys.stderr, flush=True)
+
+    def session():
+        return explorer.create_app(path, backend=args.backend)
+
+    pn.serve({"explorer": session}, port=port, address=args.address, websocket_origin=origins,
+             show=not args.no_show, title="forcechains explorer", liveness=True)
+    return 0

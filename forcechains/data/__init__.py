@@ -1,0 +1,111 @@
+"""The default ensemble the explorer opens when no file is given, built with the library itself.
+
+`build_ensemble` makes packings (forcechains.packing), their contact networks, the subsystem
+pieces by halving and the m2 tables (forcechains.network), and writes them into one store
+(/packings/<set>/<index> and the m2 tables). `default_ensemble` builds a small one once into the
+user cache directory (``$XDG_CACHE_HOME/forcechains`` or ``~/.cache/forcechains``) with a
+progress bar, and reuses it afterwards. Units: those of the packings (SCIENCE.md section 4).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .. import _check
+from ..errors import InvalidInputError
+
+DEFAULT_SETS = (
+    {"law": "hertz", "pressure": 1e-3, "polydispersity": 0.2},
+    {"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2},
+)
+DEFAULT_RECIPE = {"n_particles": 2000, "count": 12, "levels": 4, "seed": 2006}
+_VERSION = 1  # bump when the recipe changes: a new cache file is built
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "forcechains"
+
+
+def _progress(total, enabled, desc):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="packing", leave=True)
+
+
+def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, levels=4, seed=0, f_grid=None,
+                   progress=False):
+    """Write `count` packings per parameter set and their m2 tables into a new store at `path`.
+
+    Parameters
+    ----------
+    path : output file (must not exist)
+    sets : dicts with law, pressure, polydispersity (SCIENCE.md section 4 units)
+    n_particles, count : grains per packing, packings per set
+    levels : subsystem sizes by halving (1 = the periodic cell only)
+    seed : packing k of set q uses seed + 1000 q + k
+    f_grid : common threshold grid in units of <F> (default the library's)
+    progress : show a tqdm bar on stderr
+
+    Returns the path. The packings' contact networks are swept per piece; pieces of one packing
+    share a bootstrap group.
+    """
+    from ..contacts import find_contacts
+    from ..io import open_store, set_name, write_packing
+    from ..io.sweeps import write_table
+    from ..network import DEFAULT_F_GRID, ensemble_table, sweep
+    from ..packing import make_packing
+    from ..subsystems import halve
+
+    path = os.fspath(path)
+    n_particles = _check.integer("n_particles", n_particles, minimum=2)
+    count = _check.integer("count", count, minimum=1)
+    levels = _check.integer("levels", levels, minimum=1, maximum=8)
+    grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
+    if os.path.exists(path):
+        raise InvalidInputError(f"path: expected a new file, got existing {path!r}")
+    bar = _progress(len(sets) * count, progress, "building the default ensemble")
+    with open_store(path, "a") as f:
+        for q, spec in enumerate(sets):
+            name = set_name(spec["law"], spec["pressure"], spec["polydispersity"], n_particles)
+            per_size = [[] for _ in range(levels)]
+            groups = [[] for _ in range(levels)]
+            for k in range(count):
+                packing = make_packing(n_particles, spec["pressure"], spec["polydispersity"], law=spec["law"],
+                                       seed=seed + 1000 * q + k)
+                write_packing(f, name, k, packing)
+                network = find_contacts(packing)
+                pieces = halve(network, levels=levels) if levels > 1 else [[network]]
+                for level, level_pieces in enumerate(pieces):
+                    size = levels - 1 - level  # sizes increase: the smallest pieces first
+                    per_size[size].extend(sweep(p) for p in level_pieces)
+                    groups[size].extend([k] * len(level_pieces))
+                if bar is not None:
+                    bar.update(1)
+            table = ensemble_table(per_size, grid, groups=[np.asarray(g) for g in groups], set_name=name)
+            write_table(f, table)
+    if bar is not None:
+        bar.close()
+    return path
+
+
+def default_ensemble(progress=True) -> str:
+    """Path of the cached default ensemble, built on first use (about a minute on one core)."""
+    target = cache_dir() / f"default_ensemble_v{_VERSION}.h5"
+    if target.exists():
+        return str(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_suffix(f".tmp{os.getpid()}.h5")
+    if tmp.exists():
+        tmp.unlink()
+    try:
+        build_ensemble(tmp, sets=DEFAULT_SETS, progress=progress, **DEFAULT_RECIPE)
+        os.replace(tmp, target)  # a crash leaves no half file under the final name
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return str(target)

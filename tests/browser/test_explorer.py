@@ -1,0 +1,152 @@
+"""The explorer in a real headless chromium, checked against the library's own numbers."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from playwright.sync_api import expect
+
+from bokeh_js import column, non_background_fraction, set_slider, slider_value, source_length
+from conftest import ROOT, goto_app, js_errors
+
+expect.set_options(timeout=60_000)  # first redraws on a loaded 2-core box can take seconds
+
+
+def _network(path, level=0, piece=0):
+    """The library's contact network of the first packing of the file's first set."""
+    from forcechains.contacts import find_contacts
+    from forcechains.io import open_store, read_packings
+    from forcechains.subsystems import halve
+
+    with open_store(path) as f:
+        _, _, packing = next(read_packings(f))
+    network = find_contacts(packing)
+    return network if level == 0 else halve(network, levels=level + 1)[level][piece]
+
+
+def _table(path):
+    from apps.ensemble import load
+
+    ens = load(path)
+    return ens.tables[next(iter(ens.packing_sets))]
+
+
+def test_loads_with_library_numbers(page, served, ensemble_file, console, artifacts):
+    from forcechains.network import LabelIndex
+
+    requests = []
+    page.on("request", lambda r: requests.append(r.url))
+    goto_app(page, served.url)
+    network = _network(ensemble_file)
+    assert source_length(page, "bonds") == network.n_contacts
+    assert source_length(page, "disks") == network.n_nodes
+    f = slider_value(page, "f-slider")
+    summary = LabelIndex(network).summary(f)
+    expect(page.locator(".n-clusters")).to_have_text(str(summary["n_clusters"]))
+    expect(page.locator(".info")).to_contain_text(f"largest: {summary['s_max']} bonds")
+    png = page.locator(".packing-pane").screenshot(path=artifacts / "packing_view.png")
+    assert non_background_fraction(png) > 0.3, "packing canvas looks blank"
+    assert not js_errors(console), console
+    assert all(u.startswith(("http://127.0.0.1", "blob:", "data:")) for u in requests), requests  # offline
+
+
+def test_threshold_slider_recolours_to_library_clusters(page, served, ensemble_file, console, artifacts):
+    from apps.views import cluster_colours
+    from forcechains.network import LabelIndex
+
+    goto_app(page, served.url)
+    network = _network(ensemble_file)
+    index = LabelIndex(network)
+    before = column(page, "bonds", "c")
+    page.locator(".f-slider .noUi-handle").focus()
+    for _ in range(15):  # 15 steps of 0.01 <F>, keyboard as a user does
+        page.keyboard.press("ArrowRight")
+    f = slider_value(page, "f-slider")
+    assert f == pytest.approx(1.15, abs=1e-9)
+    expect(page.locator(".info")).to_contain_text(f"f = {f:.3f}")
+    summary = index.summary(f)
+    expect(page.locator(".n-clusters")).to_have_text(str(summary["n_clusters"]))
+    drawn = np.empty(network.n_contacts, np.int64)
+    drawn[column(page, "bonds", "bond")] = column(page, "bonds", "c")
+    labels = index.labels(f)
+    np.testing.assert_array_equal(drawn, cluster_colours(labels))
+    assert np.count_nonzero(drawn) == np.count_nonzero(network.force / network.force.mean() > f)
+    assert not np.array_equal(before, column(page, "bonds", "c"))
+    page.screenshot(path=artifacts / "after_threshold.png")
+    assert not js_errors(console), console
+
+
+def test_subsystem_piece_selection(page, served, ensemble_file):
+    goto_app(page, served.url)
+    page.locator(".level-select select").select_option("2")
+    page.locator(".piece-select select").select_option("3")
+    piece = _network(ensemble_file, level=2, piece=3)
+    page.wait_for_function("n => { const s = [...Bokeh.documents[0].all_models].find(m => m.name == 'bonds');"
+                           " return s && s.get_length() == n; }", arg=piece.n_contacts)
+    assert source_length(page, "disks") == piece.n_nodes
+    expect(page.locator(".size-note")).to_contain_text(f"open piece, {piece.n_nodes} grains")
+
+
+def test_m2_view(page, served, ensemble_file, artifacts, console):
+    from forcechains.network import sweep
+
+    goto_app(page, served.url)
+    page.get_by_text("m2(f) and P(F)", exact=True).click()
+    sample = sweep(_network(ensemble_file))
+    np.testing.assert_allclose(column(page, "m2_sample", "m2"), sample.m2[::-1])
+    table = _table(ensemble_file)
+    np.testing.assert_allclose(column(page, "m2_mean", "m2"), table.m2[-1])
+    assert source_length(page, "pf_hist") > 5
+    page.wait_for_timeout(300)
+    png = page.screenshot(path=artifacts / "m2_view.png")
+    assert non_background_fraction(png) > 0.05
+    assert not js_errors(console), console
+
+
+def test_phi_slider_changes_quality(page, served, ensemble_file, console, artifacts):
+    from forcechains.scaling import quality
+
+    goto_app(page, served.url)
+    page.get_by_text("Collapse", exact=True).click()
+    table = _table(ensemble_file)
+    s0 = page.locator(".s-value").inner_text()
+    page.locator(".phi-slider .noUi-handle").focus()
+    for _ in range(4):
+        page.keyboard.press("ArrowRight")
+    phi, nu, f_c, x_max = (slider_value(page, c) for c in ("phi-slider", "nu-slider", "fc-slider", "xmax-slider"))
+    expected = quality(table, phi, nu, f_c, x_max=x_max)
+    expect(page.locator(".s-value")).to_have_text(f"S = {expected:.4g}")
+    assert page.locator(".s-value").inner_text() != s0
+    assert not js_errors(console), console
+
+
+def test_autofit_equals_cli_collapse(page, served, ensemble_file, artifacts, console):
+    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(ensemble_file), "--json"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert cli.returncode == 0, cli.stderr
+    want = json.loads(cli.stdout)
+    goto_app(page, served.url)
+    page.get_by_text("Collapse", exact=True).click()
+    page.locator(".fit-button button").click()
+    expect(page.locator(".fit-done")).to_be_visible(timeout=300_000)
+    got = {k: slider_value(page, c) for k, c in (("phi", "phi-slider"), ("nu", "nu-slider"), ("fc", "fc-slider"))}
+    for key in ("phi", "nu", "fc"):
+        assert got[key] == pytest.approx(want[key], rel=1e-9, abs=1e-12), (key, got, want)
+    page.wait_for_timeout(300)
+    png = page.screenshot(path=artifacts / "collapse_view.png")
+    assert non_background_fraction(png) > 0.05
+    assert not js_errors(console), console
+
+
+def test_csv_export(page, served, ensemble_file):
+    goto_app(page, served.url)
+    page.get_by_text("Collapse", exact=True).click()
+    with page.expect_download() as info:
+        page.locator(".csv-download").click()
+    text = open(info.value.path()).read().splitlines()
+    table = _table(ensemble_file)
+    assert text[1] == "N,f,x,y,dy"
+    assert len(text) == 2 + table.m2.size

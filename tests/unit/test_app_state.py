@@ -1,0 +1,108 @@
+"""The explorer's state and views without a browser: selections, bad files, colour and width rules."""
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from apps.state import ExplorerState
+from apps.views import PALETTE, bond_columns, cluster_colours, collapse_columns, step_columns
+from forcechains.records import ContactNetwork
+
+
+def test_missing_file_gives_message_not_exception(tmp_path):
+    s = ExplorerState(str(tmp_path / "nope.h5"))
+    assert s.ensemble is None
+    assert s.message == f"input: expected an existing file, got {str(tmp_path / 'nope.h5')!r}"
+
+
+def test_foreign_and_garbage_files(tmp_path):
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f.attrs["schema"] = "gsd"
+    garbage = tmp_path / "garbage.h5"
+    garbage.write_bytes(b"not hdf5" * 100)
+    s = ExplorerState(str(foreign))
+    assert "got schema 'gsd'" in s.message
+    assert s.load(str(garbage)) is False
+    assert "expected a forcechains HDF5 file" in s.message and "garbage.h5" in s.message
+
+
+def test_empty_store_says_what_is_missing(tmp_path):
+    from forcechains.io import open_store
+
+    path = tmp_path / "empty.h5"
+    with open_store(path, "a"):
+        pass
+    s = ExplorerState(str(path))
+    assert s.message.endswith("expected packings or m2 tables, got neither")
+
+
+def test_cluster_colours_rules():
+    labels = np.array([-1, 0, 0, 3, 1, -1, 1, 2, 0])
+    c = cluster_colours(labels)
+    assert c.dtype == np.int32
+    np.testing.assert_array_equal(c == 0, labels < 0)  # below threshold
+    np.testing.assert_array_equal(c == 1, labels == 0)  # the largest cluster (most bonds)
+    assert np.all(c[labels > 0] >= 2) and c.max() < len(PALETTE)
+    assert c[4] == c[6]  # one cluster, one colour
+    # the colour of a cluster does not depend on the other clusters
+    np.testing.assert_array_equal(cluster_colours(np.array([0, 0, 0, 5]))[3], cluster_colours(np.array([0, 0, 0, 0, 5, 5, 9]))[5])
+    np.testing.assert_array_equal(cluster_colours(np.full(4, -1)), 0)
+
+
+def test_bond_columns_width_proportional_to_force_and_branch_used():
+    net = ContactNetwork(
+        n_nodes=3, i=[0, 1, 0], j=[1, 2, 2], force=[2.0, 1.0, 3.0],
+        branch=[[1.0, 0.0], [0.0, 1.0], [-0.5, 0.5]],
+        positions=[[0.0, 0.0], [1.0, 0.0], [9.5, 0.5]], radii=[0.5, 0.5, 0.5], box=[10.0, 10.0], periodic=True,
+    )
+    cols = bond_columns(net, scale=2.0)
+    np.testing.assert_array_equal(cols["bond"], [1, 0, 2])  # weakest drawn first
+    np.testing.assert_allclose(cols["w"], 2.0 * np.array([1.0, 2.0, 3.0]) / 2.0)
+    # the wrapped bond 0-2 is drawn along its minimum-image branch, not across the cell
+    assert cols["x1"][2] == pytest.approx(-0.5) and cols["y1"][2] == pytest.approx(0.5)
+
+
+def test_step_and_collapse_columns():
+    c = step_columns([3.0, 2.0, 1.0], [0.0, 0.5, 0.2])
+    np.testing.assert_array_equal(c["f"], [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(c["m2"], [0.2, 0.5, 0.0])
+    x = np.array([0.3, 0.1, -1.0, 2.0])
+    y = np.array([1.0, 2.0, 3.0, 4.0])
+    out = collapse_columns(x, y, 0.1 * y, np.array([0, 0, 1, 1]), 2)
+    np.testing.assert_array_equal(out[0]["x"], [0.1, 0.3])
+    np.testing.assert_allclose(out[1]["hi"] - out[1]["lo"], [0.6, 0.8])
+
+
+@pytest.fixture(scope="module")
+def small_ensemble(tmp_path_factory):
+    for module in ("forcechains.contacts", "forcechains.subsystems", "forcechains.io.sweeps"):
+        pytest.importorskip(module, reason=f"{module} has not landed yet")
+    from forcechains.data import build_ensemble
+
+    path = tmp_path_factory.mktemp("state") / "e.h5"
+    return build_ensemble(path, sets=({"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2},),
+                          n_particles=128, count=3, levels=2, seed=5)
+
+
+def test_selection_follows_file(small_ensemble):
+    from forcechains.network import LabelIndex
+
+    s = ExplorerState(str(small_ensemble))
+    assert s.message == ""
+    assert s.sample == 0 and s.param.sample.objects == [0, 1, 2]
+    assert s.param.level.objects == [0, 1]
+    s.level = 1
+    assert s.param.piece.objects == [0, 1]
+    s.piece = 1
+    net = s.network()
+    assert not net.periodic
+    colours, summary, kept = s.clusters_at(0.8)
+    li = LabelIndex(net)
+    assert summary == li.summary(0.8)
+    np.testing.assert_array_equal(colours, cluster_colours(li.labels(0.8)))
+    assert kept == int(np.count_nonzero(net.force / net.force.mean() > 0.8))
+    s.level = 0
+    assert s.piece == 0 and s.network().periodic
+    assert s.size_index() == len(s.table().sizes) - 1
