@@ -188,6 +188,7 @@ def make_frictional_packing(
     dt_factor=0.15,
     skin=0.3,
     steps_per_call=200,
+    monitor=None,
 ):
     """A static frictional Hertz-Mindlin packing at target pressure, by damped DEM.
 
@@ -212,6 +213,8 @@ def make_frictional_packing(
     dt_factor : float, dt = dt_factor sqrt(m*_min / k_max)
     skin : float, Verlet-list skin (R)
     steps_per_call : int, steps per kernel call (criteria are checked between calls)
+    monitor : callable or None, called after every check with a dict (steps, wall_s,
+        ke_per_grain, force_residual, torque_residual, pressure_error); for benchmarks
 
     Returns
     -------
@@ -318,6 +321,8 @@ def make_frictional_packing(
 
     # Phase 2: compress under the pressure loop until static.
     ok = False
+    first_close = None
+    relax_wall = time.perf_counter() - t_start
     while steps < max_steps:
         calls += 1
         coef[0] = time_step(max_overlap())
@@ -327,6 +332,12 @@ def make_frictional_packing(
         mean_fn = fsum / ncon if ncon else 0.0
         last = dict(ke=ke / n, p=p, fres=fmax / mean_fn if mean_fn else math.inf,
                     tres=tmax / mean_fn if mean_fn else math.inf, upot=upot, ncon=ncon, nslide=nslide)
+        p_err = abs(p / pressure - 1.0)
+        if first_close is None and p_err < 1e-2:
+            first_close = (steps, time.perf_counter() - t_start)
+        if monitor is not None:
+            monitor(dict(steps=steps, wall_s=time.perf_counter() - t_start, ke_per_grain=last["ke"],
+                         force_residual=last["fres"], torque_residual=last["tres"], pressure_error=p_err))
         if (
             last["ke"] < ke_tol
             and abs(p / pressure - 1.0) < pressure_tol
@@ -341,6 +352,9 @@ def make_frictional_packing(
     info = _summary(st, mu, pressure, last)
     info.update(
         steps=int(steps), relax_steps=int(relax_steps), rebuilds=int(st.rebuilds),
+        relax_wall_s=relax_wall,
+        steps_to_pressure_1pct=int(first_close[0]) if first_close else -1,
+        wall_to_pressure_1pct=float(first_close[1]) if first_close else -1.0,
         dt_final=float(coef[0]), wall_s=time.perf_counter() - t_start, kernel_s=kernel_s,
         rebuild_s=st.rebuild_s, converged=ok,
     )
@@ -382,6 +396,7 @@ def _summary(st, mu, pressure, last):
         mean_overlap=float(ov.mean()) if ov.size else 0.0,
         mean_normal_force=mean_fn,
         sliding_fraction=float(sliding.mean()) if fn.size else 0.0,
+        mobilised_99_fraction=float(np.mean(at >= 0.99 * mu * fn)) if mu > 0 and fn.size else 0.0,
         max_ft_over_mean_fn=float(at.max() / mean_fn) if mean_fn else 0.0,
         mean_ft_over_mean_fn=float(at.mean() / mean_fn) if mean_fn else 0.0,
         max_ft_over_mu_fn=float(np.max(at / (mu * fn))) if mu > 0 and fn.size else 0.0,
