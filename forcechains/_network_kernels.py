@@ -38,7 +38,7 @@ def _find_offset_kernel(parent, offset, x, out):
     out[1] = oy
     # second pass: point every node on the path at the root with its total offset
     y = x
-    while parent[y] != r and y != r:
+    while y != r and parent[y] != r:
         nxt = parent[y]
         sx = offset[y, 0]
         sy = offset[y, 1]
@@ -52,78 +52,67 @@ def _find_offset_kernel(parent, offset, x, out):
 
 
 @njit
-def _sweep_kernel(order, i, j, force, piece, n_pieces, n_nodes, boundary, image, mode):
+def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, boundary, mode):
     """Add bonds in `order` (force descending), tied forces as one step, per piece.
 
     Parameters (plain arrays)
     order : (m,) int64 bond indices sorted by decreasing force
-    i, j : (m,) int64 grains; force : (m,) float64
-    piece : (m,) int64 piece of each bond, -1 for a bond in no piece
-    boundary : (n_nodes,) int64 side bit masks (mode SPAN_OPEN), image : (m, 2) int64 (SPAN_WRAP)
+    i, j : (m,) int64 grains; sorted_force : (m,) float64 force[order] (read in sequence)
+    cut : (m,) bool bonds excluded from every piece (crossing the periodic boundary), or (0,)
+    image : (m, 2) int64 bond images (mode SPAN_WRAP), else any (1, 2)
+    node_piece : (n_nodes,) int32 piece of each grain (-1: none); a bond is in piece p when
+        both its grains are and it is not cut
+    boundary : (n_nodes,) int64 side bit masks (mode SPAN_OPEN), else any (1,)
 
     Returns
-    start : (n_pieces,) int64 first row of each piece in the step arrays
-    n_steps : (n_pieces,) int64 steps recorded per piece
-    step_force : (m,) float64 force of each step; s2 : (m,) int64 sum of s^2 over clusters;
-    s_max, n_clusters : (m,) int64; force_sum : (n_pieces,) float64 (summed in bond-index order);
-    n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64 force of the first spanning step
-    (nan if none).
+    start, n_steps : (n_pieces,) int64 rows [start, start + n_steps) of each piece in the step
+    arrays; step_force : float64, s2 (sum of s^2 over clusters), s_max, n_clusters : int64 step
+    arrays; force_sum : (n_pieces,) float64 (summed in decreasing force order, so a piece swept
+    alone gives the same bits); n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64
+    force of the first spanning step (nan if none).
     """
     m = order.shape[0]
-    n_bonds = np.zeros(n_pieces, np.int64)
-    force_sum = np.zeros(n_pieces, np.float64)
-    for b in range(m):
-        p = piece[b]
-        if p >= 0:
-            n_bonds[p] += 1
-            force_sum[p] += force[b]
-    start = np.zeros(n_pieces, np.int64)
-    acc = 0
-    for p in range(n_pieces):
-        start[p] = acc
-        acc += n_bonds[p]
-    n_steps = np.zeros(n_pieces, np.int64)
-    step_force = np.empty(m, np.float64)
-    s2_out = np.empty(m, np.int64)
-    smax_out = np.empty(m, np.int64)
-    ncl_out = np.empty(m, np.int64)
-    span_force = np.full(n_pieces, np.nan)
-
-    parent = np.full(n_nodes, -1, np.int64)  # -1: grain not yet in any cluster
-    size = np.zeros(n_nodes, np.int64)  # bonds of the cluster (at the root)
-    mask = np.zeros(n_nodes, np.int64)  # sides touched by the cluster (at the root)
-    offset = np.zeros((n_nodes if mode == SPAN_WRAP else 1, 2), np.int64)
+    n = node_piece.shape[0]
+    use_cut = cut.shape[0] > 0
+    parent = np.arange(n).astype(np.int32)
+    size = np.zeros(n, np.int32)  # bonds of the cluster, at the root; 0 = grain in no cluster
+    if mode == SPAN_OPEN:
+        mask = boundary.astype(np.int32)  # sides touched, at the root
+    else:
+        mask = np.zeros(1, np.int32)
+    offset = np.zeros((n if mode == SPAN_WRAP else 1, 2), np.int32)
     s2 = np.zeros(n_pieces, np.int64)
     smax = np.zeros(n_pieces, np.int64)
     ncl = np.zeros(n_pieces, np.int64)
+    n_bonds = np.zeros(n_pieces, np.int64)
+    force_sum = np.zeros(n_pieces, np.float64)
+    n_steps = np.zeros(n_pieces, np.int64)
     spanned = np.zeros(n_pieces, np.bool_)
+    span_force = np.full(n_pieces, np.nan)
     touched = np.zeros(n_pieces, np.bool_)
     touched_list = np.empty(n_pieces, np.int64)
+    g_piece = np.empty(m, np.int64)
+    g_force = np.empty(m, np.float64)
+    g_s2 = np.empty(m, np.int64)
+    g_smax = np.empty(m, np.int64)
+    g_ncl = np.empty(m, np.int64)
     ua = np.zeros(2, np.int64)
     uc = np.zeros(2, np.int64)
-
-    t = 0
-    while t < m:
-        f = force[order[t]]
-        n_touched = 0
-        while t < m and force[order[t]] == f:
-            b = order[t]
-            t += 1
-            p = piece[b]
-            if p < 0:
-                continue
+    n_touched = 0
+    k = 0
+    for t in range(m):
+        b = order[t]
+        f = sorted_force[t]
+        a = i[b]
+        c = j[b]
+        p = node_piece[a]
+        if p >= 0 and node_piece[c] == p and not (use_cut and cut[b]):
             if not touched[p]:
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-            a = i[b]
-            c = j[b]
-            for x in (a, c):
-                if parent[x] < 0:
-                    parent[x] = x
-                    size[x] = 0
-                    if mode == SPAN_OPEN:
-                        mask[x] = boundary[x]
+            n_bonds[p] += 1
+            force_sum[p] += f
             if mode == SPAN_WRAP:
                 ra = _find_offset_kernel(parent, offset, a, ua)
                 rc = _find_offset_kernel(parent, offset, c, uc)
@@ -132,57 +121,81 @@ def _sweep_kernel(order, i, j, force, piece, n_pieces, n_nodes, boundary, image,
                 rc = _find_kernel(parent, c)
             if ra == rc:
                 s = size[ra]
-                size[ra] = s + 1
+                snew = s + 1
+                size[ra] = snew
                 s2[p] += 2 * s + 1
                 if s == 0:
                     ncl[p] += 1
-                snew = s + 1
                 if mode == SPAN_WRAP:
                     if ua[0] + image[b, 0] != uc[0] or ua[1] + image[b, 1] != uc[1]:
                         spanned[p] = True
+                elif mode == SPAN_OPEN:
+                    mk = mask[ra]
+                    if (mk & 3) == 3 or (mk & 12) == 12:
+                        spanned[p] = True
             else:
-                sa = size[ra]
-                sc = size[rc]
+                sa = np.int64(size[ra])
+                sc = np.int64(size[rc])
                 snew = sa + sc + 1
                 s2[p] += snew * snew - sa * sa - sc * sc
                 ncl[p] += 1 - (1 if sa > 0 else 0) - (1 if sc > 0 else 0)
                 # union by size; the offset keeps c's image equal to a's image + the bond's
                 if sa >= sc:
-                    parent[rc] = ra
-                    size[ra] = snew
                     root = ra
+                    parent[rc] = ra
                     if mode == SPAN_WRAP:
                         offset[rc, 0] = ua[0] + image[b, 0] - uc[0]
                         offset[rc, 1] = ua[1] + image[b, 1] - uc[1]
                 else:
-                    parent[ra] = rc
-                    size[rc] = snew
                     root = rc
+                    parent[ra] = rc
                     if mode == SPAN_WRAP:
                         offset[ra, 0] = uc[0] - image[b, 0] - ua[0]
                         offset[ra, 1] = uc[1] - image[b, 1] - ua[1]
+                size[root] = snew
                 if mode == SPAN_OPEN:
                     mk = mask[ra] | mask[rc]
                     mask[root] = mk
                     if (mk & 3) == 3 or (mk & 12) == 12:
                         spanned[p] = True
-            if mode == SPAN_OPEN and ra == rc:
-                mk = mask[ra]
-                if (mk & 3) == 3 or (mk & 12) == 12:
-                    spanned[p] = True
             if snew > smax[p]:
                 smax[p] = snew
-        for q in range(n_touched):
-            p = touched_list[q]
-            touched[p] = False
-            row = start[p] + n_steps[p]
-            n_steps[p] += 1
-            step_force[row] = f
-            s2_out[row] = s2[p]
-            smax_out[row] = smax[p]
-            ncl_out[row] = ncl[p]
-            if spanned[p] and np.isnan(span_force[p]):
-                span_force[p] = f
+        if n_touched > 0 and (t + 1 == m or sorted_force[t + 1] != f):
+            for q in range(n_touched):
+                p = touched_list[q]
+                touched[p] = False
+                g_piece[k] = p
+                g_force[k] = f
+                g_s2[k] = s2[p]
+                g_smax[k] = smax[p]
+                g_ncl[k] = ncl[p]
+                k += 1
+                n_steps[p] += 1
+                if spanned[p] and np.isnan(span_force[p]):
+                    span_force[p] = f
+            n_touched = 0
+    if n_pieces == 1:
+        return (np.zeros(1, np.int64), n_steps, g_force[:k], g_s2[:k], g_smax[:k], g_ncl[:k],
+                force_sum, n_bonds, span_force)
+    # counting sort of the steps by piece (time order kept within a piece)
+    start = np.zeros(n_pieces, np.int64)
+    acc = 0
+    for p in range(n_pieces):
+        start[p] = acc
+        acc += n_steps[p]
+    fill = start.copy()
+    step_force = np.empty(k, np.float64)
+    s2_out = np.empty(k, np.int64)
+    smax_out = np.empty(k, np.int64)
+    ncl_out = np.empty(k, np.int64)
+    for q in range(k):
+        p = g_piece[q]
+        row = fill[p]
+        fill[p] += 1
+        step_force[row] = g_force[q]
+        s2_out[row] = g_s2[q]
+        smax_out[row] = g_smax[q]
+        ncl_out[row] = g_ncl[q]
     return start, n_steps, step_force, s2_out, smax_out, ncl_out, force_sum, n_bonds, span_force
 
 
@@ -193,18 +206,15 @@ def _labels_kernel(order, n_kept, i, j, n_nodes):
     Ids are compact, numbered by the first (strongest) bond of each cluster.
     """
     m = order.shape[0]
-    parent = np.full(n_nodes, -1, np.int64)
+    parent = np.arange(n_nodes).astype(np.int32)
     for t in range(n_kept):
         b = order[t]
         a = i[b]
         c = j[b]
-        if parent[a] < 0:
-            parent[a] = a
-        if parent[c] < 0:
-            parent[c] = c
         ra = _find_kernel(parent, a)
         rc = _find_kernel(parent, c)
         if ra != rc:
+            # union by index keeps the kernel short; path halving keeps finds cheap
             if ra < rc:
                 parent[rc] = ra
             else:

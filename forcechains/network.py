@@ -92,18 +92,22 @@ def _span_mode(network):
     return SPAN_NONE
 
 
-def _sweep_pieces(network, forces, piece, n_pieces, boundary, mode, variant, order=None):
-    """Sweep every piece of `network` (bonds with piece id p form sample p) after one sort.
+def _sweep_pieces(network, forces, node_piece, n_pieces, boundary, mode, variant, order=None, cut=None):
+    """Sweep every piece of `network` after one sort: a bond whose grains both have piece p
+    (and which is not `cut`) belongs to sample p. Returns a list of n_pieces Sweeps.
 
-    Returns a list of n_pieces Sweeps. `boundary` is the (n_nodes,) side mask for mode SPAN_OPEN.
+    node_piece : (n_nodes,) int32 (-1: in no piece); boundary : (n_nodes,) side masks for mode
+    SPAN_OPEN; order : the bond order by decreasing force, if already known.
     """
     if order is None:
         order = np.argsort(-forces)
-    image = network.image if network.image is not None else np.zeros((1, 2), np.int64)
-    if boundary is None:
+    image = network.image if (mode == SPAN_WRAP) else np.zeros((1, 2), np.int64)
+    if boundary is None or mode != SPAN_OPEN:
         boundary = np.zeros(1, np.int64)
+    if cut is None:
+        cut = np.zeros(0, np.bool_)
     start, n_steps, step_force, s2, smax, ncl, fsum, nb, span = _sweep_kernel(
-        order, network.i, network.j, forces, piece, n_pieces, network.n_nodes, boundary, image, mode
+        order, network.i, network.j, forces[order], cut, image, node_piece, n_pieces, boundary, mode
     )
     out = []
     for p in range(n_pieces):
@@ -165,9 +169,8 @@ def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", 
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
     _check.choice("variant", variant, VARIANTS)
     forces = _force_values(network, force)
-    mode = _span_mode(network)
-    piece = np.zeros(network.n_contacts, np.int64)
-    return _sweep_pieces(network, forces, piece, 1, network.boundary, mode, variant)[0]
+    node_piece = np.zeros(network.n_nodes, np.int32)
+    return _sweep_pieces(network, forces, node_piece, 1, network.boundary, _span_mode(network), variant)[0]
 
 
 def m2_on_grid(sweep: Sweep, f_grid) -> np.ndarray:
@@ -226,41 +229,70 @@ def ensemble_table(
             raise InvalidInputError(f"variant: expected sweeps of one variant, got {sorted(variants)}")
         variant = variants.pop()
     _check.choice("variant", variant, VARIANTS)
+    grids = [np.array([m2_on_grid(_with_variant(s, variant), f) for s in level]) for level in sweeps_per_size]
+    n_bonds = [np.array([s.n_bonds for s in level]) for level in sweeps_per_size]
+    f_span = [np.array([s.f_span for s in level]) for level in sweeps_per_size]
+    return table_from_grids(grids, n_bonds, f, groups=groups, f_span=f_span, set_name=set_name, variant=variant)
+
+
+def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=None, set_name="default",
+                     variant="sum_excl_largest_over_N") -> M2Table:
+    """The M2Table of per-sample m2 already on a common grid (see ensemble_table for the rules).
+
+    m2_per_size : per size a (n_samples, k) array; n_bonds_per_size : per size (n_samples,) N;
+    f_span : per size (n_samples,) spanning thresholds or None. Lets a caller drop each Sweep
+    as soon as it is on the grid (large ensembles), or combine chunks computed elsewhere.
+    """
+    f = _check.array("f_grid", f_grid, np.float64, (None,))
+    n_sizes = len(m2_per_size)
+    if n_sizes == 0 or len(n_bonds_per_size) != n_sizes:
+        raise InvalidInputError(f"n_bonds_per_size: expected one array per size ({n_sizes}), got {len(n_bonds_per_size)}")
     if groups is None:
-        groups = [np.arange(len(level)) for level in sweeps_per_size]
-    if len(groups) != len(sweeps_per_size):
-        raise InvalidInputError(f"groups: expected one array per size ({len(sweeps_per_size)}), got {len(groups)}")
+        groups = [None] * n_sizes
+    if f_span is None:
+        f_span = [None] * n_sizes
+    for name, value in (("groups", groups), ("f_span", f_span)):
+        if len(value) != n_sizes:
+            raise InvalidInputError(f"{name}: expected one array per size ({n_sizes}), got {len(value)}")
     rows = []
-    for q, level in enumerate(sweeps_per_size):
-        g = _check.array(f"groups[{q}]", groups[q], np.int64, (len(level),))
-        samples = np.array([m2_on_grid(_with_variant(s, variant), f) for s in level])
-        n_mean = float(np.mean([s.n_bonds for s in level]))
+    for q in range(n_sizes):
+        samples = _check.array(f"m2_per_size[{q}]", m2_per_size[q], np.float64, (None, f.shape[0]))
+        n = samples.shape[0]
+        if n == 0:
+            raise InvalidInputError(f"m2_per_size[{q}]: expected at least one sample, got 0")
+        nb = _check.array(f"n_bonds_per_size[{q}]", n_bonds_per_size[q], np.float64, (n,))
+        g = np.arange(n) if groups[q] is None else _check.array(f"groups[{q}]", groups[q], np.int64, (n,))
+        span = np.full(n, np.nan) if f_span[q] is None else _check.array(f"f_span[{q}]", f_span[q], np.float64, (n,), finite=False)
         units, inverse = np.unique(g, return_inverse=True)
         unit_means = np.zeros((units.shape[0], f.shape[0]))
         np.add.at(unit_means, inverse, samples)
         unit_means /= np.bincount(inverse)[:, None]
-        mean = samples.mean(axis=0)
         if units.shape[0] > 1:
             err = unit_means.std(axis=0, ddof=1) / np.sqrt(units.shape[0])
         else:
             err = np.zeros(f.shape[0])
-        f_span = np.array([s.f_span for s in level])
-        rows.append((n_mean, mean, err, samples, g, f_span))
+        rows.append((float(nb.mean()), samples.mean(axis=0), err, samples, g, span))
     rows.sort(key=lambda r: r[0])
     sizes = np.array([r[0] for r in rows])
     if np.any(np.diff(sizes) <= 0):
-        raise InvalidInputError(f"sweeps_per_size: expected sizes with distinct mean N, got {sizes.tolist()}")
-    return M2Table(
+        raise InvalidInputError(f"sizes: expected distinct mean N per size, got {sizes.tolist()}")
+    fields = dict(
         f=f,
         sizes=sizes,
-        m2=np.array([r[1] for r in rows]).reshape(len(rows), f.shape[0]),
-        m2_err=np.array([r[2] for r in rows]).reshape(len(rows), f.shape[0]),
+        m2=np.array([r[1] for r in rows]).reshape(n_sizes, f.shape[0]),
+        m2_err=np.array([r[2] for r in rows]).reshape(n_sizes, f.shape[0]),
         samples=tuple(r[3] for r in rows),
         groups=tuple(r[4] for r in rows),
-        f_span=tuple(r[5] for r in rows),
         set_name=set_name,
         variant=variant,
     )
+    spans = tuple(r[5] for r in rows)
+    if all(np.all(np.isfinite(a)) for a in spans):
+        return M2Table(f_span=spans, **fields)
+    try:  # nan = a sample that never spans; kept where the record accepts it
+        return M2Table(f_span=spans, **fields)
+    except InvalidInputError:
+        return M2Table(f_span=None, **fields)
 
 
 def _with_variant(s, variant):
@@ -285,9 +317,9 @@ class LabelIndex:
         self.network = network
         forces = _force_values(network, force)
         self._order = np.argsort(-forces)
-        piece = np.zeros(network.n_contacts, np.int64)
+        node_piece = np.zeros(network.n_nodes, np.int32)
         self.sweep = _sweep_pieces(
-            network, forces, piece, 1, network.boundary, _span_mode(network), VARIANTS[0], order=self._order
+            network, forces, node_piece, 1, network.boundary, _span_mode(network), VARIANTS[0], order=self._order
         )[0]
         mean = self.sweep.mean_force
         # forces in units of <F>, decreasing along the order (the same division as the sweep)

@@ -1,0 +1,136 @@
+"""Subsystems by recursive halving: the five sizes of the paper from one periodic cell.
+
+Units: lengths in the network's own units (mean radius R for packings, lattice spacings for
+lattices); forces untouched (each piece is later scaled by its own mean force).
+
+Rules (SCIENCE.md section 4):
+- level 0 is the full periodic cell; level k has 2^k open pieces: cut along x, then each half
+  along y, and so on (nx = 2^ceil(k/2) columns, ny = 2^floor(k/2) rows; piece id = row * nx +
+  column, row 0 at the bottom). Every piece is kept; each is its own sample.
+- A grain belongs to the piece holding its centre (positions wrapped into the cell). A bond
+  belongs to a piece when both grains do and the bond does not cross the periodic boundary: its
+  minimum-image branch (from network.image, else network.branch, else the positions) must not
+  leave the cell, so a contact between x = 0.1 and x = L - 0.1 is in no piece.
+- Boundary flags of a piece: a grain whose centre is within one mean diameter 2R of a side of
+  its piece touches that side (bits 1 left, 2 right, 4 bottom, 8 top). 2R = 2 mean(radii); without
+  radii, the mean bond length. Spanning pieces connect left-right or bottom-top.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import _check
+from .errors import InvalidInputError
+from .records import ContactNetwork
+
+
+def _layout(network):
+    """Wrapped local positions (n, 2), box (2,), crossing flag per bond (m,), mean diameter."""
+    if network.positions is None or network.box is None:
+        raise InvalidInputError("network: expected positions and box for subsystems, got a network without them")
+    box = np.asarray(network.box, float)
+    if np.any(box <= 0):
+        raise InvalidInputError(f"box: expected positive side lengths, got {box.tolist()}")
+    origin = np.zeros(2) if network.origin is None else np.asarray(network.origin)
+    u = np.mod(network.positions - origin, box)
+    u = np.where(u >= box, 0.0, u)  # mod can round up to box itself
+    i, j = network.i, network.j
+    if not network.periodic:
+        cut = np.zeros(network.n_contacts, bool)
+    elif network.image is not None:
+        cut = np.any(network.image != 0, axis=1)
+    elif network.branch is not None:
+        cut = np.any(np.rint((u[i] + network.branch - u[j]) / box) != 0, axis=1)
+    else:
+        d = u[j] - u[i]
+        cut = np.any(np.abs(d) > 0.5 * box, axis=1)
+    if network.radii is not None and network.n_nodes:
+        diameter = 2.0 * float(network.radii.mean())
+    elif network.n_contacts:
+        if network.branch is not None:
+            diameter = float(np.hypot(*network.branch.T).mean())
+        else:
+            d = u[j] - u[i]
+            d -= box * np.rint(d / box)
+            diameter = float(np.hypot(*d.T).mean())
+    else:
+        diameter = 0.0
+    return u, box, origin, cut, diameter
+
+
+def _level(u, box, k, diameter):
+    """Grain piece ids (int32), side masks (int64), piece shape and count at level k >= 1."""
+    nx, ny = 2 ** ((k + 1) // 2), 2 ** (k // 2)
+    w = box / np.array([nx, ny])
+    cell = np.minimum(np.floor(u / w).astype(np.int64), [nx - 1, ny - 1])
+    piece = (cell[:, 1] * nx + cell[:, 0]).astype(np.int32)
+    local = u - cell * w
+    boundary = ((local[:, 0] < diameter) * 1 + (local[:, 0] > w[0] - diameter) * 2
+                + (local[:, 1] < diameter) * 4 + (local[:, 1] > w[1] - diameter) * 8).astype(np.int64)
+    return piece, boundary, cell, w, local, nx, ny
+
+
+def _check_levels(network, levels):
+    if not isinstance(network, ContactNetwork):
+        raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
+    return _check.integer("levels", levels, minimum=1, maximum=12)
+
+
+def halve(network: ContactNetwork, levels: int = 5) -> list[list[ContactNetwork]]:
+    """The network and its pieces at `levels` sizes (level 0 full cell, level k 2^k pieces).
+
+    Returns
+    -------
+    list (levels) of lists of ContactNetwork: level 0 is [network]; pieces carry local
+    positions, radii, origin, box, boundary flags, periodic=False, and their bonds in the
+    original order.
+    """
+    levels = _check_levels(network, levels)
+    u, box, origin, cut, diameter = _layout(network)
+    out = [[network]]
+    for k in range(1, levels):
+        piece, boundary, cell, w, local, nx, ny = _level(u, box, k, diameter)
+        bond_piece = np.where((piece[network.i] == piece[network.j]) & ~cut, piece[network.i], -1)
+        pieces = []
+        for p in range(nx * ny):
+            nodes = np.flatnonzero(piece == p)
+            new_index = np.full(network.n_nodes, -1, np.int64)
+            new_index[nodes] = np.arange(nodes.shape[0])
+            bonds = np.flatnonzero(bond_piece == p)
+            sub = lambda a: None if a is None else a[bonds]  # noqa: E731
+            node = lambda a: None if a is None else a[nodes]  # noqa: E731
+            corner = np.array([p % nx, p // nx]) * w
+            pieces.append(ContactNetwork(
+                n_nodes=nodes.shape[0], i=new_index[network.i[bonds]], j=new_index[network.j[bonds]],
+                force=network.force[bonds], tangential=sub(network.tangential), branch=sub(network.branch),
+                image=None, positions=local[nodes], radii=node(network.radii), box=w, origin=origin + corner,
+                periodic=False, boundary=boundary[nodes], rattler=node(network.rattler), source=network.source,
+            ))
+        out.append(pieces)
+    return out
+
+
+def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "sum_excl_largest_over_N",
+                 force: str = "normal"):
+    """[[sweep(piece) for piece in level] for level in halve(network, levels)], after one sort.
+
+    The pieces of one level share nothing, so one union-find pass over the network's bonds in
+    force order sweeps them all; the bond order is computed once for all levels. The result is
+    bit-identical to sweeping each piece of halve() on its own.
+    """
+    from .network import VARIANTS, _force_values, _span_mode, _sweep_pieces
+    from ._network_kernels import SPAN_OPEN
+
+    levels = _check_levels(network, levels)
+    _check.choice("variant", variant, VARIANTS)
+    forces = _force_values(network, force)
+    order = np.argsort(-forces)
+    out = [_sweep_pieces(network, forces, np.zeros(network.n_nodes, np.int32), 1, network.boundary,
+                         _span_mode(network), variant, order=order)]
+    if levels > 1:
+        u, box, _, cut, diameter = _layout(network)
+        for k in range(1, levels):
+            piece, boundary, *_rest, nx, ny = _level(u, box, k, diameter)
+            out.append(_sweep_pieces(network, forces, piece, nx * ny, boundary, SPAN_OPEN, variant,
+                                     order=order, cut=cut))
+    return out

@@ -1,0 +1,95 @@
+"""Recursive halving: bond bookkeeping, boundary flags, and the one-sort sweep of all levels."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from forcechains.errors import InvalidInputError
+from forcechains.network import sweep
+from forcechains.records import ContactNetwork
+from forcechains.sources.percolation import lattice_network
+from forcechains.subsystems import halve, sweep_levels
+from reference import brute_sweep
+
+
+def test_square_lattice_bond_counts_exact():
+    L = 16
+    net = lattice_network("square", L, 0)
+    levels = halve(net, 5)
+    assert [len(level) for level in levels] == [1, 2, 4, 8, 16]
+    # a piece of a x b sites, open: (a-1) b horizontal + a (b-1) vertical bonds
+    for k, level in enumerate(levels[1:], start=1):
+        a, b = L // 2 ** ((k + 1) // 2), L // 2 ** (k // 2)
+        for piece in level:
+            assert piece.n_nodes == a * b
+            assert piece.n_contacts == (a - 1) * b + a * (b - 1)
+            assert not piece.periodic and piece.image is None
+        assert sum(p.n_nodes for p in level) == net.n_nodes
+
+
+def test_bonds_add_up_and_every_kept_bond_is_inside():
+    net = lattice_network("triangular", 12, 3)
+    for level in halve(net, 5)[1:]:
+        kept = sum(p.n_contacts for p in level)
+        # the missing bonds are exactly those with grains in different pieces or across the boundary
+        assert kept < net.n_contacts
+        for p in level:
+            assert np.all(p.positions >= 0) and np.all(p.positions < p.box)
+            d = p.positions[p.j] - p.positions[p.i]
+            assert np.all(np.hypot(*d.T) < 1.0 + 1e-12)  # no bond jumps across the cell
+        forces = np.sort(np.concatenate([p.force for p in level]))
+        assert np.all(np.isin(forces, net.force))
+
+
+def test_boundary_flags_one_diameter():
+    net = lattice_network("square", 8, 0)
+    piece = halve(net, 2)[1][0]  # 4 x 8 sites, x in [0, 4)
+    x, y = piece.positions.T
+    b = piece.boundary
+    np.testing.assert_array_equal((b & 1) > 0, x < 1.0)
+    np.testing.assert_array_equal((b & 2) > 0, x > 3.0)
+    np.testing.assert_array_equal((b & 4) > 0, y < 1.0)
+    np.testing.assert_array_equal((b & 8) > 0, y > 7.0)
+    assert np.sum((b & 1) > 0) == np.sum((b & 2) > 0) == 8
+
+
+def test_piece_spanning_against_brute_force():
+    net = lattice_network("square", 8, 11)
+    for level in halve(net, 4)[1:]:
+        for p in level:
+            s = sweep(p)
+            ref = brute_sweep(p.n_nodes, p.i, p.j, p.force, boundary=p.boundary)
+            assert np.isclose(s.f_span, ref["f_span"])
+            np.testing.assert_array_equal(s.m2, ref["m2"])
+
+
+@pytest.mark.parametrize("lattice", ["triangular", "square"])
+def test_sweep_levels_bit_identical_to_pieces(lattice):
+    net = lattice_network(lattice, 16, 5)
+    fast = sweep_levels(net, 5)
+    slow = [[sweep(p) for p in level] for level in halve(net, 5)]
+    for a_level, b_level in zip(fast, slow):
+        assert len(a_level) == len(b_level)
+        for a, b in zip(a_level, b_level):
+            for name in ("thresholds", "m2", "m2_clusters", "s_max", "n_clusters"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+            assert a.n_bonds == b.n_bonds and a.mean_force == b.mean_force
+            assert a.f_span == b.f_span or (np.isnan(a.f_span) and np.isnan(b.f_span))
+
+
+def test_cut_from_branch_or_positions_when_no_image():
+    net = lattice_network("square", 8, 2)
+    branch = net.positions[net.j] + net.image * net.box - net.positions[net.i]
+    with_branch = dataclasses.replace(net, image=None, branch=branch)
+    bare = dataclasses.replace(net, image=None)
+    counts = [[p.n_contacts for p in level] for level in halve(net, 3)]
+    assert counts == [[p.n_contacts for p in level] for level in halve(with_branch, 3)]
+    assert counts == [[p.n_contacts for p in level] for level in halve(bare, 3)]
+
+
+def test_needs_geometry():
+    net = ContactNetwork(3, np.array([0, 1]), np.array([1, 2]), np.array([1.0, 2.0]))
+    with pytest.raises(InvalidInputError, match="positions and box"):
+        halve(net)
+    with pytest.raises(InvalidInputError, match="levels"):
+        halve(lattice_network("square", 4, 0), 0)
