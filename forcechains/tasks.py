@@ -119,9 +119,11 @@ class TaskResult:
 
 
 def expand_tasks(spec: JobSpec) -> list:
-    """All tasks of a job, in spec order (set by set, index by index)."""
+    """All tasks of a job: kinds in the order of forcechains.spec.KIND_FIELDS, then sets in file
+    order, then index. A task's params are its set's without `count` (a task does not depend on
+    how many others there are, so a grown count keeps the earlier tasks)."""
     return [
-        TaskSpec(s.kind, s.name, q, dict(s.params), spec.seed, spec.f_max, spec.n_f)
+        TaskSpec(s.kind, s.name, q, {k: v for k, v in s.params.items() if k != "count"}, spec.seed, spec.f_max, spec.n_f)
         for s in spec.sets
         for q in range(s.count)
     ]

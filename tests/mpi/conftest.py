@@ -1,0 +1,61 @@
+"""Fixtures of the MPI tests: small real job specs."""
+import pytest
+
+from mpi_helpers import write_spec
+
+
+@pytest.fixture
+def tiny_spec(tmp_path):
+    """A cheap real job: flat-ensemble chains, percolation batches (and tiny packings when the
+    packing code is installed)."""
+    text = """
+    seed = 4242
+    [grid]
+    f_max = 4.0
+    n_f = 81
+    [[snooker]]
+    rows = 9
+    samples = 6
+    thin = 3
+    count = 3
+    [[percolation]]
+    lattice = "triangular"
+    size = 8
+    samples = 4
+    count = 3
+    """
+    if _have_packings():
+        text += """
+    [[packings]]
+    law = "hertz"
+    pressure = 1e-2
+    n_particles = 64
+    count = 2
+    levels = 2
+    """
+    return write_spec(tmp_path / "tiny.toml", text)
+
+
+def _have_packings():
+    try:
+        from forcechains.packing import make_packing  # noqa: F401
+        from forcechains.contacts import find_contacts  # noqa: F401
+        from forcechains.subsystems import halve  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.fixture
+def slow_spec(tmp_path):
+    """Tasks of ~0.3 s each, so a job can be killed after some finished and before the end."""
+    return write_spec(tmp_path / "slow.toml", """
+    seed = 99
+    [grid]
+    n_f = 81
+    [[snooker]]
+    rows = 30
+    samples = 100
+    thin = 100
+    count = 16
+    """)
