@@ -289,3 +289,70 @@ def check_forces(geometry: SnookerGeometry, forces) -> dict:
     mean = float(f.mean())
     res = float(balance_residual(geometry, f).max()) / mean
     return {"max_residual_rel": res, "min_force": float(f.min()), "mean_force": mean}
+
+
+def integrated_autocorrelation_time(series, window=6.0) -> float:
+    """tau_int = 1 + 2 sum_t rho(t) of a time series, in units of its spacing.
+
+    Sokal's automatic window: the sum stops at the first M >= window * tau_int(M), which keeps
+    the bias and the noise of the estimate both small when the series is >> tau_int long.
+    Thinning by 2 tau_int gives nearly independent samples.
+    """
+    x = _check.array("series", series, np.float64, (None,))
+    n = x.shape[0]
+    if n < 4:
+        raise InvalidInputError(f"series: expected at least 4 values, got {n}")
+    x = x - x.mean()
+    if not np.any(x):
+        return 1.0
+    spec = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(spec * np.conj(spec))[:n]
+    acf /= acf[0]
+    tau = 1.0
+    for m in range(1, n):
+        tau = 1.0 + 2.0 * acf[1 : m + 1].sum()
+        if m >= window * tau:
+            break
+    return float(max(tau, 1e-12))
+
+
+def m2_series(n_rows, n_records, every, burn_in, seed, f_grid) -> np.ndarray:
+    """(n_records, len(f_grid)) m2 of one chain recorded every `every` sweeps after `burn_in`.
+
+    The raw material of autocorrelation times and of the error of m2 against run length.
+    """
+    from ..network import m2_on_grid, sweep
+
+    n_records = _check.integer("n_records", n_records, minimum=1)
+    every = _check.integer("every", every, minimum=1)
+    burn_in = _check.integer("burn_in", burn_in, minimum=0)
+    grid = _check.array("f_grid", f_grid, np.float64, (None,))
+    chain = SnookerChain(n_rows, seed)
+    chain.sweep(burn_in)
+    out = np.empty((n_records, grid.shape[0]))
+    for q in range(n_records):
+        chain.sweep(every)
+        out[q] = m2_on_grid(sweep(chain.network()), grid)
+    return out
+
+
+def autocorrelation_near_peak(records, f_grid, half_width=0.3) -> dict:
+    """Where m2 peaks, and the largest tau_int of m2 within +-half_width of the peak.
+
+    records : (n, k) m2 series (m2_series); returns f_peak, tau_peak (at the peak), tau_max
+    (over the window) in units of the record spacing, and the per-f taus of the window.
+    """
+    rec = _check.array("records", records, np.float64, (None, None))
+    grid = _check.array("f_grid", f_grid, np.float64, (rec.shape[1],))
+    mean = rec.mean(axis=0)
+    k = int(np.argmax(mean))
+    window = np.flatnonzero(np.abs(grid - grid[k]) <= half_width)
+    taus = np.array([integrated_autocorrelation_time(rec[:, q]) for q in window])
+    return {
+        "f_peak": float(grid[k]),
+        "m2_peak": float(mean[k]),
+        "tau_peak": float(taus[np.flatnonzero(window == k)[0]]),
+        "tau_max": float(taus.max()),
+        "f_window": grid[window],
+        "tau_window": taus,
+    }
