@@ -67,20 +67,29 @@ def _neighbor_images_kernel(positions, radii, box_length, skin):
     ncell = int(math.floor(length / cut_max))
     if ncell >= 3:
         head = -np.ones(ncell * ncell, dtype=np.int64)
+        count = np.zeros(ncell * ncell, dtype=np.int64)
         nxt = np.empty(n, dtype=np.int64)
-        cell_x = np.empty(n, dtype=np.int64)
-        cell_y = np.empty(n, dtype=np.int64)
         for p in range(n - 1, -1, -1):
             cx = int(math.floor(positions[p, 0] / length * ncell)) % ncell
             cy = int(math.floor(positions[p, 1] / length * ncell)) % ncell
-            cell_x[p] = cx
-            cell_y[p] = cy
             c = cy * ncell + cx
             nxt[p] = head[c]
             head[c] = p
+            count[c] += 1
         # half shell: the cell itself and 4 of its 8 neighbours, so each cell pair is seen once
         offx = (0, 1, -1, 0, 1)
         offy = (0, 0, 1, 1, 1)
+        # the number of candidate pairs bounds the output: allocate once, never grow
+        bound = 0
+        for cy in range(ncell):
+            for cx in range(ncell):
+                c = cy * ncell + cx
+                bound += count[c] * (count[c] - 1) // 2
+                for q in range(1, 5):
+                    bound += count[c] * count[((cy + offy[q]) % ncell) * ncell + (cx + offx[q]) % ncell]
+        ci = np.empty(bound, dtype=np.int64)
+        cj = np.empty(bound, dtype=np.int64)
+        cs = np.empty((bound, 2), dtype=np.int64)
         for cy in range(ncell):
             for cx in range(ncell):
                 c = cy * ncell + cx
@@ -98,23 +107,20 @@ def _neighbor_images_kernel(positions, radii, box_length, skin):
                             dy += sy * length
                             cut = radii[a] + radii[b] + skin
                             if dx * dx + dy * dy < cut * cut:
-                                if m == out_i.shape[0]:
-                                    out_i = _grow(out_i, m)
-                                    out_j = _grow(out_j, m)
-                                    out_s = _grow(out_s, m)
                                 if a < b:
-                                    out_i[m] = a
-                                    out_j[m] = b
-                                    out_s[m, 0] = int(sx)
-                                    out_s[m, 1] = int(sy)
+                                    ci[m] = a
+                                    cj[m] = b
+                                    cs[m, 0] = int(sx)
+                                    cs[m, 1] = int(sy)
                                 else:
-                                    out_i[m] = b
-                                    out_j[m] = a
-                                    out_s[m, 0] = -int(sx)
-                                    out_s[m, 1] = -int(sy)
+                                    ci[m] = b
+                                    cj[m] = a
+                                    cs[m, 0] = -int(sx)
+                                    cs[m, 1] = -int(sy)
                                 m += 1
                             b = nxt[b]
                         a = nxt[a]
+        return ci[:m].copy(), cj[:m].copy(), cs[:m].copy()
     else:
         reach = int(math.ceil(cut_max / length)) + 1
         for a in range(n):
