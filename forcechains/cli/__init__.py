@@ -14,6 +14,9 @@ from ..errors import ForceChainsError
 COMMANDS = (
     "bench",
     "app",
+    "collapse",
+    "sweep",
+    "percolation",
 )
 
 

@@ -6,6 +6,8 @@ import importlib
 # One line per benchmark module; each defines register(subparsers) like a CLI command.
 BENCHES = (
     "friction",
+    "collapse",
+    "snooker",
 )
 
 

@@ -1,0 +1,150 @@
+"""`forcechains bench collapse`: speed of the collapse quality, fit and bootstrap, and the error of
+the fitted nu against the number of samples and of sizes.
+
+Units: f in units of the mean force; N in bonds; times in seconds. The synthetic tables of this
+module follow an exact scaling form (see `synthetic_table`), so the error of a fit is measured
+against a known truth; percolation tables (`--percolation`) test the physics case.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import _check
+from ..records import M2Table
+from . import median_time, print_table, write_json
+
+
+def scaling_function(x):
+    """The synthetic master curve M(x) = (1 + tanh(x) / 2) / (1 + x^2): peaked and asymmetric."""
+    return (1.0 + 0.5 * np.tanh(x)) / (1.0 + x * x)
+
+
+def synthetic_table(phi=0.9, nu=1.4, f_c=1.3, sizes=(1000, 2000, 4000, 8000, 16000), samples=200, f=None,
+                    rng=0, spread=1.0, shift=1.0, amp_x=1.0, amp_y=1.0, set_name="synthetic") -> M2Table:
+    """An M2Table that scales exactly: mean m2 = N^phi M~(amp_x x) / amp_y, x = (f - f_c) N^{1/(2 nu)}.
+
+    Each sample j has its own pseudo-critical point and amplitude, as in percolation:
+    m2_j(f) = N^phi g_j M(amp_x x - delta_j) / amp_y with delta_j ~ normal(0, shift) and
+    g_j ~ lognormal of mean 1 and log-spread `spread` (sample-to-sample relative spread ~ 1.3 at
+    spread 1, like percolation's 1.6). The mean over samples is then N^phi times M smoothed
+    by a Gaussian, still an exact scaling form, with noise correlated along f as in real sweeps.
+    samples=0 gives the noiseless table N^phi M(amp_x x) / amp_y with 1 % errors and no samples.
+
+    Returns an M2Table with samples and groups (one group per sample, same ids at every size).
+    """
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    samples = _check.integer("samples", samples, minimum=0)
+    f = np.linspace(f_c - 1.0, f_c + 1.0, 201) if f is None else np.asarray(f, dtype=np.float64)
+    a = 0.5 / nu
+    sizes = np.asarray(sizes, dtype=np.float64)
+    if samples == 0:
+        m2 = np.array([n ** phi * scaling_function(amp_x * (f - f_c) * n ** a) / amp_y for n in sizes])
+        return M2Table(f=f, sizes=sizes, m2=m2, m2_err=0.01 * m2, set_name=set_name)
+    per_size = []
+    for n in sizes:
+        delta = shift * rng.standard_normal(samples)
+        g = rng.lognormal(-0.5 * spread * spread, spread, samples)
+        x = amp_x * (f[None, :] - f_c) * n ** a - delta[:, None]
+        per_size.append(n ** phi * g[:, None] * scaling_function(x) / amp_y)
+    m2 = np.array([s.mean(axis=0) for s in per_size])
+    err = np.array([s.std(axis=0, ddof=1) / np.sqrt(samples) for s in per_size])
+    groups = tuple(np.arange(samples) for _ in sizes)
+    return M2Table(f=f, sizes=sizes, m2=m2, m2_err=err, samples=tuple(per_size), groups=groups, set_name=set_name)
+
+
+def register(topics):
+    p = topics.add_parser("collapse", help="collapse quality, fit and bootstrap: speed and error of nu",
+                          description=__doc__)
+    p.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
+    p.add_argument("--replicas", type=int, default=6, help="independent synthetic tables per error row")
+    p.add_argument("--bootstrap", type=int, default=200, help="bootstrap refits to time")
+    p.add_argument("--percolation", metavar="TABLE", help="also fit this percolation CSV/HDF5 table")
+    p.add_argument("--json", metavar="PATH", help="write the tables as JSON")
+    p.set_defaults(run=run)
+
+
+def _speed(repeats, bootstrap):
+    from ..scaling import fit_collapse, quality
+
+    table = synthetic_table(sizes=(1000, 2000, 4000, 8000, 16000), f=np.linspace(0.3, 2.3, 200), rng=1)
+    quality(table, 0.9, 1.4, 1.3)
+    fit_collapse(table, height=0.5, systematics=False, bootstrap=2)
+    base, _ = median_time(lambda: np.sort(table.m2.ravel()), repeats=max(repeats, 20))
+    t_s, _ = median_time(lambda: quality(table, 0.9, 1.4, 1.3), repeats=max(repeats, 50))
+    t_fit_h, fit = median_time(lambda: fit_collapse(table, height=0.5, systematics=False), repeats=repeats)
+    t_fit_x, _ = median_time(lambda: fit_collapse(table, systematics=False), repeats=repeats)
+    t0 = time.perf_counter()
+    boot = fit_collapse(table, height=0.5, systematics=False, bootstrap=bootstrap, rng=2)
+    t_boot = time.perf_counter() - t0 - t_fit_h
+    return [
+        dict(what="sort of m2 (baseline)", seconds=base, ratio=1.0, note="np.sort of 5 x 200"),
+        dict(what="one S evaluation, 5 sizes x 200", seconds=t_s, ratio=t_s / base, note="target <= 1e-3 s"),
+        dict(what="one fit, height window", seconds=t_fit_h, ratio=t_fit_h / base,
+             note=f"nu={fit.nu:.3f} target <= 1 s"),
+        dict(what="one fit, |x| window", seconds=t_fit_x, ratio=t_fit_x / base, note="target <= 1 s"),
+        dict(what=f"{bootstrap} bootstrap refits", seconds=t_boot, ratio=t_boot / base,
+             note=f"nu_err={boot.nu_err:.3f} target <= 30 s"),
+    ]
+
+
+def _errors(replicas):
+    """Fitted nu against the number of samples and of sizes, on synthetic tables (truth nu = 1.4)."""
+    from ..scaling import fit_collapse
+
+    rows = []
+    all_sizes = (500, 1000, 2000, 4000, 8000, 16000)
+    for samples in (50, 200, 800):
+        for n_sizes in (3, 4, 6):
+            sizes = all_sizes[-n_sizes:]
+            nus, errs, times = [], [], []
+            for r in range(replicas):
+                table = synthetic_table(sizes=sizes, samples=samples, rng=1000 * samples + 10 * n_sizes + r)
+                t0 = time.perf_counter()
+                fit = fit_collapse(table, height=0.5, systematics=False, bootstrap=40, rng=r)
+                times.append(time.perf_counter() - t0)
+                nus.append(fit.nu)
+                errs.append(fit.nu_err)
+            nus = np.array(nus)
+            rows.append(dict(samples=samples, sizes=n_sizes, nu_mean=float(nus.mean()),
+                             nu_scatter=float(nus.std(ddof=1)), nu_err_reported=float(np.median(errs)),
+                             bias=float(nus.mean() - 1.4), seconds_per_fit=float(np.median(times))))
+    return rows
+
+
+def _percolation(path):
+    from ..cli.collapse import read_tables
+    from ..scaling import fit_collapse
+
+    table = read_tables(path)[0]
+    rows = []
+    for drop in range(0, table.sizes.shape[0] - 1):
+        for height in (0.3, 0.5, 0.7):
+            t0 = time.perf_counter()
+            fit = fit_collapse(table, height=height, drop_smallest=drop, systematics=False, bootstrap=50, rng=0)
+            rows.append(dict(smallest_N=float(fit.sizes[0]), sizes=int(fit.sizes.shape[0]), height=height,
+                             phi=fit.phi, phi_err=fit.phi_err, nu=fit.nu, nu_err=fit.nu_err, fc=fit.f_c,
+                             fc_err=fit.f_c_err, S=fit.quality, seconds=time.perf_counter() - t0))
+    return rows
+
+
+def run(args):
+    repeats = _check.integer("--repeats", args.repeats, minimum=1)
+    replicas = _check.integer("--replicas", args.replicas, minimum=2)
+    bootstrap = _check.integer("--bootstrap", args.bootstrap, minimum=2)
+    speed = _speed(repeats, bootstrap)
+    print("speed (medians; ratio against the baseline measured in this process)")
+    print_table(speed, ["what", "seconds", "ratio", "note"])
+    errors = _errors(replicas)
+    print(f"\nerror of nu against samples and sizes (synthetic, truth nu = 1.4, {replicas} replicas each)")
+    print_table(errors, ["samples", "sizes", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
+    payload = dict(speed=speed, errors=errors)
+    if args.percolation:
+        perc = _percolation(args.percolation)
+        print("\npercolation table: estimates against the window height and the smallest size used")
+        print_table(perc, ["smallest_N", "sizes", "height", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "S", "seconds"])
+        payload["percolation"] = perc
+    if args.json:
+        write_json(args.json, payload)
+    return 0

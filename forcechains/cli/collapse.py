@@ -1,0 +1,159 @@
+"""`forcechains collapse TABLE`: fit phi, nu, f_c of m2(f, N) = N^phi M((f - f_c) N^{1/(2 nu)}).
+
+TABLE is a CSV with header N,f,m2,m2_err (one row per size and threshold; optional `set` column:
+several sets are fitted to one universal function) or an HDF5 file written by `forcechains sweep`
+or `forcechains percolation`. f is in units of the mean force, N in bonds. Statistical errors come
+from a bootstrap over the table's samples (HDF5) or, for CSV tables that carry no samples, from a
+parametric bootstrap m2 ~ normal(m2, m2_err); systematic errors (window, sizes) are reported
+under their own keys.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+
+from .. import scaling
+from ..errors import InvalidInputError
+from ..records import M2Table
+
+_COLUMNS = ("N", "f", "m2", "m2_err")
+
+
+def _read_csv(path):
+    """M2Tables of a CSV with header N,f,m2,m2_err[,set], one per set in order of appearance."""
+    try:
+        fh = open(path, newline="")
+    except OSError as exc:
+        raise InvalidInputError(f"TABLE: expected a readable file, got {path!r} ({exc.strerror})") from None
+    with fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            raise InvalidInputError(f"TABLE: expected a header N,f,m2,m2_err, got an empty file {path!r}")
+        header = [h.strip() for h in header]
+        missing = [c for c in _COLUMNS if c not in header]
+        if missing:
+            raise InvalidInputError(f"TABLE: expected columns N,f,m2,m2_err, got header {','.join(header)} (missing {','.join(missing)})")
+        col = {c: header.index(c) for c in _COLUMNS}
+        set_col = header.index("set") if "set" in header else None
+        rows = {}
+        for line, row in enumerate(reader, start=2):
+            if not row or all(not v.strip() for v in row):
+                continue
+            if len(row) != len(header):
+                raise InvalidInputError(f"TABLE: expected {len(header)} fields on line {line}, got {len(row)}")
+            values = []
+            for c in _COLUMNS:
+                text = row[col[c]].strip()
+                try:
+                    v = float(text)
+                except ValueError:
+                    raise InvalidInputError(f"{c}: expected a number on line {line}, got {text!r}") from None
+                if not math.isfinite(v):
+                    raise InvalidInputError(f"{c}: expected a finite number on line {line}, got {text!r}")
+                values.append(v)
+            n, f, m2, err = values
+            if n <= 0:
+                raise InvalidInputError(f"N: expected a positive number of bonds on line {line}, got {n:g}")
+            if m2 < 0 or err < 0:
+                raise InvalidInputError(f"{'m2' if m2 < 0 else 'm2_err'}: expected >= 0 on line {line}, got {min(m2, err):g}")
+            name = row[set_col].strip() if set_col is not None else "default"
+            rows.setdefault(name, {}).setdefault(n, []).append((f, m2, err))
+    if not rows:
+        raise InvalidInputError(f"TABLE: expected data rows after the header, got none in {path!r}")
+    tables = []
+    for name, by_size in rows.items():
+        sizes = sorted(by_size)
+        grids = []
+        for n in sizes:
+            pts = sorted(by_size[n])
+            f = np.array([p[0] for p in pts])
+            if np.any(np.diff(f) <= 0):
+                raise InvalidInputError(f"f: expected distinct thresholds per size, got a repeated f at N={n:g} (set {name})")
+            grids.append((f, np.array([p[1] for p in pts]), np.array([p[2] for p in pts])))
+        f0 = grids[0][0]
+        for n, g in zip(sizes, grids):
+            if g[0].shape != f0.shape or not np.allclose(g[0], f0, rtol=0, atol=1e-12):
+                raise InvalidInputError(f"f: expected one threshold grid for every size, got a different grid at N={n:g} (set {name})")
+        tables.append(M2Table(f=f0, sizes=np.array(sizes), m2=np.array([g[1] for g in grids]),
+                              m2_err=np.array([g[2] for g in grids]), set_name=name))
+    return tables
+
+
+def read_tables(path):
+    """The M2Tables of a CSV or HDF5 table file, one per parameter set."""
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(8)
+    except OSError as exc:
+        raise InvalidInputError(f"TABLE: expected a readable file, got {path!r} ({exc.strerror})") from None
+    if magic == b"\x89HDF\r\n\x1a\n":
+        try:
+            from ..io import sweeps
+        except ImportError:
+            raise InvalidInputError(f"TABLE: expected a CSV table, got HDF5 {path!r} and no HDF5 table reader in this build") from None
+        tables = list(sweeps.read_m2_tables(path))
+        if not tables:
+            raise InvalidInputError(f"TABLE: expected m2 tables in {path!r}, got none")
+        return tables
+    return _read_csv(path)
+
+
+def register(sub):
+    p = sub.add_parser("collapse", help="finite-size-scaling collapse of m2 tables", description=__doc__)
+    p.add_argument("table", metavar="TABLE", help="CSV (N,f,m2,m2_err[,set]) or HDF5 table file")
+    win = p.add_mutually_exclusive_group()
+    win.add_argument("--window", type=float, metavar="X",
+                     help=f"fit window |x| <= X in the scaling variable (default {scaling.DEFAULT_X_MAX:g})")
+    win.add_argument("--height", type=float, metavar="H",
+                     help="fit window m2 >= H * peak of each size instead (e.g. 0.5), fixed points")
+    p.add_argument("--bootstrap", type=int, default=100, metavar="K", help="bootstrap refits (default 100)")
+    p.add_argument("--drop-smallest", type=int, default=0, metavar="D", help="leave out the D smallest sizes")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    p.add_argument("--no-systematics", action="store_true", help="skip the window and size refits")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=run)
+
+
+def run(args):
+    tables = read_tables(args.table)
+    window = dict(x_max=scaling.DEFAULT_X_MAX if args.window is None else args.window, height=args.height)
+    common = dict(drop_smallest=args.drop_smallest, bootstrap=args.bootstrap, rng=args.seed, **window)
+    if len(tables) == 1:
+        fit = scaling.fit_collapse(tables[0], systematics=not args.no_systematics, **common)
+        out = fit.to_dict()
+    else:
+        fit = scaling.fit_universal(tables, **common)
+        out = fit.to_dict()
+    if args.json:
+        print(json.dumps(out, sort_keys=True))
+        return 0
+    print(_summary(out, len(tables)))
+    return 0
+
+
+def _pm(d, key):
+    v, e = d.get(key), d.get(f"{key}_err")
+    s = "nan" if v is None else f"{v:.4f}"
+    if e is not None:
+        s += f" +- {e:.4f} (stat)"
+    if d.get(f"{key}_sys") is not None:
+        s += f" +- {d[f'{key}_sys']:.4f} (sys)"
+    return s
+
+
+def _summary(d, n_sets):
+    win = f"|x| <= {d['window']:g}" if d["window_kind"] == "x" else f"m2 >= {d['window']:g} * peak"
+    lines = [f"window {win}; statistical errors: {d['error_kind']} bootstrap ({d['n_bootstrap']} refits)",
+             f"phi = {_pm(d, 'phi')}", f"nu  = {_pm(d, 'nu')}"]
+    if n_sets == 1:
+        lines.append(f"f_c = {_pm(d, 'fc')}")
+        lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points, sizes {d['sizes']}")
+    else:
+        lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points; reference set {d['reference']}")
+        for s in d["sets"]:
+            lines.append(f"  {s['set']}: f_c = {_pm(s, 'fc')}, A = {_pm(s, 'A')}, B = {_pm(s, 'B')}")
+    return "\n".join(lines)

@@ -1,0 +1,223 @@
+"""Collapse quality, fit, universal fit and the collapse CLI (forcechains.scaling, cli/collapse)."""
+import json
+
+import numpy as np
+import pytest
+
+from forcechains import scaling
+from forcechains.bench.collapse import synthetic_table
+from forcechains.cli import main
+from forcechains.errors import InvalidInputError
+from forcechains.records import M2Table
+
+
+def naive_quality(table, phi, nu, f_c, x_max, err_floor=scaling.ERR_FLOOR):
+    """Houdayer-Hartmann S written out point by point, as the definition reads."""
+    n = table.sizes[:, None]
+    x = (table.f[None, :] - f_c) * n ** (0.5 / nu)
+    y = table.m2 * n ** (-phi)
+    err = np.maximum(table.m2_err, err_floor * table.m2)
+    err = np.array([np.where(e > 0, e, e[e > 0].min()) for e in err])
+    dy = err * n ** (-phi)
+    terms = []
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            if abs(x[i, j]) > x_max:
+                continue
+            nbr = []
+            for i2 in range(x.shape[0]):
+                if i2 == i:
+                    continue
+                for j2 in range(x.shape[1] - 1):
+                    last = j2 == x.shape[1] - 2
+                    bracket = x[i2, j2] <= x[i, j] < x[i2, j2 + 1] or (last and x[i, j] == x[i2, j2 + 1])
+                    if bracket and abs(x[i2, j2]) <= x_max and abs(x[i2, j2 + 1]) <= x_max:
+                        nbr += [(x[i2, j2], y[i2, j2], dy[i2, j2]), (x[i2, j2 + 1], y[i2, j2 + 1], dy[i2, j2 + 1])]
+                        break
+            if not nbr:
+                continue
+            xs, ys, ds = map(np.array, zip(*nbr))
+            w = 1 / ds**2
+            design = np.stack([np.ones_like(xs), xs], axis=1)
+            cov = np.linalg.inv(design.T @ (w[:, None] * design))
+            coef = cov @ design.T @ (w * ys)
+            v = np.array([1.0, x[i, j]])
+            terms.append((y[i, j] - v @ coef) ** 2 / (dy[i, j] ** 2 + v @ cov @ v))
+    return float(np.mean(terms))
+
+
+@pytest.fixture(scope="module")
+def exact():
+    return synthetic_table(samples=0, sizes=(500, 2000, 8000), f=np.linspace(0.3, 2.3, 241))
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return synthetic_table(samples=80, sizes=(1000, 4000, 16000), f=np.linspace(0.5, 2.1, 161), rng=3)
+
+
+def test_quality_matches_naive_definition(noisy):
+    # f_c off the f grid: at x exactly shared by two sizes either bracketing pair is valid
+    for params in ((0.9, 1.4, 1.3037), (0.8, 1.1, 1.3312), (1.0, 2.0, 1.2543)):
+        for x_max in (1.0, 3.0):
+            assert scaling.quality(noisy, *params, x_max=x_max) == pytest.approx(naive_quality(noisy, *params, x_max), rel=1e-9)
+
+
+def test_quality_small_at_truth_large_away(exact):
+    # noiseless data with 1 % errors: S at the truth is the linear-interpolation error only
+    at_truth = scaling.quality(exact, 0.9, 1.4, 1.3)
+    assert at_truth < 0.3
+    for wrong in ((0.95, 1.4, 1.3), (0.9, 1.7, 1.3), (0.9, 1.4, 1.32)):
+        assert scaling.quality(exact, *wrong) > 100 * at_truth
+
+
+def test_zero_errors_are_floored():
+    t = synthetic_table(samples=0, sizes=(500, 2000), f=np.linspace(0.3, 2.3, 81))
+    zero = M2Table(f=t.f, sizes=t.sizes, m2=t.m2, m2_err=np.zeros_like(t.m2))
+    s = scaling.quality(zero, 0.9, 1.4, 1.3)
+    assert np.isfinite(s) and s > 0
+    # the floor is ERR_FLOOR * m2, i.e. a table with exactly those errors
+    floored = M2Table(f=t.f, sizes=t.sizes, m2=t.m2, m2_err=scaling.ERR_FLOOR * t.m2)
+    assert s == pytest.approx(scaling.quality(floored, 0.9, 1.4, 1.3))
+
+
+def test_bad_input_one_line_errors(exact):
+    one = M2Table(f=exact.f, sizes=exact.sizes[:1], m2=exact.m2[:1], m2_err=exact.m2_err[:1])
+    with pytest.raises(InvalidInputError, match=r"table: expected at least 2 sizes.*got 1 size"):
+        scaling.quality(one, 0.9, 1.4, 1.3)
+    with pytest.raises(InvalidInputError, match=r"table: expected at least 2 sizes"):
+        scaling.fit_collapse(exact, drop_smallest=2)
+    with pytest.raises(InvalidInputError, match=r"x_max: expected a window .* got none for x_max=1"):
+        scaling.quality(exact, 0.9, 1.4, 10.0, x_max=1.0)
+    with pytest.raises(InvalidInputError, match=r"nu: expected a finite number in \(0"):
+        scaling.quality(exact, 0.9, -1.0, 1.3)
+    with pytest.raises(InvalidInputError, match=r"table: expected an M2Table"):
+        scaling.fit_collapse({"f": 1})
+    zero = M2Table(f=exact.f, sizes=exact.sizes, m2=np.zeros_like(exact.m2), m2_err=np.zeros_like(exact.m2))
+    with pytest.raises(InvalidInputError, match=r"m2: expected a non-zero m2"):
+        scaling.quality(zero, 0.9, 1.4, 1.3)
+
+
+def test_collapsed_points(exact):
+    x, y, dy, idx = scaling.collapsed(exact, 0.9, 1.4, 1.3)
+    assert x.shape == y.shape == dy.shape == idx.shape == (exact.m2.size,)
+    q = 2
+    n = exact.sizes[q]
+    sel = idx == q
+    np.testing.assert_allclose(x[sel], (exact.f - 1.3) * n ** (1 / 2.8))
+    np.testing.assert_allclose(y[sel], exact.m2[q] / n**0.9)
+
+
+@pytest.mark.parametrize("window", [dict(), dict(height=0.5)])
+def test_fit_recovers_exact_scaling(exact, window):
+    fit = scaling.fit_collapse(exact, systematics=False, **window)
+    assert fit.phi == pytest.approx(0.9, abs=0.01)
+    assert fit.nu == pytest.approx(1.4, abs=0.03)
+    assert fit.f_c == pytest.approx(1.3, abs=0.003)
+    assert fit.quality < 0.3 and fit.n_points >= 10
+    assert np.isnan(fit.phi_err) and fit.error_kind == "none"
+
+
+def test_fit_with_bootstrap_and_systematics_is_deterministic(noisy):
+    a = scaling.fit_collapse(noisy, bootstrap=12, rng=5)
+    b = scaling.fit_collapse(noisy, bootstrap=12, rng=5)
+    assert a.to_dict() == b.to_dict()
+    assert a.error_kind == "groups" and a.bootstrap.shape == (12, 3)
+    assert 0 < a.nu_err < 0.5 and 0 < a.phi_err < 0.2 and 0 < a.f_c_err < 0.05
+    # one central row + windows + one more size dropped
+    assert a.scan.shape == (1 + len(scaling.WINDOW_FACTORS) + 1, 7)
+    assert np.isfinite(a.nu_sys_window) and np.isfinite(a.nu_sys_sizes)
+    d = a.to_dict()
+    for key in ("phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "quality", "window", "phi_sys", "nu_sys", "fc_sys"):
+        assert key in d
+    assert json.loads(json.dumps(d)) == d
+
+
+def test_parametric_bootstrap_without_samples(noisy):
+    plain = M2Table(f=noisy.f, sizes=noisy.sizes, m2=noisy.m2, m2_err=noisy.m2_err)
+    fit = scaling.fit_collapse(plain, bootstrap=8, systematics=False, rng=1)
+    assert fit.error_kind == "parametric" and fit.bootstrap.shape[0] == 8
+
+
+def test_joint_resampling_of_shared_units():
+    f = np.linspace(0.0, 1.0, 3)
+    # two sizes made of the same two units: a replica must pick the same units at both sizes
+    samples = (np.array([[1.0] * 3, [3.0] * 3]), np.array([[10.0] * 3, [30.0] * 3]))
+    t = M2Table(f=f, sizes=np.array([1.0, 2.0]), m2=np.array([[2.0] * 3, [20.0] * 3]), m2_err=np.ones((2, 3)),
+                samples=samples, groups=(np.array([0, 1]), np.array([0, 1])))
+    gen, kind = scaling._replicas(t, 0, 50, np.random.default_rng(0))
+    assert kind == "groups"
+    for r in gen:
+        assert r[3] == pytest.approx(10 * r[0])
+
+
+def test_universal_fit_recovers_amplitudes():
+    f1 = np.linspace(0.3, 2.3, 161)
+    f2 = np.linspace(0.5, 2.5, 161)
+    t1 = synthetic_table(samples=0, sizes=(500, 2000, 8000), f=f1, set_name="one")
+    t2 = synthetic_table(samples=0, sizes=(700, 3000, 9000), f=f2, f_c=1.5, amp_x=1.7, amp_y=0.6, set_name="two")
+    u = scaling.fit_universal([t1, t2])
+    assert u.phi == pytest.approx(0.9, abs=0.01) and u.nu == pytest.approx(1.4, abs=0.04)
+    np.testing.assert_allclose(u.f_c, [1.3, 1.5], atol=0.004)
+    np.testing.assert_allclose(u.amp_x, [1.0, 1.7], rtol=0.04)
+    np.testing.assert_allclose(u.amp_y, [1.0, 0.6], rtol=0.04)
+    d = u.to_dict()
+    assert [s["set"] for s in d["sets"]] == ["one", "two"]
+    with pytest.raises(InvalidInputError, match="tables: expected a list of at least 2"):
+        scaling.fit_universal([t1])
+
+
+def _write_csv(path, tables, with_set=False):
+    lines = ["N,f,m2,m2_err" + (",set" if with_set else "")]
+    for t in tables:
+        for q, n in enumerate(t.sizes):
+            for j, fv in enumerate(t.f):
+                lines.append(f"{float(n)!r},{float(fv)!r},{float(t.m2[q, j])!r},{float(t.m2_err[q, j])!r}" + (f",{t.set_name}" if with_set else ""))
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_cli_collapse_csv_json(tmp_path, exact, capsys):
+    path = _write_csv(tmp_path / "t.csv", [exact])
+    assert main(["collapse", path, "--json", "--bootstrap", "4", "--no-systematics"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["phi"] == pytest.approx(0.9, abs=0.01) and out["nu"] == pytest.approx(1.4, abs=0.03)
+    assert out["fc"] == pytest.approx(1.3, abs=0.003)
+    assert out["error_kind"] == "parametric" and out["window"] == scaling.DEFAULT_X_MAX
+    for key in ("phi_err", "nu_err", "fc_err", "quality", "phi_sys", "nu_sys", "fc_sys"):
+        assert key in out
+
+
+def test_cli_collapse_sets_use_universal_fit(tmp_path, capsys):
+    t1 = synthetic_table(samples=0, sizes=(500, 2000, 8000), f=np.linspace(0.3, 2.3, 121), set_name="a")
+    t2 = synthetic_table(samples=0, sizes=(500, 2000, 8000), f=np.linspace(0.3, 2.3, 121), f_c=1.4, amp_y=0.5, set_name="b")
+    path = _write_csv(tmp_path / "sets.csv", [t1, t2], with_set=True)
+    assert main(["collapse", path, "--json", "--bootstrap", "0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [s["set"] for s in out["sets"]] == ["a", "b"]
+    assert out["sets"][1]["B"] == pytest.approx(0.5, rel=0.05)
+
+
+@pytest.mark.parametrize("content, message", [
+    ("N,f,m2\n1,0.5,1\n", "missing m2_err"),
+    ("N,f,m2,m2_err\n1000,0.5,abc,0.1\n", "m2: expected a number on line 2, got 'abc'"),
+    ("N,f,m2,m2_err\n1000,0.5,nan,0.1\n", "m2: expected a finite number on line 2"),
+    ("N,f,m2,m2_err\n1000,0.5,1.0\n", "expected 4 fields on line 2"),
+    ("N,f,m2,m2_err\n1000,0.5,1.0,0.1\n1000,0.6,1.0,0.1\n", "expected at least 2 sizes"),
+    ("", "empty file"),
+])
+def test_cli_bad_tables_exit_2(tmp_path, capsys, content, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(content)
+    assert main(["collapse", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_cli_window_without_data_exit_2(tmp_path, exact, capsys):
+    path = _write_csv(tmp_path / "t.csv", [exact])
+    assert main(["collapse", path, "--window", "1e-6", "--bootstrap", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "window" in err and err.count("\n") == 1
+    assert main(["collapse", str(tmp_path / "nope.csv")]) == 2
+    assert "TABLE: expected a readable file" in capsys.readouterr().err
