@@ -1,0 +1,214 @@
+"""`forcechains sweep INPUT...`: m2(f, N) tables from packings or bond lists.
+
+INPUT is a forcechains packings HDF5 file (contact networks by forcechains.contacts, cut into
+--levels subsystem sizes, one table per parameter set) or one or more bond-list CSV files with
+header `i,j,force` (one sample per file; files whose bond counts are within a factor 1.25 of the
+smallest of a group form one size). Thresholds f are in units of each sample's own mean force.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+from ..errors import InvalidInputError
+
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+SIZE_GAP = 1.25
+
+
+def add_table_options(p):
+    """--out, --csv, --grid, --variant: shared with `forcechains percolation`."""
+    p.add_argument("--out", metavar="OUT.h5", help="write the tables into this forcechains HDF5 file (/tables/<set>)")
+    p.add_argument("--csv", metavar="PATH", help="also write a CSV table N,f,m2,m2_err[,set]")
+    p.add_argument("--grid", nargs=3, type=float, metavar=("FMIN", "FMAX", "NPOINTS"),
+                   help="common threshold grid in units of <F> (default 0 4 401)")
+    p.add_argument("--variant", default="sum_excl_largest_over_N",
+                   choices=("sum_excl_largest_over_N", "mean_s2_over_clusters"), help="m2 definition")
+
+
+def grid_from_args(args):
+    from ..network import DEFAULT_F_GRID
+
+    if args.grid is None:
+        return DEFAULT_F_GRID
+    lo, hi, n = args.grid
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise InvalidInputError(f"grid: expected FMIN < FMAX, got {lo:g} {hi:g}")
+    if n != int(n) or n < 2:
+        raise InvalidInputError(f"grid: expected an integer NPOINTS >= 2, got {n:g}")
+    return np.linspace(lo, hi, int(n))
+
+
+def check_outputs(args):
+    from ..io.store import check_output
+
+    if args.out:
+        check_output(args.out)
+    if args.csv:
+        parent = os.path.dirname(os.path.abspath(args.csv))
+        if os.path.isdir(args.csv) or not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+            raise InvalidInputError(f"csv: expected a writable file path, got {args.csv!r}")
+
+
+def write_outputs(args, tables, provenance):
+    from ..io.sweeps import write_m2_tables, write_tables_csv
+
+    if args.out:
+        write_m2_tables(args.out, tables, provenance=provenance)
+    if args.csv:
+        write_tables_csv(args.csv, tables)
+
+
+def print_summary(tables, file=None):
+    """Per size: N, samples, the peak of m2 and where it is, the mean spanning threshold."""
+    from ..bench import print_table
+
+    rows = []
+    for t in tables:
+        for q, n in enumerate(t.sizes):
+            k = int(np.argmax(t.m2[q]))
+            row = {"set": t.set_name, "N": round(float(n), 1),
+                   "samples": None if t.samples is None else t.samples[q].shape[0],
+                   "f_peak": float(t.f[k]), "m2_peak": float(t.m2[q, k]), "m2_peak_err": float(t.m2_err[q, k])}
+            if t.f_span is not None and np.isfinite(t.f_span[q]).any():
+                s = t.f_span[q][np.isfinite(t.f_span[q])]
+                row["f_span"] = float(s.mean())
+                row["f_span_err"] = float(s.std(ddof=1) / np.sqrt(s.size)) if s.size > 1 else None
+            rows.append(row)
+    print_table(rows, ["set", "N", "samples", "f_peak", "m2_peak", "m2_peak_err", "f_span", "f_span_err"], file=file)
+
+
+def _is_hdf5(path):
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == HDF5_MAGIC
+    except OSError as exc:
+        raise InvalidInputError(f"INPUT: expected a readable file, got {path!r} ({exc.strerror})") from None
+
+
+def _control(net, args, index):
+    from ..sources.percolation import iid_forces, shuffled_forces
+
+    if args.control == "none":
+        return net
+    rng = np.random.default_rng([args.seed, index])
+    return shuffled_forces(net, rng) if args.control == "shuffled" else iid_forces(net, rng)
+
+
+def _tables_from_packings(path, args, f_grid):
+    from ..io.packings import read_packings
+    from ..io.store import group_names, open_store
+    from ..network import table_from_grids, m2_on_grid
+    from ..subsystems import sweep_levels
+
+    try:
+        from ..contacts import find_contacts
+    except ImportError as exc:
+        raise InvalidInputError(f"INPUT: expected forcechains.contacts to build contact networks, got {exc}") from None
+    levels = 5 if args.levels is None else args.levels
+    tables = []
+    with open_store(path) as f:
+        sets = group_names(f, "packings")
+        if args.set is not None:
+            if args.set not in sets:
+                raise InvalidInputError(f"set: expected one of {sets}, got {args.set!r}")
+            sets = [args.set]
+        if not sets:
+            raise InvalidInputError(f"INPUT: expected packings in {path!r}, got none")
+        for set_ in sets:
+            grids = [[] for _ in range(levels)]
+            nbonds = [[] for _ in range(levels)]
+            spans = [[] for _ in range(levels)]
+            groups = [[] for _ in range(levels)]
+            for _, index, packing in read_packings(f, set_):
+                net = _control(find_contacts(packing), args, index)
+                for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
+                    for s in level:
+                        grids[k].append(m2_on_grid(s, f_grid))
+                        nbonds[k].append(s.n_bonds)
+                        spans[k].append(s.f_span)
+                        groups[k].append(index)
+            if not grids[0]:
+                continue
+            name = set_ if args.control == "none" else f"{set_}_{args.control}"
+            tables.append(table_from_grids([np.array(g) for g in grids], nbonds, f_grid, groups=groups, f_span=spans,
+                                           set_name=name, variant=args.variant))
+    return tables
+
+
+def _tables_from_csv(paths, args, f_grid):
+    from ..io.sweeps import read_bonds_csv
+    from ..network import ensemble_table, sweep
+
+    if args.levels not in (None, 1):
+        raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
+    samples = []
+    for q, path in enumerate(paths):
+        net = _control(read_bonds_csv(path), args, q)
+        samples.append(sweep(net, variant=args.variant, force="normal"))
+    samples.sort(key=lambda s: s.n_bonds)
+    sizes = []
+    for s in samples:
+        if sizes and s.n_bonds <= SIZE_GAP * sizes[-1][0].n_bonds:
+            sizes[-1].append(s)
+        else:
+            sizes.append([s])
+    name = args.set or os.path.splitext(os.path.basename(paths[0]))[0]
+    if args.control != "none":
+        name += f"_{args.control}"
+    return [ensemble_table(sizes, f_grid, set_name=name, variant=args.variant)]
+
+
+def run(args):
+    t0 = time.perf_counter()
+    f_grid = grid_from_args(args)
+    check_outputs(args)
+    kinds = {_is_hdf5(p) for p in args.input}
+    if len(kinds) > 1:
+        raise InvalidInputError("INPUT: expected either one packings HDF5 file or bond-list CSV files, got both")
+    if kinds == {True}:
+        if len(args.input) > 1:
+            raise InvalidInputError(f"INPUT: expected one packings HDF5 file, got {len(args.input)}")
+        tables = _tables_from_packings(args.input[0], args, f_grid)
+    else:
+        tables = _tables_from_csv(args.input, args, f_grid)
+    if not tables:
+        raise InvalidInputError("INPUT: expected at least one packing, got none")
+    from .. import __version__
+
+    provenance = {"command": "forcechains sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] else "sweep",
+                  "inputs": [os.path.abspath(p) for p in args.input], "levels": args.levels, "force": args.force,
+                  "control": args.control, "seed": args.seed, "package_version": __version__}
+    write_outputs(args, tables, provenance)
+    print_summary(tables)
+    print(f"# {sum(int(sum(s.shape[0] for s in t.samples)) for t in tables)} samples in {time.perf_counter() - t0:.2f} s",
+          file=sys.stderr)
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("sweep", help="m2(f, N) tables from packings or bond-list CSV files", description=__doc__)
+    p.add_argument("input", nargs="+", metavar="INPUT", help="packings HDF5 file, or bond-list CSV file(s)")
+    p.add_argument("--levels", type=int, default=None,
+                   help="subsystem sizes by halving (packings; default 5 = 1, 2, 4, 8, 16 pieces)")
+    p.add_argument("--set", default=None, help="only this parameter set (packings) / the table's set name (CSV)")
+    p.add_argument("--force", default="normal", choices=("normal", "magnitude"),
+                   help="normal force (default) or |F| with the tangential part (frictional packings)")
+    p.add_argument("--control", default="none", choices=("none", "shuffled", "iid"),
+                   help="replace the forces: shuffled among the bonds, or i.i.d. U(0,1) (percolation control)")
+    p.add_argument("--seed", type=int, default=0, help="seed of --control (per sample: [seed, packing index])")
+    add_table_options(p)
+    p.set_defaults(run=_validated(run))
+
+
+def _validated(fn):
+    def wrapper(args):
+        if args.levels is not None and not 1 <= args.levels <= 12:
+            raise InvalidInputError(f"levels: expected an integer in [1, 12], got {args.levels}")
+        if args.seed < 0:
+            raise InvalidInputError(f"seed: expected an integer >= 0, got {args.seed}")
+        return fn(args)
+    return wrapper

@@ -1,0 +1,224 @@
+"""m2 tables in the store and as CSV, and the plain bond-list CSV reader.
+
+Units: f in units of each sample's own mean normal force; N = number of bonds (mean per size).
+
+HDF5 layout: /tables/<set>/ holds f (k,), sizes (s,), m2 and m2_err (s, k), and per size q the
+per-sample arrays samples_<q> (n_q, k), groups_<q> (n_q,), f_span_<q> (n_q,) when present;
+attributes set_name, variant, n_sizes, provenance (JSON).
+CSV tables: header `N,f,m2,m2_err` (+ `set` when several sets), one row per size and threshold.
+Bond lists: header with at least `i,j,force` (grain indices from 0; other columns ignored).
+"""
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..records import ContactNetwork, M2Table
+from .store import group_names, read_group, write_group
+
+TABLE_COLUMNS = ("N", "f", "m2", "m2_err")
+BOND_COLUMNS = ("i", "j", "force")
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+
+
+def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool = False) -> str:
+    """Write one M2Table atomically to /tables/<set_name>; returns the group path."""
+    if not isinstance(table, M2Table):
+        raise InvalidInputError(f"table: expected an M2Table, got {type(table).__name__}")
+    arrays = {"f": table.f, "sizes": table.sizes, "m2": table.m2, "m2_err": table.m2_err}
+    for name in ("samples", "groups", "f_span"):
+        value = getattr(table, name)
+        if value is not None:
+            for q, a in enumerate(value):
+                arrays[f"{name}_{q:03d}"] = a
+    path = f"tables/{table.set_name}"
+    write_group(
+        f, path, arrays,
+        {"set_name": table.set_name, "variant": table.variant, "n_sizes": int(table.sizes.shape[0]),
+         "provenance": provenance or {}},
+        replace=replace,
+    )
+    return "/" + path
+
+
+def read_table(f, set_name: str) -> M2Table:
+    """The M2Table stored under /tables/<set_name>."""
+    path = f"tables/{set_name}"
+    if path not in f:
+        raise InvalidInputError(f"set: expected one of {table_names(f)}, got {set_name!r}")
+    arrays, attrs = read_group(f, path)
+    s = int(attrs["n_sizes"])
+
+    def per_size(name):
+        keys = [f"{name}_{q:03d}" for q in range(s)]
+        return tuple(arrays[k] for k in keys) if s and all(k in arrays for k in keys) else None
+
+    return M2Table(
+        f=arrays["f"], sizes=arrays["sizes"], m2=arrays["m2"], m2_err=arrays["m2_err"],
+        samples=per_size("samples"), groups=per_size("groups"), f_span=per_size("f_span"),
+        set_name=attrs.get("set_name", set_name), variant=attrs.get("variant", "sum_excl_largest_over_N"),
+    )
+
+
+def table_names(f) -> list[str]:
+    return group_names(f, "tables")
+
+
+def read_tables(f) -> dict[str, M2Table]:
+    """{set name: M2Table} of every table in an open store, sorted by set name."""
+    return {name: read_table(f, name) for name in table_names(f)}
+
+
+def read_m2_tables(path) -> list[M2Table]:
+    """The M2Tables of a table file, HDF5 (written by `forcechains sweep`) or CSV, by path."""
+    from .store import open_store
+
+    with open(os.fspath(path), "rb") if os.path.isfile(path) else _missing(path) as fh:
+        magic = fh.read(8)
+    if magic == HDF5_MAGIC:
+        with open_store(path) as f:
+            return list(read_tables(f).values())
+    return read_tables_csv(path)
+
+
+def _missing(path):
+    raise InvalidInputError(f"input: expected an existing file, got {os.fspath(path)!r}")
+
+
+def write_m2_tables(path, tables, provenance: dict | None = None, replace: bool = True) -> None:
+    """Write tables into the store at `path` (created if absent), one group per set."""
+    from .store import open_store
+
+    with open_store(path, "a") as f:
+        for t in [tables] if isinstance(tables, M2Table) else tables:
+            write_table(f, t, provenance=provenance, replace=replace)
+
+
+def write_tables_csv(path, tables) -> None:
+    """CSV with header N,f,m2,m2_err (+ set for several tables); full float precision."""
+    if isinstance(tables, M2Table):
+        tables = [tables]
+    multi = len(tables) > 1
+    tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(TABLE_COLUMNS) + (["set"] if multi else []))
+        for t in tables:
+            for q, n in enumerate(t.sizes):
+                for k, fv in enumerate(t.f):
+                    row = [repr(float(n)), repr(float(fv)), repr(float(t.m2[q, k])), repr(float(t.m2_err[q, k]))]
+                    w.writerow(row + ([t.set_name] if multi else []))
+    os.replace(tmp, path)
+
+
+def _rows(path, required):
+    """Header and rows of a CSV file, refusing files without the required columns."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InvalidInputError(f"input: expected an existing CSV file, got {path!r}")
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise InvalidInputError(f"{path}: expected a header line with columns {','.join(required)}, got an empty file") from None
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise InvalidInputError(f"{path}: expected a CSV file, got unreadable text ({exc})") from None
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise InvalidInputError(f"{path}: expected columns {','.join(required)}, got header {','.join(header)!r} (missing {','.join(missing)})")
+        rows = []
+        try:
+            for row in reader:
+                if row and any(c.strip() for c in row):
+                    rows.append((reader.line_num, row))
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise InvalidInputError(f"{path} line {reader.line_num}: expected CSV text, got unreadable text ({exc})") from None
+    return path, header, rows
+
+
+def _column(path, header, rows, name, kind):
+    """One column as an array; a one-line error names the first bad value and its line."""
+    c = header.index(name)
+    out = np.empty(len(rows), np.int64 if kind == "index" else np.float64)
+    for q, (line, row) in enumerate(rows):
+        text = row[c].strip() if c < len(row) else ""
+        try:
+            value = int(text) if kind == "index" else float(text)
+        except ValueError:
+            want = "an integer grain index" if kind == "index" else "a number"
+            raise InvalidInputError(f"{path} line {line}: {name}: expected {want}, got {text!r}") from None
+        out[q] = value
+    return out
+
+
+def read_bonds_csv(path, n_nodes: int | None = None) -> ContactNetwork:
+    """A ContactNetwork from a bond list with header `i,j,force` (extra columns ignored).
+
+    Grain indices start at 0; n_nodes defaults to the largest index + 1. Refused with a one-line
+    error: a missing column, a non-numeric value, a negative or NaN/inf force, an index out of
+    range, a file without bonds.
+    """
+    path, header, rows = _rows(path, BOND_COLUMNS)
+    if not rows:
+        raise InvalidInputError(f"{path}: expected at least one bond, got none")
+    i = _column(path, header, rows, "i", "index")
+    j = _column(path, header, rows, "j", "index")
+    force = _column(path, header, rows, "force", "number")
+    bad = np.flatnonzero(~np.isfinite(force) | (force < 0))
+    if bad.size:
+        line = rows[bad[0]][0]
+        raise InvalidInputError(f"{path} line {line}: force: expected a finite number >= 0, got {float(force[bad[0]])!r}")
+    top = int(max(i.max(), j.max())) + 1
+    n = top if n_nodes is None else int(n_nodes)
+    for name, idx in (("i", i), ("j", j)):
+        bad = np.flatnonzero((idx < 0) | (idx >= n))
+        if bad.size:
+            line = rows[bad[0]][0]
+            raise InvalidInputError(f"{path} line {line}: {name}: expected a grain index in [0, {n}), got {int(idx[bad[0]])} (index out of range)")
+    return ContactNetwork(n_nodes=n, i=i, j=j, force=force, source=f"csv:{os.path.basename(path)}")
+
+
+def read_tables_csv(path) -> list[M2Table]:
+    """M2Tables from a CSV with header N,f,m2,m2_err (+ optional set), one per set.
+
+    Every size of a set must list the same thresholds. The tables carry means and errors only.
+    """
+    path, header, rows = _rows(path, TABLE_COLUMNS)
+    if not rows:
+        raise InvalidInputError(f"{path}: expected table rows, got none")
+    cols = {name: _column(path, header, rows, name, "number") for name in TABLE_COLUMNS}
+    for name, v in cols.items():
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise InvalidInputError(f"{path} line {rows[bad[0]][0]}: {name}: expected a finite number, got {float(v[bad[0]])!r}")
+    bad = np.flatnonzero((cols["m2_err"] < 0) | (cols["m2"] < 0) | (cols["N"] <= 0))
+    if bad.size:
+        line = rows[bad[0]][0]
+        raise InvalidInputError(f"{path} line {line}: N, m2, m2_err: expected N > 0, m2 >= 0, m2_err >= 0, got a row breaking this")
+    if "set" in header:
+        c = header.index("set")
+        sets = np.array([row[c].strip() if c < len(row) else "" for _, row in rows])
+    else:
+        sets = np.array([os.path.splitext(os.path.basename(path))[0]] * len(rows))
+    tables = []
+    for name in dict.fromkeys(sets.tolist()):
+        sel = sets == name
+        N, f, m2, err = (cols[k][sel] for k in TABLE_COLUMNS)
+        sizes = np.unique(N)
+        grid = np.unique(f)
+        if N.shape[0] != sizes.shape[0] * grid.shape[0]:
+            raise InvalidInputError(f"{path}: set {name!r}: expected every size on the same f grid once, got {N.shape[0]} rows for {sizes.shape[0]} sizes x {grid.shape[0]} thresholds")
+        q = np.searchsorted(sizes, N)
+        k = np.searchsorted(grid, f)
+        M = np.full((sizes.shape[0], grid.shape[0]), np.nan)
+        E = np.full_like(M, np.nan)
+        M[q, k] = m2
+        E[q, k] = err
+        if np.isnan(M).any():
+            raise InvalidInputError(f"{path}: set {name!r}: expected every size on the same f grid once, got missing or repeated (N, f) pairs")
+        tables.append(M2Table(f=grid, sizes=sizes, m2=M, m2_err=E, set_name=name))
+    return tables

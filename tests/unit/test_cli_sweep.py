@@ -1,0 +1,151 @@
+"""`forcechains sweep` and `forcechains percolation`, and the table / bond-list files they use."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from forcechains.cli import main
+from forcechains.errors import InvalidInputError
+from forcechains.io.store import open_store
+from forcechains.io.sweeps import (
+    read_bonds_csv,
+    read_m2_tables,
+    read_table,
+    read_tables,
+    read_tables_csv,
+    write_table,
+    write_tables_csv,
+)
+from forcechains.network import ensemble_table, sweep
+from forcechains.sources.percolation import lattice_network, percolation_table
+
+
+def _bond_csv(path, i, j, force, extra=True):
+    with open(path, "w") as fh:
+        fh.write("i,j,force" + (",weight" if extra else "") + "\n")
+        for a, b, c in zip(i, j, force):
+            fh.write(f"{a},{b},{float(c)!r}" + (",x" if extra else "") + "\n")
+    return path
+
+
+def test_bond_csv_round_trip(tmp_path):
+    net = lattice_network("square", 6, 1)
+    path = _bond_csv(tmp_path / "b.csv", net.i, net.j, net.force)
+    back = read_bonds_csv(path)
+    np.testing.assert_array_equal(back.force, net.force)
+    np.testing.assert_array_equal(back.i, net.i)
+    assert back.n_nodes == 36 and back.source == "csv:b.csv"
+    np.testing.assert_array_equal(sweep(back).m2, sweep(net).m2)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("i,force\n0,1.0\n", "missing j"),
+        ("i,j,force\n0,1,abc\n", "line 2: force: expected a number, got 'abc'"),
+        ("i,j,force\n0,1,1.0\n1,2,-0.5\n", "line 3: force: expected a finite number >= 0, got -0.5"),
+        ("i,j,force\n0,1,nan\n", "line 2: force: expected a finite number >= 0, got nan"),
+        ("i,j,force\n0,-1,1.0\n", "index out of range"),
+        ("i,j,force\n0,1.5,1.0\n", "j: expected an integer grain index, got '1.5'"),
+        ("i,j,force\n", "expected at least one bond"),
+        ("", "empty file"),
+    ],
+)
+def test_bond_csv_errors(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InvalidInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        read_bonds_csv(path)
+
+
+def test_index_out_of_range_with_grain_count(tmp_path):
+    path = _bond_csv(tmp_path / "b.csv", [0, 1], [1, 5], [1.0, 2.0])
+    with pytest.raises(InvalidInputError, match=r"line 3: j: expected a grain index in \[0, 4\), got 5"):
+        read_bonds_csv(path, n_nodes=4)
+
+
+def test_tables_round_trip_hdf5_and_csv(tmp_path):
+    f = np.linspace(0, 3, 31)
+    t = percolation_table("square", [4, 6], 5, seed=1, f_grid=f)
+    with open_store(tmp_path / "t.h5", "a") as h:
+        write_table(h, t, provenance={"why": "test"})
+    with open_store(tmp_path / "t.h5") as h:
+        back = read_table(h, t.set_name)
+        assert list(read_tables(h)) == [t.set_name]
+    for name in ("f", "sizes", "m2", "m2_err"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(t, name))
+    for q in range(2):
+        np.testing.assert_array_equal(back.samples[q], t.samples[q])
+        np.testing.assert_array_equal(back.groups[q], t.groups[q])
+        np.testing.assert_array_equal(back.f_span[q], t.f_span[q])
+    other = ensemble_table([[sweep(lattice_network("square", 4, 9))], [sweep(lattice_network("square", 8, 9))]],
+                           f, set_name="other")
+    write_tables_csv(tmp_path / "t.csv", [t, other])
+    assert (tmp_path / "t.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set"
+    a, b = read_tables_csv(tmp_path / "t.csv")
+    assert (a.set_name, b.set_name) == (t.set_name, "other")
+    np.testing.assert_array_equal(a.m2, t.m2)
+    np.testing.assert_array_equal(a.m2_err, t.m2_err)
+    np.testing.assert_array_equal(b.sizes, other.sizes)
+    assert [x.set_name for x in read_m2_tables(tmp_path / "t.h5")] == [t.set_name]
+
+
+def test_table_csv_errors(tmp_path):
+    p = tmp_path / "t.csv"
+    p.write_text("N,f,m2\n1,0,0\n")
+    with pytest.raises(InvalidInputError, match="missing m2_err"):
+        read_tables_csv(p)
+    p.write_text("N,f,m2,m2_err\n10,0,1,0.1\n10,0.5,1,0.1\n20,0,1,0.1\n")
+    with pytest.raises(InvalidInputError, match="same f grid"):
+        read_tables_csv(p)
+
+
+def test_percolation_cli_writes_tables(tmp_path, capsys):
+    out, csv = tmp_path / "p.h5", tmp_path / "p.csv"
+    rc = main(["percolation", "--lattice", "square", "--sizes", "4", "8", "--samples", "20", "--seed", "3",
+               "--grid", "0", "3", "61", "--out", str(out), "--csv", str(csv)])
+    assert rc == 0
+    (t,) = read_m2_tables(out)
+    assert t.sizes.tolist() == [32.0, 128.0] and t.samples[0].shape == (20, 61)
+    ref = percolation_table("square", [4, 8], 20, seed=3, f_grid=np.linspace(0, 3, 61))
+    np.testing.assert_array_equal(t.m2, ref.m2)
+    (c,) = read_tables_csv(csv)
+    np.testing.assert_array_equal(c.m2, ref.m2)
+    assert "f_peak" in capsys.readouterr().out
+
+
+def test_sweep_cli_on_csv_files(tmp_path):
+    files = []
+    for q, L in enumerate([4, 4, 8, 8, 8]):
+        net = lattice_network("square", L, q)
+        files.append(str(_bond_csv(tmp_path / f"s{q}.csv", net.i, net.j, net.force)))
+    csv = tmp_path / "m2.csv"
+    assert main(["sweep", *files, "--csv", str(csv), "--grid", "0", "4", "41"]) == 0
+    (t,) = read_tables_csv(csv)
+    assert t.sizes.tolist() == [32.0, 128.0]
+    ref = ensemble_table([[sweep(read_bonds_csv(p)) for p in files[:2]], [sweep(read_bonds_csv(p)) for p in files[2:]]],
+                         np.linspace(0, 4, 41))
+    np.testing.assert_array_equal(t.m2, ref.m2)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["percolation", "--sizes", "8", "--samples", "0"], "samples: expected an integer >= 1, got 0"),
+        (["percolation", "--sizes", "7"], "size: expected an even L"),
+        (["percolation", "--sizes", "8", "8"], "sizes: expected distinct sizes"),
+        (["percolation", "--sizes", "8", "--grid", "2", "1", "10"], "grid: expected FMIN < FMAX"),
+        (["sweep", "BADCSV", "--levels", "3"], "levels: expected 1 for bond-list CSV input"),
+        (["sweep", "BADCSV"], "line 2: force: expected a number, got 'x'"),
+        (["sweep", "MISSING"], "expected a readable file"),
+    ],
+)
+def test_cli_bad_input_one_line_exit_2(tmp_path, argv, message):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("i,j,force\n0,1,x\n")
+    argv = [str(bad) if a == "BADCSV" else str(tmp_path / "nope.csv") if a == "MISSING" else a for a in argv]
+    r = subprocess.run([sys.executable, "-m", "forcechains", *argv], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
