@@ -1,7 +1,7 @@
 """Fixtures of the MPI tests: small real job specs."""
 import pytest
 
-from mpi_helpers import write_spec
+from mpi_helpers import SLOW_TASKS, write_spec
 
 
 @pytest.fixture
@@ -46,16 +46,24 @@ def _have_packings():
     return True
 
 
-@pytest.fixture
-def slow_spec(tmp_path):
-    """Tasks of ~0.3 s each, so a job can be killed after some finished and before the end."""
-    return write_spec(tmp_path / "slow.toml", """
+@pytest.fixture(scope="module")
+def slow_job(tmp_path_factory):
+    """Tasks of ~0.2 s each, so a job can be killed after some finished and before the end;
+    with the output of one uninterrupted 1-rank run to compare against."""
+    from mpi_helpers import run_job
+
+    tmp = tmp_path_factory.mktemp("slow")
+    spec = write_spec(tmp / "slow.toml", f"""
     seed = 99
     [grid]
     n_f = 81
     [[snooker]]
     rows = 30
     samples = 100
-    thin = 100
-    count = 16
+    thin = 60
+    count = {SLOW_TASKS}
     """)
+    reference = tmp / "reference.h5"
+    proc = run_job(spec, reference, 1, "--no-warmup")
+    assert proc.returncode == 0, proc.stderr
+    return spec, reference

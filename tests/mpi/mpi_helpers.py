@@ -12,6 +12,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENSEMBLE = os.path.join(ROOT, "mpi_jobs", "ensemble.py")
 MPIEXEC = shutil.which("mpiexec")
+SLOW_TASKS = 12  # tasks of the slow job (conftest.slow_job)
 TIMEOUT = 120  # seconds for one job; a hang fails the test instead of blocking the suite
 
 requires_mpiexec = pytest.mark.skipif(MPIEXEC is None, reason="mpiexec not on PATH (pip install mpich)")

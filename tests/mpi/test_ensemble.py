@@ -12,6 +12,7 @@ from forcechains.io.tasks import read_job, read_tables
 from forcechains.tasks import ROW_ARRAYS
 
 from mpi_helpers import (
+    SLOW_TASKS,
     TIMEOUT,
     assert_same_arrays,
     command,
@@ -99,7 +100,8 @@ def _check_complete_groups(out):
 
 
 @pytest.mark.parametrize("how", ["sigterm", "sigkill_worker", "sigkill_root"])
-def test_killed_job_resumes_to_the_uninterrupted_result(slow_spec, tmp_path, how):
+def test_killed_job_resumes_to_the_uninterrupted_result(slow_job, tmp_path, how):
+    slow_spec, reference = slow_job
     out = tmp_path / "killed.h5"
     proc = _start(slow_spec, out)
     try:
@@ -117,7 +119,7 @@ def test_killed_job_resumes_to_the_uninterrupted_result(slow_spec, tmp_path, how
     assert proc.returncode != 0
     _wait_gone(writer)
     states = _check_complete_groups(out)
-    total = 16
+    total = SLOW_TASKS
     assert 3 <= len(states) < total and all(states.values())
     if how == "sigterm":
         assert "interrupted: rerun the same command to resume" in err
@@ -125,8 +127,6 @@ def test_killed_job_resumes_to_the_uninterrupted_result(slow_spec, tmp_path, how
     resumed = run_job(slow_spec, out, 2, "--no-warmup")
     assert resumed.returncode == 0, resumed.stderr
     assert f"{len(states)} done, 0 failed before, {total - len(states)} to run" in resumed.stderr
-    reference = tmp_path / "reference.h5"
-    assert run_job(slow_spec, reference, 1, "--no-warmup").returncode == 0
     assert_same_arrays(out, reference)
     assert len(read_job(out)["runs"]) == 2
 
