@@ -189,6 +189,7 @@ def make_frictional_packing(
     skin=0.3,
     steps_per_call=200,
     monitor=None,
+    progress=None,
 ):
     """A static frictional Hertz-Mindlin packing at target pressure, by damped DEM.
 
@@ -215,6 +216,8 @@ def make_frictional_packing(
     steps_per_call : int, steps per kernel call (criteria are checked between calls)
     monitor : callable or None, called after every check with a dict (steps, wall_s,
         ke_per_grain, force_residual, torque_residual, pressure_error); for benchmarks
+    progress : callable(steps, residual, pressure_error) or None, called after every check
+        (the make_packing progress protocol)
 
     Returns
     -------
@@ -335,6 +338,8 @@ def make_frictional_packing(
         p_err = abs(p / pressure - 1.0)
         if first_close is None and p_err < 1e-2:
             first_close = (steps, time.perf_counter() - t_start)
+        if progress is not None:
+            progress(steps, last["fres"], p_err)
         if monitor is not None:
             monitor(dict(steps=steps, wall_s=time.perf_counter() - t_start, ke_per_grain=last["ke"],
                          force_residual=last["fres"], torque_residual=last["tres"], pressure_error=p_err))
