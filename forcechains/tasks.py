@@ -257,17 +257,20 @@ def run_task(task: TaskSpec) -> TaskResult:
 
 
 def table_key(kind: str, params: dict) -> str:
-    """Which M2Table a parameter set's samples belong to.
+    """The name of the M2Table a parameter set's samples belong to (also /tables/<name>).
 
-    A packing set is one table on its own (its sizes are the subsystem levels); sets of the other
-    kinds that differ only in system size (and count, name) form one table with one size per set.
+    A packing set is one table on its own, named like the set (its sizes are the subsystem
+    levels); the sets of another kind form one table with one size per set, split only by what
+    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>' (samples per
+    task, thinning and burn-in may differ between sizes).
     """
     if kind == "packings":
-        return f"packings/{params['name']}"
-    size_keys = {"percolation": ("size", "samples"), "snooker": ("rows", "samples", "thin", "burn_in"),
-                 "qmodel": ("width", "height", "samples")}[kind]
-    rest = {k: v for k, v in params.items() if k not in size_keys + ("count", "name")}
-    return f"{kind}/" + "_".join(f"{k}{rest[k]}" for k in sorted(rest)) if rest else kind
+        return params["name"]
+    if kind == "percolation":
+        return f"percolation_{params['lattice']}"
+    if kind == "qmodel":
+        return f"qmodel_{params['variant']}"
+    return kind
 
 
 def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N") -> M2Table:

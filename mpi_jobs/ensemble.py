@@ -346,7 +346,8 @@ def _print_summary(s):
         print(f"{r:>6} {s['hosts'].get(r, '?'):>12} {v['tasks']:>6} {v['failed']:>6} {v['busy_s']:>9.2f} {busy:>6.1f}", file=out)
     w = s.get("writer") or {}
     if w:
-        print(f"writer: {w.get('tasks', 0)} task groups in {w.get('batches', 0)} batches, {w.get('write_s', 0.0):.2f} s writing", file=out)
+        print(f"writer: {w.get('tasks', 0)} task groups in {w.get('batches', 0)} batches, {w.get('write_s', 0.0):.2f} s writing; "
+              f"m2 tables {', '.join(w.get('tables', [])) or 'unchanged'} in {w.get('tables_s', 0.0):.2f} s", file=out)
     if s["failures"]:
         print("failures:", file=out)
         for f in s["failures"]:

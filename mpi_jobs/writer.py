@@ -1,7 +1,8 @@
 """The output writer of an ensemble job: a plain process that owns the HDF5 file.
 
 Rank 0 of mpi_jobs/ensemble.py starts it in its own session and pipes it every finished task;
-it writes each into the store (forcechains.io.tasks) and flushes. Because it is not an MPI rank,
+it writes each into the store (forcechains.io.tasks) and flushes; at the end it rewrites the
+m2 tables (/tables) from all task groups. Because it is not an MPI rank,
 the cleanup of a failed job (mpiexec kills every rank with SIGKILL when one dies) never stops it
 in the middle of a write: when rank 0 disappears the pipe closes, the writer commits what it has
 received, closes the file and exits. SIGTERM and SIGINT are ignored for the same reason (the
@@ -26,7 +27,7 @@ import sys
 import time
 
 from forcechains.io.store import open_store
-from forcechains.io.tasks import record_job, write_run, write_task
+from forcechains.io.tasks import record_job, write_run, write_tables, write_task
 
 _HEADER = struct.Struct("<Q")
 _LOCK_WAIT_S = 120.0
@@ -149,6 +150,11 @@ def main(argv) -> int:
                     stats["tasks"] += 1
         stats["write_s"] += time.perf_counter() - t0
         stats["batches"] += 1
+    if stats["tasks"]:
+        t0 = time.perf_counter()
+        with _store(out) as f:
+            stats["tables"] = write_tables(f, {"tasks_written_by_this_run": stats["tasks"]})
+        stats["tables_s"] = time.perf_counter() - t0
     if reader.buf:
         stats["dropped_partial"] = 1
         print("ensemble writer: dropped a partially received task (rank 0 stopped while sending it)", file=sys.stderr)

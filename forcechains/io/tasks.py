@@ -8,7 +8,9 @@ Layout (docs/cluster.md):
   ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``rank``; datasets
   (ok tasks) ``level, piece, n_bonds, mean_force, f_span`` (rows,) and ``m2, m2_clusters``
   (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``;
-- ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing.
+- ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing;
+- ``/tables/<name>``: the m2 tables (forcechains.io.sweeps layout) rebuilt from all task groups
+  at the end of every run, so `forcechains collapse` and the app read a job file directly.
 
 A task group at its final name is the commit mark of a task: it is written last, atomically
 (forcechains.io.store.write_group), so a task counts as done only when everything it produced is
@@ -117,37 +119,52 @@ def read_task(f, task_id):
     return read_group(f, path)
 
 
-def read_tables(path, variant="sum_excl_largest_over_N") -> dict:
-    """The M2Tables of a job file: {table key: M2Table} (see forcechains.tasks.table_key).
+def tables_from_tasks(f, variant="sum_excl_largest_over_N") -> dict:
+    """The M2Tables of the tasks in an open job file: {table name: M2Table}.
 
-    A packing set gives one table whose sizes are its subsystem levels (groups = packing index);
-    sets of other kinds that differ only in system size form one table (groups = task index).
-    Failed tasks are left out.
+    Names from forcechains.tasks.table_key: a packing set gives one table whose sizes are its
+    subsystem levels (groups = packing index); sets of other kinds that differ only in system
+    size form one table (groups = task index). Failed tasks are left out.
     """
     column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
     if column is None:
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
-    with open_store(path, "r") as f:
-        if "job" not in f:
-            raise SchemaError(f"{path}: expected an ensemble job file (with /job), got none")
-        f_grid = f["job/f_grid"][()]
-        sizes = {}  # table key -> {size key -> list of (m2, n_bonds, group, f_span)}
-        for kind in group_names(f, "tasks"):
-            for set_ in group_names(f, f"tasks/{kind}"):
-                for index in group_names(f, f"tasks/{kind}/{set_}"):
-                    arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
-                    if not attrs["ok"]:
-                        continue
-                    key = table_key(kind, attrs["task"]["params"])
-                    levels = arrays["level"] if kind == "packings" else np.zeros(arrays["level"].shape[0], np.int64)
-                    for level in np.unique(levels):
-                        rows = levels == level
-                        size_key = (set_, int(level))
-                        sizes.setdefault(key, {}).setdefault(size_key, []).append(
-                            (arrays[column][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)), arrays["f_span"][rows])
-                        )
+    if "job" not in f:
+        raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
+    f_grid = f["job/f_grid"][()]
+    sizes = {}  # table name -> {(set, level) -> list of (m2, n_bonds, group, f_span)}
+    for kind in group_names(f, "tasks"):
+        for set_ in group_names(f, f"tasks/{kind}"):
+            for index in group_names(f, f"tasks/{kind}/{set_}"):
+                arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
+                if not attrs["ok"]:
+                    continue
+                key = table_key(kind, attrs["task"]["params"])
+                levels = arrays["level"]
+                for level in np.unique(levels):
+                    rows = levels == level
+                    sizes.setdefault(key, {}).setdefault((set_, int(level)), []).append(
+                        (arrays[column][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)), arrays["f_span"][rows])
+                    )
     tables = {}
-    for key, per_size in sizes.items():
+    for key, per_size in sorted(sizes.items()):
         rows = [tuple(np.concatenate([part[c] for part in parts]) for c in range(4)) for parts in per_size.values()]
-        tables[key] = m2_table(f_grid, rows, key.split("/", 1)[-1], variant)
+        tables[key] = m2_table(f_grid, rows, key, variant)
     return tables
+
+
+def read_tables(path, variant="sum_excl_largest_over_N") -> dict:
+    """tables_from_tasks of the job file at `path`."""
+    with open_store(path, "r") as f:
+        return tables_from_tasks(f, variant)
+
+
+def write_tables(f, provenance=None) -> list:
+    """Rewrite /tables/<name> (forcechains.io.sweeps layout) from the task groups, so that
+    `forcechains collapse` and the app read a job file directly; returns the table names."""
+    from .sweeps import write_table
+
+    tables = tables_from_tasks(f)
+    for table in tables.values():
+        write_table(f, table, provenance=dict(provenance or {}, source="mpi_jobs/ensemble.py task groups"), replace=True)
+    return list(tables)

@@ -1,0 +1,137 @@
+"""Tasks: seeds from (root seed, task id) only, results as rows, failures as data, the job file."""
+import numpy as np
+import pytest
+
+from forcechains.errors import InvalidInputError, SchemaError
+from forcechains.io import open_store, write_group
+from forcechains.io.tasks import read_job, read_tables, record_job, write_run, write_task
+from forcechains.network import ensemble_table, sweep
+from forcechains.spec import parse_spec
+from forcechains.tasks import ROW_ARRAYS, TaskSpec, check_kinds_available, expand_tasks, run_task, task_seed
+
+SNOOKER = {"rows": 8, "samples": 3, "thin": 2, "count": 2}
+PERCOLATION = {"size": 8, "samples": 3, "count": 2}
+
+
+def job(**kinds):
+    return parse_spec({"seed": 11, "grid": {"n_f": 41}, **kinds})
+
+
+def test_task_seed_depends_on_root_seed_and_task_id_only():
+    seeds = {task_seed(r, f"packings/s/{q:06d}") for r in (0, 1) for q in range(50)}
+    assert len(seeds) == 100 and all(0 <= s < 2**63 for s in seeds)
+    small = expand_tasks(job(snooker=[SNOOKER]))
+    big = expand_tasks(job(percolation=[PERCOLATION], snooker=[dict(SNOOKER, count=5)]))
+    by_id = {t.task_id: t.seed for t in big}
+    assert all(by_id[t.task_id] == t.seed for t in small)
+    with pytest.raises(InvalidInputError, match="root_seed: expected an integer >= 0"):
+        task_seed(-1, "x")
+
+
+def test_task_seed_is_stable_across_versions():
+    # changing the derivation would silently change every ensemble a resumed job adds to
+    assert task_seed(20060223, "packings/hertz_p1e-03_d0.20_n10000/000000") == 8763529976510659107  # value of this derivation, pinned
+
+
+def test_snooker_and_percolation_tasks_give_deterministic_rows():
+    for task in (expand_tasks(job(snooker=[SNOOKER]))[1], expand_tasks(job(percolation=[PERCOLATION]))[0]):
+        a, b = run_task(task), run_task(task)
+        assert a.ok and b.ok, a.error
+        assert set(a.arrays) == set(ROW_ARRAYS)
+        assert a.arrays["m2"].shape == (3, 41) and a.arrays["f_span"].shape == (3,)
+        for key in ROW_ARRAYS:
+            assert np.array_equal(a.arrays[key], b.arrays[key], equal_nan=True)
+        assert np.all(a.arrays["m2"] >= 0) and np.all(a.arrays["n_bonds"] > 0)
+    other = expand_tasks(job(snooker=[SNOOKER]))[0]
+    assert not np.array_equal(run_task(other).arrays["m2"], run_task(expand_tasks(job(snooker=[SNOOKER]))[1]).arrays["m2"])
+
+
+def test_a_failing_task_is_data_with_a_one_line_error():
+    task = expand_tasks(job(percolation=[dict(PERCOLATION, size=3)]))[0]
+    result = run_task(task)
+    assert not result.ok and result.arrays == {}
+    assert result.error.startswith("InvalidInputError: size: expected an even L") and "\n" not in result.error
+    assert "Traceback" in result.traceback
+
+
+def test_qmodel_task_runs_when_installed():
+    spec = job(qmodel=[{"width": 8, "height": 8, "samples": 2, "count": 1}])
+    check_kinds_available(spec)
+    result = run_task(expand_tasks(spec)[0])
+    assert result.ok, result.error
+    assert result.arrays["m2"].shape == (2, 41)
+
+
+def test_tables_from_rows_match_the_sweep_ensemble_table(tmp_path):
+    spec = job(snooker=[dict(SNOOKER, count=3), dict(SNOOKER, rows=10, count=3)])
+    tasks = expand_tasks(spec)
+    results = [run_task(t) for t in tasks]
+    out = tmp_path / "job.h5"
+    with open_store(out, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        write_run(f, {"status": "test"})
+        for r in results:
+            write_task(f, r, rank=0)
+    table = read_tables(out)["snooker"]
+    # the same samples through forcechains.network.ensemble_table, one group per chain
+    from forcechains.sources.snooker import run_snooker_chain
+
+    per_size, groups = [], []
+    for rows in (8, 10):
+        level, g = [], []
+        for t in tasks:
+            if t.params["rows"] == rows:
+                level += [sweep(n) for n in run_snooker_chain(rows, 3, 2, 0, t.seed)]
+                g += [t.index] * 3
+        per_size.append(level)
+        groups.append(np.array(g))
+    reference = ensemble_table(per_size, spec.f_grid, groups=groups, set_name="snooker")
+    assert np.array_equal(table.sizes, reference.sizes)
+    assert np.allclose(table.m2, reference.m2, rtol=1e-14, atol=0)
+    assert np.allclose(table.m2_err, reference.m2_err, rtol=1e-12, atol=1e-300)
+    recorded = read_job(out)
+    assert recorded["spec"] == spec.to_dict() and all(recorded["done"].values()) and len(recorded["done"]) == 6
+    assert recorded["runs"] == [{"status": "test"}]
+
+
+def test_job_file_refuses_other_forcechains_content(tmp_path):
+    other = tmp_path / "packings.h5"
+    with open_store(other, "a") as f:
+        write_group(f, "packings/x/000000", {"radii": [1.0]})
+    with pytest.raises(SchemaError, match="expected an ensemble job file"):
+        read_job(other)
+    assert read_job(tmp_path / "missing.h5") is None
+
+
+def _have_packings():
+    try:
+        from forcechains.packing import make_packing  # noqa: F401
+        from forcechains.contacts import find_contacts  # noqa: F401
+        from forcechains.subsystems import halve  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _have_packings(), reason="forcechains.packing not installed yet")
+def test_packing_task_stores_packing_and_levels(tmp_path):
+    spec = job(packings=[{"law": "hertz", "pressure": 1e-2, "n_particles": 64, "count": 1, "levels": 2}])
+    task = expand_tasks(spec)[0]
+    result = run_task(task)
+    assert result.ok, result.error
+    assert result.arrays["level"].tolist() == [0, 1, 1]
+    assert result.packing.n_particles == 64 and result.packing.params["seed"] == task.seed
+    out = tmp_path / "p.h5"
+    with open_store(out, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        write_task(f, result)
+        write_task(f, result)  # a rerun replaces, it does not fail on the existing packing
+        assert f"packings/{task.set_name}/000000" in f
+    table = read_tables(out)[task.set_name]
+    assert table.sizes.shape == (2,) and table.sizes[0] < table.sizes[1]
+
+
+def test_task_spec_refuses_wrong_input():
+    with pytest.raises(InvalidInputError, match="task: expected a TaskSpec"):
+        run_task({"kind": "snooker"})
+    assert TaskSpec("snooker", "s", 3, {}, 0).task_id == "snooker/s/000003"
