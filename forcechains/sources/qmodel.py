@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import _check
 from .._numba import njit
+from ..errors import InvalidInputError
 from ..records import ContactNetwork
 
 VARIANTS = ("weightless", "weighted")
@@ -111,3 +112,38 @@ def run_qmodel(width, height, n_samples, seed, variant="weightless", transient=N
             )
         )
     return out
+
+
+def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", transient=None, f_grid=None,
+                 sweep_variant="sum_excl_largest_over_N", progress=None):
+    """m2(f, N) table of the q-model over `widths` (height = round(aspect * width)), streamed.
+
+    Sample s of width W is seeded by SeedSequence(seed, spawn_key=(W, s)); every sample is its
+    own independent unit. The set name records the variant and aspect ratio.
+    """
+    from ..network import DEFAULT_F_GRID, m2_on_grid, sweep, table_from_grids
+
+    grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
+    n_samples = _check.integer("n_samples", n_samples, minimum=1)
+    seed = _check.integer("seed", seed, minimum=0)
+    aspect = _check.real("aspect", aspect, 0.0, low_open=True)
+    widths = [_check.integer("width", w, minimum=2) for w in widths]
+    if len(set(widths)) != len(widths):
+        raise InvalidInputError(f"widths: expected distinct widths, got {widths}")
+    m2s, nbs, spans = [], [], []
+    for w in widths:
+        h = max(1, int(round(aspect * w)))
+        rows, nb, sp = [], [], []
+        for s in range(n_samples):
+            net = run_qmodel(w, h, 1, np.random.SeedSequence(seed, spawn_key=(w, s)), variant=variant, transient=transient)[0]
+            sw = sweep(net, variant=sweep_variant)
+            rows.append(m2_on_grid(sw, grid))
+            nb.append(sw.n_bonds)
+            sp.append(sw.f_span)
+        m2s.append(np.array(rows))
+        nbs.append(np.array(nb))
+        spans.append(np.array(sp))
+        if progress is not None:
+            progress(w, n_samples)
+    return table_from_grids(m2s, nbs, grid, f_span=spans, set_name=f"qmodel_{variant}_aspect{aspect:g}",
+                            variant=sweep_variant)

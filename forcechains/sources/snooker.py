@@ -356,3 +356,75 @@ def autocorrelation_near_peak(records, f_grid, half_width=0.3) -> dict:
         "f_window": grid[window],
         "tau_window": taus,
     }
+
+
+def pilot_thin(n_rows, burn_in, seed, sweeps=1000, f_grid=None) -> tuple[int, dict]:
+    """Thinning from a measured autocorrelation time: ceil(2 tau_max) sweeps.
+
+    One pilot chain of `sweeps` sweeps after `burn_in`; tau_max is the largest tau_int of m2
+    within +-0.3 <F> of the peak of m2 (the finite-size f_c). Returns (thin, figures).
+    """
+    from ..network import DEFAULT_F_GRID
+
+    grid = DEFAULT_F_GRID if f_grid is None else f_grid
+    seq = np.random.SeedSequence(_check.integer("seed", seed, minimum=0), spawn_key=(int(n_rows), 2**31))
+    ac = autocorrelation_near_peak(m2_series(n_rows, sweeps, 1, burn_in, seq, grid), grid)
+    return max(1, int(np.ceil(2 * ac["tau_max"]))), ac
+
+
+def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, variant="sum_excl_largest_over_N",
+                  shuffle=False, block=10, progress=None):
+    """m2(f, N) tables of the flat ensemble over rack sizes `rows`, streamed (no sample is kept).
+
+    Chain c of size n is seeded by SeedSequence(seed, spawn_key=(n, c)), so results do not depend
+    on the order of work. Per chain: `burn_in` sweeps, then `n_samples` samples `thin` sweeps
+    apart (thin: int, or a dict n -> thin). groups: consecutive blocks of `block` samples of a
+    chain form one unit of the error estimate (batch means). shuffle=True also returns the table
+    of the same forces randomly permuted over the bonds ('snooker_shuffled': percolation on the
+    same geometry with the same force distribution). Returns [table] or [table, shuffled].
+    """
+    from ..network import DEFAULT_F_GRID, m2_on_grid, sweep, table_from_grids
+    from .percolation import shuffled_forces
+
+    grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
+    n_samples = _check.integer("n_samples", n_samples, minimum=1)
+    burn_in = _check.integer("burn_in", burn_in, minimum=0)
+    n_chains = _check.integer("n_chains", n_chains, minimum=1)
+    block = _check.integer("block", block, minimum=1)
+    seed = _check.integer("seed", seed, minimum=0)
+    sizes = [snooker_geometry(n).n_rows for n in rows]
+    if len(set(sizes)) != len(sizes):
+        raise InvalidInputError(f"rows: expected distinct rack sizes, got {list(rows)}")
+    thins = {n: _check.integer(f"thin[{n}]", thin[n] if isinstance(thin, dict) else thin, minimum=1) for n in sizes}
+    kinds = ("plain", "shuffled") if shuffle else ("plain",)
+    data = {k: ([], [], [], []) for k in kinds}
+    blocks_per_chain = -(-n_samples // block)
+    for n in sizes:
+        acc = {k: ([], [], [], []) for k in kinds}
+        for c in range(n_chains):
+            chain = SnookerChain(n, np.random.SeedSequence(seed, spawn_key=(n, c)))
+            shuffle_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n, c, 1)))
+            chain.sweep(burn_in)
+            for q in range(n_samples):
+                chain.sweep(thins[n])
+                net = chain.network()
+                nets = {"plain": net}
+                if shuffle:
+                    nets["shuffled"] = shuffled_forces(net, shuffle_rng)
+                for k, x in nets.items():
+                    s = sweep(x, variant=variant)
+                    acc[k][0].append(m2_on_grid(s, grid))
+                    acc[k][1].append(s.n_bonds)
+                    acc[k][2].append(c * blocks_per_chain + q // block)
+                    acc[k][3].append(s.f_span)
+            if progress is not None:
+                progress(n, c + 1, n_chains)
+        for k in kinds:
+            for dst, src in zip(data[k], acc[k]):
+                dst.append(np.array(src))
+    out = []
+    for k in kinds:
+        m2, nb, groups, spans = data[k]
+        name = "snooker" if k == "plain" else "snooker_shuffled"
+        out.append(table_from_grids(m2, nb, grid, groups=groups, f_span=spans, set_name=name, variant=variant))
+    return out

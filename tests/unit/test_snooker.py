@@ -113,3 +113,45 @@ def test_network_record():
 def test_bad_input(call, match):
     with pytest.raises(InvalidInputError, match=match):
         call()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [26, 103])
+def test_exact_after_1e8_moves(n):
+    chain = sk.SnookerChain(n, seed=123)
+    for _ in range(10):
+        chain.advance(10**7)
+    fig = sk.check_forces(chain.geometry, chain.forces)
+    assert fig["max_residual_rel"] < 1e-10
+    assert fig["min_force"] >= 0
+    assert abs(fig["mean_force"] - 1.0) < 1e-12
+    chain.reproject()
+    assert sk.check_forces(chain.geometry, chain.forces)["max_residual_rel"] < 1e-13
+
+
+def test_autocorrelation_time_of_ar1():
+    # AR(1) x_t = a x_{t-1} + noise has tau_int = (1 + a) / (1 - a) exactly
+    rng = np.random.default_rng(0)
+    a = 0.8
+    noise = rng.normal(size=200_000)
+    x = np.empty_like(noise)
+    x[0] = noise[0]
+    for t in range(1, x.size):
+        x[t] = a * x[t - 1] + noise[t]
+    assert sk.integrated_autocorrelation_time(x) == pytest.approx(9.0, rel=0.1)
+    assert sk.integrated_autocorrelation_time(rng.normal(size=50_000)) == pytest.approx(1.0, abs=0.1)
+    with pytest.raises(InvalidInputError, match="series: expected at least 4 values, got 2"):
+        sk.integrated_autocorrelation_time([1.0, 2.0])
+
+
+def test_streamed_tables_are_deterministic():
+    a = sk.snooker_table([6, 8], n_samples=6, thin=2, burn_in=10, n_chains=2, seed=3, shuffle=True, block=3)
+    b = sk.snooker_table([6, 8], n_samples=6, thin=2, burn_in=10, n_chains=2, seed=3, shuffle=True, block=3)
+    assert [t.set_name for t in a] == ["snooker", "snooker_shuffled"]
+    np.testing.assert_array_equal(a[0].m2, b[0].m2)
+    np.testing.assert_array_equal(a[1].m2, b[1].m2)
+    assert a[0].sizes.tolist() == [45.0, 84.0]
+    # 2 chains x 6 samples in blocks of 3: 4 independent units per size
+    assert len(np.unique(a[0].groups[0])) == 4
+    with pytest.raises(InvalidInputError, match="rows: expected distinct rack sizes"):
+        sk.snooker_table([6, 6], 2, 1, 1, 1, 0)
