@@ -1,0 +1,274 @@
+"""Frictionless packings at a target pressure: FIRE 2.0 on the enthalpy, the cell a coordinate.
+
+Units: lengths in the mean radius R; forces in E'R^2 (Hertz) or kR (harmonic); pressure
+p = p_2D / (2R) in E' (Hertz) or p = p_2D / k (harmonic), p_2D = (1/2A) sum_c F_c l_c.
+
+Method. H(x, L) = U(x) + P_2D L^2 is minimised over the grain positions and the side L of the
+periodic square cell with FIRE 2.0 (Guenole et al., Comput. Mater. Sci. 173, 109584 (2020);
+FIRE: Bitzek et al., PRL 97, 170201 (2006)), semi-implicit Euler, unit masses. Positions are
+kept scaled (s = x / L) so that a change of the cell coordinate u = c log L moves every grain
+affinely; its generalised force is -dH/du = (sum_c F_c l_c - 2 A P_2D) / c = 2A (p_2D - P_2D) / c.
+The cell factor c = cell_factor * sqrt(2N) gives the cell mode a stiffness comparable to one
+grain's (sum_c k l^2 ~ 8 N k against z k ~ 4 k), so neither slows the other. The largest time
+step follows the current mean contact stiffness (dt_max = dt_factor / sqrt(<dF/dn>)), which makes
+the minimiser scale-free from p = 1e-6 to p = 0.3. A Verlet list with a skin is rebuilt (cell
+list, geometry.py) only when the largest displacement or the cell shrinkage could let an unlisted
+pair touch. Python owns the outer loop: the kernel advances a chunk of steps and returns.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import scipy.sparse as sparse
+import scipy.sparse.linalg as splinalg
+
+from ..errors import ConvergenceError
+from . import _fire_kernels as _k
+from .potentials import LAW_CODES, pressure_2d
+
+
+def minimize_enthalpy(
+    positions,
+    radii,
+    box_length,
+    law,
+    pressure,
+    *,
+    residual_tol=1e-10,
+    pressure_tol=1e-8,
+    max_steps=1_000_000,
+    skin=None,
+    dt_factor=0.5,
+    cell_factor=1.0,
+    chunk=500,
+    newton_below=1e-3,
+    progress=None,
+    time_limit=None,
+):
+    """Minimise U + P A from a start; inputs are assumed valid (make_packing validates).
+
+    Returns (positions (n, 2) wrapped into [0, L), box_length, info dict). Raises
+    ConvergenceError with (positions, box_length, info) as `state` when `max_steps` or
+    `time_limit` (seconds) runs out, or when the state stops being finite.
+    """
+    t0 = time.perf_counter()
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    n = radii.shape[0]
+    s = np.ascontiguousarray(positions, dtype=np.float64) / box_length
+    v = np.zeros_like(s)
+    code = LAW_CODES[law]
+    target = pressure_2d(pressure, law)
+    if skin is None:
+        skin = 0.3 * float(np.mean(radii))
+    c = cell_factor * math.sqrt(2.0 * n)
+    # before the first contacts the step follows the stiffness expected at the target pressure
+    k_guess = 1.0 if law == "harmonic" else math.sqrt(0.5 * (2.0 * pressure / 0.471) ** (2.0 / 3.0))
+    dt_max = dt_factor / math.sqrt(k_guess)
+    fstate = np.array([float(box_length), 0.0, 0.1 * dt_max, _k.ALPHA0, dt_max])
+    istate = np.zeros(4, dtype=np.int64)
+    out = None
+    newton_iterations = 0
+    newton_tries = 0
+    next_newton = newton_below
+    while True:
+        todo = min(chunk, max_steps - int(istate[2]))
+        out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, max(todo, 0),
+                              residual_tol, pressure_tol)
+        if out[0] != 1.0 and newton_below > 0 and out[1] <= next_newton and np.isfinite(out[1]):
+            newton_tries += 1
+            box, its, _ = _newton_polish(s, radii, float(fstate[0]), code, target, c, skin, residual_tol,
+                                         pressure_tol)
+            newton_iterations += its
+            fstate[0] = box
+            v[:] = 0.0
+            fstate[1] = 0.0
+            fstate[2] = 0.1 * fstate[4]
+            fstate[3] = _k.ALPHA0
+            istate[0] = istate[1] = 0
+            out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, 0,
+                                  residual_tol, pressure_tol)
+            # if Newton could not finish, let FIRE bring the state ten times closer first
+            next_newton = 0.1 * min(next_newton, float(out[1]))
+        if progress is not None:
+            progress(int(istate[2]), float(out[1]), float(out[2]))
+        finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
+        if out[0] == 1.0 or not finite:
+            break
+        if istate[2] >= max_steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
+            break
+    box = float(fstate[0])
+    wall = time.perf_counter() - t0
+    info = {
+        "method": "FIRE 2.0 on the enthalpy (cell as a coordinate)",
+        "iterations": int(istate[2]),
+        "neighbor_rebuilds": int(istate[3]),
+        "residual_all": float(out[1]),
+        "pressure": float(out[5]) / (target / pressure),
+        "pressure_error": float(out[2]),
+        "n_contacts": int(out[3]),
+        "mean_force": float(out[4]),
+        "newton_iterations": newton_iterations,
+        "newton_attempts": newton_tries,
+        "wall_s": wall,
+        "skin": float(skin),
+        "dt_factor": float(dt_factor),
+        "cell_factor": float(cell_factor),
+    }
+    if not finite:
+        raise ConvergenceError(f"minimiser: expected a finite state, got NaN or inf after {info['iterations']} steps",
+                               state=None)
+    s -= np.floor(s)
+    s[s >= 1.0] = 0.0
+    x = s * box
+    x[x >= box] = 0.0
+    info["converged"] = bool(out[0] == 1.0)
+    return x, box, info
+
+
+def _backbone(s, radii, box, code, target, c, skin):
+    """Neighbour list, rattlers and the enthalpy gradient of the load-bearing network.
+
+    Bonds touching a rattler are left out (their grains are handled by clearing, not Newton).
+    Returns a dict of the list, pair state, rattler flags, bond mask, gradient (g_x, g_u) and
+    figures (residual over non-rattlers / <F>, pressure error).
+    """
+    from ..contacts import _rattlers_kernel
+
+    n = radii.shape[0]
+    pi, pj, shift, rsum, coef = _k._build_list_kernel(s, radii, box, skin, code)
+    st = _pair_state(s, box, pi, pj, shift, rsum, coef, code)
+    touch = st["force"] > 0.0
+    rattler = _rattlers_kernel(n, pi[touch], pj[touch], 3)
+    bond = touch & ~rattler[pi] & ~rattler[pj]
+    out = dict(pi=pi, pj=pj, shift=shift, rsum=rsum, coef=coef, rattler=rattler, bond=bond, **st)
+    _gradient(out, n, box, target, c)
+    return out
+
+
+def _pair_state(s, box, pi, pj, shift, rsum, coef, code):
+    force, stiff, length, normal = _k._pair_state_kernel(s, box, pi, pj, shift, rsum, coef, code)
+    return dict(force=force, stiff=stiff, length=length, normal=normal)
+
+
+def _gradient(st, n, box, target, c):
+    b = st["bond"]
+    i, j = st["pi"][b], st["pj"][b]
+    fvec = st["force"][b, None] * st["normal"][b]
+    net = np.zeros((n, 2))
+    np.add.at(net, j, fvec)
+    np.subtract.at(net, i, fvec)
+    area = box * box
+    virial = float(np.sum(st["force"][b] * st["length"][b]))
+    nb = int(b.sum())
+    mean_force = float(st["force"][b].mean()) if nb else 0.0
+    live = ~st["rattler"]
+    fmax = float(np.hypot(net[live, 0], net[live, 1]).max()) if live.any() else 0.0
+    st["g_x"] = -net
+    st["g_u"] = -(virial - 2.0 * area * target) / c
+    st["residual"] = fmax / mean_force if mean_force > 0 else math.inf
+    st["pressure_error"] = virial / (2.0 * area * target) - 1.0
+    st["merit"] = float(np.sum(net[live] ** 2) + st["g_u"] ** 2)
+
+
+def _newton_step(st, n, box, target, c):
+    """Newton direction (dx (n, 2), du) of the enthalpy on the load-bearing grains, or None.
+
+    The Hessian over the non-rattler positions (one grain pinned, which removes the two
+    translations) is factorised with symmetric diagonal pivoting; then its pivots are its
+    inertia (Sylvester), so a negative pivot proves the state is not a stable minimum and no
+    step is taken. The cell coordinate enters through its Schur complement.
+    """
+    b = st["bond"]
+    live = np.flatnonzero(~st["rattler"])
+    if live.size < 2:
+        return None
+    dof = -np.ones(n, dtype=np.int64)
+    dof[live[1:]] = np.arange(live.size - 1)
+    m = live.size - 1
+    i, j = st["pi"][b], st["pj"][b]
+    f, k, ell = st["force"][b], st["stiff"][b], st["length"][b]
+    nx, ny = st["normal"][b, 0], st["normal"][b, 1]
+    t = f / ell
+    kxx = k * nx * nx - t * (1.0 - nx * nx)
+    kyy = k * ny * ny - t * (1.0 - ny * ny)
+    kxy = (k + t) * nx * ny
+    rows, cols, vals = [], [], []
+    for a, bb, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+        da, db = dof[a], dof[bb]
+        ok = (da >= 0) & (db >= 0)
+        for (ra, cb, v) in ((0, 0, kxx), (1, 1, kyy), (0, 1, kxy), (1, 0, kxy)):
+            rows.append(2 * da[ok] + ra)
+            cols.append(2 * db[ok] + cb)
+            vals.append(sign * v[ok])
+    hess = sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * m, 2 * m))
+    coupling = np.zeros((n, 2))
+    w = ((k * ell - f) / c)[:, None] * st["normal"][b]
+    np.add.at(coupling, j, w)
+    np.subtract.at(coupling, i, w)
+    area = box * box
+    h = (np.sum(k * ell * ell - f * ell) + 4.0 * target * area) / (c * c)
+    sel = live[1:]
+    bvec = coupling[sel].ravel()
+    gx = st["g_x"][sel].ravel()
+    try:
+        lu = splinalg.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+    except RuntimeError:  # exactly singular
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(lu.U.diagonal() > 0.0):
+        return None
+    kg = lu.solve(gx)
+    kb = lu.solve(bvec)
+    schur = h - bvec @ kb
+    if not schur > 0.0:
+        return None
+    du = (-st["g_u"] + bvec @ kg) / schur
+    dx = np.zeros((n, 2))
+    dx[sel] = (-(kg + kb * du)).reshape(-1, 2)
+    return dx, du
+
+
+def _newton_polish(s, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=20):
+    """Newton iterations on the load-bearing network, then rattlers moved out of contact.
+
+    Modifies s in place; returns (box, iterations, success). Each step is damped (halved up to
+    6 times) until the squared gradient norm decreases, and kept below skin / 4 so the
+    neighbour list stays valid during the line search.
+    """
+    n = radii.shape[0]
+    st = _backbone(s, radii, box, code, target, c, skin)
+    it = 0
+    success = False
+    while it < max_iter:
+        if st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
+            success = True
+            break
+        step = _newton_step(st, n, box, target, c)
+        if step is None:
+            break
+        dx, du = step
+        biggest = float(np.abs(dx).max()) + box * abs(math.expm1(du / c)) if n else 0.0
+        lam = min(1.0, 0.25 * skin / biggest) if biggest > 0 else 1.0
+        accepted = False
+        for _ in range(7):
+            s_try = s + lam * dx / box
+            box_try = box * math.exp(lam * du / c)
+            trial = dict(st)
+            trial.update(_pair_state(s_try, box_try, st["pi"], st["pj"], st["shift"], st["rsum"], st["coef"], code))
+            trial["bond"] = st["bond"] & (trial["force"] > 0.0)
+            _gradient(trial, n, box_try, target, c)
+            if trial["merit"] < st["merit"]:
+                accepted = True
+                break
+            lam *= 0.5
+        it += 1
+        if not accepted:
+            break
+        s[:] = s_try
+        box = box_try
+        st = _backbone(s, radii, box, code, target, c, skin)
+    if success:
+        _k._clear_rattlers_kernel(s, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"], 100)
+    return box, it, success
