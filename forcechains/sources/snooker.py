@@ -379,7 +379,8 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     Chain c of size n is seeded by SeedSequence(seed, spawn_key=(n, c)), so results do not depend
     on the order of work. Per chain: `burn_in` sweeps, then `n_samples` samples `thin` sweeps
     apart (thin: int, or a dict n -> thin). groups: consecutive blocks of `block` samples of a
-    chain form one unit of the error estimate (batch means). shuffle=True also returns the table
+    chain form one unit of the error estimate (batch means); unit ids differ between sizes
+    (independent chains), so the collapse bootstrap resamples each size on its own. shuffle=True also returns the table
     of the same forces randomly permuted over the bonds ('snooker_shuffled': percolation on the
     same geometry with the same force distribution). Returns [table] or [table, shuffled].
     """
@@ -399,7 +400,7 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     kinds = ("plain", "shuffled") if shuffle else ("plain",)
     data = {k: ([], [], [], []) for k in kinds}
     blocks_per_chain = -(-n_samples // block)
-    for n in sizes:
+    for z, n in enumerate(sizes):
         acc = {k: ([], [], [], []) for k in kinds}
         for c in range(n_chains):
             chain = SnookerChain(n, np.random.SeedSequence(seed, spawn_key=(n, c)))
@@ -415,7 +416,7 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
                     s = sweep(x, variant=variant)
                     acc[k][0].append(m2_on_grid(s, grid))
                     acc[k][1].append(s.n_bonds)
-                    acc[k][2].append(c * blocks_per_chain + q // block)
+                    acc[k][2].append((z * n_chains + c) * blocks_per_chain + q // block)
                     acc[k][3].append(s.f_span)
             if progress is not None:
                 progress(n, c + 1, n_chains)
