@@ -80,3 +80,21 @@ def test_networks_shape_determinism_and_spanning():
 def test_bad_input(call, match):
     with pytest.raises(InvalidInputError, match=match):
         call()
+
+
+def test_cli_writes_a_table(tmp_path):
+    from forcechains.cli import main
+    from forcechains.io.sweeps import read_m2_tables
+
+    out = tmp_path / "q.h5"
+    assert main(["qmodel", "--widths", "6", "9", "--samples", "5", "--model", "weighted", "--out", str(out)]) == 0
+    (table,) = read_m2_tables(str(out))
+    assert table.set_name == "qmodel_weighted_aspect1"
+    assert table.sizes.tolist() == [2 * 6 * 6, 2 * 9 * 9]
+
+
+def test_cli_bad_input(capsys):
+    from forcechains.cli import main
+
+    assert main(["qmodel", "--widths", "1", "8"]) == 2
+    assert capsys.readouterr().err.strip() == "forcechains: error: widths: expected integers >= 2, got 1"

@@ -155,3 +155,35 @@ def test_streamed_tables_are_deterministic():
     assert len(np.unique(a[0].groups[0])) == 4
     with pytest.raises(InvalidInputError, match="rows: expected distinct rack sizes"):
         sk.snooker_table([6, 6], 2, 1, 1, 1, 0)
+
+
+def test_cli_writes_tables(tmp_path, capsys):
+    from forcechains.cli import main
+    from forcechains.io.sweeps import read_m2_tables, read_tables_csv
+
+    out, csv = tmp_path / "s.h5", tmp_path / "s.csv"
+    rc = main(["snooker", "--rows", "6", "8", "--samples", "4", "--chains", "2", "--burn-in", "5", "--thin", "0",
+               "--pilot", "60", "--shuffle", "--out", str(out), "--csv", str(csv)])
+    assert rc == 0
+    tables = {t.set_name: t for t in read_m2_tables(str(out))}
+    assert set(tables) == {"snooker", "snooker_shuffled"}
+    assert tables["snooker"].sizes.tolist() == [45.0, 84.0]
+    assert tables["snooker"].samples[0].shape[0] == 8
+    assert len(read_tables_csv(str(csv))) == 2
+    assert "pilot tau_int" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--rows", "3"], "n_rows: expected an integer >= 4, got 3"),
+        (["--rows", "6", "--burn-in", "-1"], "burn-in: expected an integer >= 0, got -1"),
+        (["--rows", "6", "--samples", "0"], "samples: expected an integer >= 1, got 0"),
+    ],
+)
+def test_cli_bad_input(argv, message, capsys):
+    from forcechains.cli import main
+
+    assert main(["snooker", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"forcechains: error: {message}"

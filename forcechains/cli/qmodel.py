@@ -1,0 +1,59 @@
+"""`forcechains qmodel`: m2(f, N) tables of the scalar q-model (SCIENCE.md section 6).
+
+width x height bond layers (height = aspect * width) of a laterally periodic triangular lattice,
+q ~ U(0, 1) per site, uniform top load; --variant weightless (default) or weighted ("+1" grain
+weight); --transient top layers discarded (default: width). N = 2 width height bonds. Every
+sample is independent; sample s of width W is seeded by (seed, W, s).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+from ..errors import InvalidInputError
+from .sweep import add_table_options, check_outputs, grid_from_args, print_summary, write_outputs
+
+
+def run(args):
+    from .. import __version__
+    from ..sources.qmodel import qmodel_table
+
+    if args.samples < 1:
+        raise InvalidInputError(f"samples: expected an integer >= 1, got {args.samples}")
+    for name in ("seed",) + (("transient",) if args.transient is not None else ()):
+        if getattr(args, name) < 0:
+            raise InvalidInputError(f"{name}: expected an integer >= 0, got {getattr(args, name)}")
+    if min(args.widths) < 2:
+        raise InvalidInputError(f"widths: expected integers >= 2, got {min(args.widths)}")
+    if not args.aspect > 0:
+        raise InvalidInputError(f"aspect: expected a number > 0, got {args.aspect}")
+    f_grid = grid_from_args(args)
+    check_outputs(args)
+    t0 = time.perf_counter()
+
+    def progress(w, n):
+        print(f"# width {w}: {n} samples, {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+
+    table = qmodel_table(args.widths, args.samples, args.seed, aspect=args.aspect, variant=args.model,
+                         transient=args.transient, f_grid=f_grid, sweep_variant=args.variant, progress=progress)
+    provenance = {"command": "qmodel", "widths": sorted(args.widths), "aspect": args.aspect, "model": args.model,
+                  "transient": args.transient if args.transient is not None else "width", "samples": args.samples,
+                  "seed": args.seed, "force_units": "top load per site", "package_version": __version__}
+    write_outputs(args, [table], provenance)
+    print_summary([table])
+    print(f"# {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("qmodel", help="m2 tables of the scalar q-model", description=__doc__)
+    p.add_argument("--widths", type=int, nargs="+", default=[16, 23, 32, 45, 64], metavar="W",
+                   help="lattice widths (default 16 23 32 45 64: N doubling)")
+    p.add_argument("--aspect", type=float, default=1.0, help="height / width in layers (default 1)")
+    p.add_argument("--model", default="weightless", choices=("weightless", "weighted"),
+                   help="weightless grains (default) or the '+1' grain weight")
+    p.add_argument("--transient", type=int, default=None, help="top layers discarded (default: width)")
+    p.add_argument("--samples", type=int, default=1000, help="samples per width (default 1000)")
+    p.add_argument("--seed", type=int, default=0)
+    add_table_options(p)
+    p.set_defaults(run=run)
