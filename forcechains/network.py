@@ -109,32 +109,40 @@ def _sweep_pieces(network, forces, node_piece, n_pieces, boundary, mode, variant
     start, n_steps, step_force, s2, smax, ncl, fsum, nb, span = _sweep_kernel(
         order, network.i, network.j, forces[order], cut, image, node_piece, n_pieces, boundary, mode
     )
+    # derived arrays for all pieces at once (same divisions, so identical bits to one piece alone)
+    nbf = nb.astype(np.float64)
+    mean = np.zeros(n_pieces)
+    np.divide(fsum, nbf, out=mean, where=nb > 0)
+    if np.any((nb > 0) & (mean <= 0.0)):
+        raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
+    if n_pieces == 1:
+        thresholds = step_force / mean[0] if nb[0] else step_force
+        m2 = (s2 - smax * smax).astype(np.float64)
+        rest = m2.copy()
+        if nb[0]:
+            m2 /= nbf[0]
+    else:
+        row_piece = np.repeat(np.arange(n_pieces), n_steps)
+        thresholds = step_force / mean[row_piece]
+        rest = (s2 - smax * smax).astype(np.float64)
+        m2 = rest / nbf[row_piece]
+    m2c = np.where(ncl > 1, rest / np.maximum(ncl - 1, 1), 0.0)
+    for a in (thresholds, m2, m2c, smax, ncl):
+        a.setflags(write=False)
     out = []
     for p in range(n_pieces):
-        n = int(nb[p])
         lo, hi = start[p], start[p] + n_steps[p]
-        mean = fsum[p] / n if n else 0.0
-        if n and mean <= 0.0:
-            raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
-        if n:
-            thresholds = step_force[lo:hi] / mean
-        else:
-            thresholds = np.empty(0)
-        q2, qmax, qcl = s2[lo:hi], smax[lo:hi], ncl[lo:hi]
-        rest = (q2 - qmax * qmax).astype(np.float64)
-        m2 = rest / n if n else np.empty(0)
-        m2c = np.where(qcl > 1, rest / np.maximum(qcl - 1, 1), 0.0)
-        f_span = float(span[p] / mean) if n and not np.isnan(span[p]) else float("nan")
+        n = int(nb[p])
         out.append(
             Sweep(
-                thresholds=_readonly(thresholds),
-                m2=_readonly(m2),
-                m2_clusters=_readonly(m2c),
-                s_max=_readonly(qmax.copy()),
-                n_clusters=_readonly(qcl.copy()),
-                f_span=f_span,
+                thresholds=thresholds[lo:hi],
+                m2=m2[lo:hi],
+                m2_clusters=m2c[lo:hi],
+                s_max=smax[lo:hi],
+                n_clusters=ncl[lo:hi],
+                f_span=float(span[p] / mean[p]) if n and not np.isnan(span[p]) else float("nan"),
                 n_bonds=n,
-                mean_force=float(mean),
+                mean_force=float(mean[p]),
                 variant=variant,
             )
         )

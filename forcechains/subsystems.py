@@ -38,7 +38,7 @@ def _layout(network):
     if not network.periodic:
         cut = np.zeros(network.n_contacts, bool)
     elif network.image is not None:
-        cut = np.any(network.image != 0, axis=1)
+        cut = (network.image[:, 0] != 0) | (network.image[:, 1] != 0)
     elif network.branch is not None:
         cut = np.any(np.rint((u[i] + network.branch - u[j]) / box) != 0, axis=1)
     else:

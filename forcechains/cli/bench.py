@@ -8,6 +8,7 @@ BENCHES = (
     "friction",
     "collapse",
     "snooker",
+    "sweep",
 )
 
 

@@ -1,0 +1,116 @@
+"""`forcechains bench sweep`: speed of the sweep against one sort, and m2 error against samples.
+
+Units: times in milliseconds; f in units of the sample's mean force; N in bonds.
+
+1. Speed: the sweep of one ~25,000-bond network with all five subsystem levels (one sort, one
+   union-find pass per level: subsystems.sweep_levels), against np.argsort of its forces measured
+   in the same process (the goal is a ratio <= 3); also the sweep of the full cell alone, the
+   naive route (halve, then sweep every piece with its own sort) and one LabelIndex.labels call.
+   The network is a packing from --packing FILE (forcechains.contacts), else a periodic
+   triangular lattice of L = 90 (24,300 bonds, i.i.d. forces).
+2. Error: m2 at the exact f_c of triangular-lattice percolation (L = --error-size) as a function
+   of the number of samples: the standard error of the mean over samples, relative, against the
+   1.6 / sqrt(samples) rule of SCIENCE.md section 7, and the time per sample.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import median_time, print_table, write_json
+
+
+def _network(path, set_name):
+    if path is None:
+        from ..sources.percolation import lattice_network
+
+        return lattice_network("triangular", 90, 0), "triangular lattice L=90 (iid U(0,1))"
+    from ..contacts import find_contacts
+    from ..io.packings import read_packings
+    from ..io.store import open_store
+
+    with open_store(path) as f:
+        for set_, index, packing in read_packings(f, set_name):
+            net = find_contacts(packing)
+            return net, f"packing {set_}/{index} of {packing.n_particles} grains"
+    from ..errors import InvalidInputError
+
+    raise InvalidInputError(f"packing: expected a file with packings, got none in {path!r}")
+
+
+def speed(net, repeats=7):
+    """Rows of median times (ms) and their ratio to one np.argsort of the forces."""
+    from ..network import LabelIndex, sweep
+    from ..subsystems import halve, sweep_levels
+
+    sweep(net)
+    sweep_levels(net, 5)  # compile outside the timings
+    li = LabelIndex(net)
+    li.labels(1.0)
+    t_sort, _ = median_time(lambda: np.argsort(net.force), repeats)
+    t_full, _ = median_time(lambda: sweep(net), repeats)
+    t_levels, _ = median_time(lambda: sweep_levels(net, 5), repeats)
+    pieces = halve(net, 5)
+    t_halve, _ = median_time(lambda: halve(net, 5), max(3, repeats // 2))
+    t_naive, _ = median_time(lambda: [[sweep(p) for p in level] for level in pieces], max(3, repeats // 2))
+    t_labels, _ = median_time(lambda: li.labels(1.3), repeats)
+    t_summary, _ = median_time(lambda: li.summary(1.3), repeats)
+    rows = [
+        ("np.argsort(force) (baseline)", t_sort),
+        ("sweep, full cell", t_full),
+        ("sweep_levels, 5 levels (31 samples)", t_levels),
+        ("halve(5) (piece records)", t_halve),
+        ("sweep of every halve() piece, own sorts", t_naive),
+        ("LabelIndex.labels(f)", t_labels),
+        ("LabelIndex.summary(f)", t_summary),
+    ]
+    return [{"what": w, "ms": 1e3 * t, "x_argsort": t / t_sort} for w, t in rows]
+
+
+def error_vs_samples(size=64, counts=(25, 100, 400, 1600), seed=0):
+    """Relative standard error of m2(f_c) against the number of samples (triangular lattice)."""
+    import time
+
+    from ..sources.percolation import f_c_uniform, percolation_samples
+
+    fc = f_c_uniform("triangular")
+    t0 = time.perf_counter()
+    m2, nb, _ = percolation_samples("triangular", size, max(counts), seed=seed, f_grid=np.array([fc]))
+    per_sample = (time.perf_counter() - t0) / max(counts)
+    v = m2[:, 0]
+    rows = []
+    for n in counts:
+        x = v[:n]
+        rel = x.std(ddof=1) / np.sqrt(n) / x.mean()
+        rows.append({"samples": n, "N": int(nb[0]), "m2(f_c)": float(x.mean()), "rel_err": float(rel),
+                     "rel_spread": float(x.std(ddof=1) / x.mean()), "1.6/sqrt(n)": 1.6 / np.sqrt(n),
+                     "seconds": per_sample * n})
+    return rows
+
+
+def register(topics):
+    p = topics.add_parser("sweep", help="sweep speed against one sort; m2 error against samples", description=__doc__)
+    p.add_argument("--packing", metavar="FILE", help="packings HDF5 file: bench its first packing's network")
+    p.add_argument("--set", default=None, help="parameter set in --packing")
+    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--error-size", type=int, default=64, help="lattice L of the error table")
+    p.add_argument("--samples", type=int, nargs="+", default=[25, 100, 400, 1600])
+    p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    p.set_defaults(run=run)
+
+
+def run(args):
+    from .. import _check
+
+    _check.integer("repeats", args.repeats, minimum=1)
+    for n in args.samples:
+        _check.integer("samples", n, minimum=2)
+    net, what = _network(args.packing, args.set)
+    print(f"# speed: {what}, {net.n_contacts} bonds, {net.n_nodes} grains")
+    rows = speed(net, args.repeats)
+    print_table(rows, ["what", "ms", "x_argsort"])
+    print(f"# error: m2 at f_c, triangular lattice L={args.error_size}")
+    err = error_vs_samples(args.error_size, tuple(sorted(args.samples)))
+    print_table(err, ["samples", "N", "m2(f_c)", "rel_err", "rel_spread", "1.6/sqrt(n)", "seconds"])
+    if args.json:
+        write_json(args.json, {"network": what, "n_bonds": net.n_contacts, "speed": rows, "error": err})
+    return 0
