@@ -86,14 +86,14 @@ def run(args):
         wall = info["wall_s"]
         compress = info["wall_to_pressure_1pct"] - info["relax_wall_s"]
         row = dict(
-            seed=seed, converged=info["converged"], wall_s=wall, steps=info["steps"],
-            ms_per_step=1e3 * info["kernel_s"] / info["steps"],
+            seed=seed, converged=info["converged"], wall_s=wall, steps=info["iterations"],
+            ms_per_step=1e3 * info["kernel_s"] / info["iterations"],
             baseline_ms_step=1e3 * cost["full"], steps_equiv=wall / cost["full"],
             kernel_pct=100 * info["kernel_s"] / wall, rebuild_pct=100 * info["rebuild_s"] / wall,
             relax_pct=100 * info["relax_wall_s"] / wall, compress_pct=100 * compress / wall,
             settle_pct=100 * (wall - info["wall_to_pressure_1pct"]) / wall,
             pair_loop_pct=100 * (1 - cost["grains_only"] / cost["full"]),
-            z=info["z"], z_nr=info["z_nonrattler"],
+            z=info["z"], z_nr=info["z_no_rattlers"],
             ft_max=info["max_ft_over_mean_fn"], ft_mean=info["mean_ft_over_mean_fn"],
         )
         rows.append(row)

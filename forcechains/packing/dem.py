@@ -356,7 +356,7 @@ def make_frictional_packing(
 
     info = _summary(st, mu, pressure, last)
     info.update(
-        steps=int(steps), relax_steps=int(relax_steps), rebuilds=int(st.rebuilds),
+        method="damped Hertz-Mindlin DEM, pressure feedback", iterations=int(steps), relax_steps=int(relax_steps), rebuilds=int(st.rebuilds),
         relax_wall_s=relax_wall,
         steps_to_pressure_1pct=int(first_close[0]) if first_close else -1,
         wall_to_pressure_1pct=float(first_close[1]) if first_close else -1.0,
@@ -367,7 +367,7 @@ def make_frictional_packing(
     if not ok:
         raise ConvergenceError(
             f"make_frictional_packing: not static after {steps} steps ({info['wall_s']:.1f} s): "
-            f"ke/grain {info['ke_per_grain']:.2e}, force residual {info['force_residual']:.2e}, "
+            f"ke/grain {info['ke_per_grain']:.2e}, force residual {info['residual']:.2e}, "
             f"torque residual {info['torque_residual']:.2e}, pressure error {info['pressure_error']:.2e}",
             state=packing,
         )
@@ -390,16 +390,17 @@ def _summary(st, mu, pressure, last):
         pressure=p,
         pressure_error=abs(p / pressure - 1.0),
         ke_per_grain=float(last.get("ke", math.inf)),
-        force_residual=float(last.get("fres", math.inf)),
+        residual=float(last.get("fres", math.inf)),
         torque_residual=float(last.get("tres", math.inf)),
         n_contacts=int(i.shape[0]),
         z=2.0 * i.shape[0] / n,
-        z_nonrattler=2.0 * int(keep.sum()) / n_free if n_free else 0.0,
+        z_no_rattlers=2.0 * int(keep.sum()) / n_free if n_free else 0.0,
         n_rattlers=int(rattler.sum()),
         rattler_rule="fewer than 2 contacts, iterated" if mu > 0 else "fewer than 3 contacts, iterated",
-        phi=float(math.pi * np.sum(st.radii**2) / length**2),
+        area_fraction=float(math.pi * np.sum(st.radii**2) / length**2),
         mean_overlap=float(ov.mean()) if ov.size else 0.0,
-        mean_normal_force=mean_fn,
+        max_overlap=float(ov.max()) if ov.size else 0.0,
+        mean_force=mean_fn,
         sliding_fraction=float(sliding.mean()) if fn.size else 0.0,
         mobilised_99_fraction=float(np.mean(at >= 0.99 * mu * fn)) if mu > 0 and fn.size else 0.0,
         max_ft_over_mean_fn=float(at.max() / mean_fn) if mean_fn else 0.0,

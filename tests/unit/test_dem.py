@@ -104,7 +104,7 @@ def test_coordination_and_rattlers(packing):
     i, j = packing.spring_pairs.T
     assert info["z"] == pytest.approx(2 * len(i) / 100)
     # frictional at low pressure: between isostatic-with-friction (3) and frictionless (4)
-    assert 3.0 < info["z_nonrattler"] < 4.0
+    assert 3.0 < info["z_no_rattlers"] < 4.0
     ratt = dem.frictional_rattlers(100, i, j, 2)
     assert info["n_rattlers"] == ratt.sum()
     # every remaining grain has >= 2 contacts among non-rattlers
@@ -129,7 +129,7 @@ def test_friction_lowers_z():
     z = {}
     for mu in (0.0, 1.0):
         pk = dem.make_frictional_packing(100, 1e-3, 0.2, seed=5, friction=mu)
-        z[mu] = pk.info["z_nonrattler"]
+        z[mu] = pk.info["z_no_rattlers"]
         if mu == 0.0:
             assert np.all(pk.spring_forces == 0.0)
     assert z[0.0] > 4.0  # frictionless, above isostatic at finite pressure

@@ -46,7 +46,7 @@ def _mean_se(values):
 def z_of_mu():
     out = {}
     for mu in (0.0, 0.1, 0.5, 1.0):
-        z = [make_frictional_packing(1000, 1e-3, 0.2, seed=s, friction=mu).info["z_nonrattler"] for s in range(4)]
+        z = [make_frictional_packing(1000, 1e-3, 0.2, seed=s, friction=mu).info["z_no_rattlers"] for s in range(4)]
         out[mu] = _mean_se(z)
     print("\nz without rattlers at p = 1e-3, N = 1000, 4 seeds:",
           {mu: f"{m:.3f} +- {e:.3f}" for mu, (m, e) in out.items()})
@@ -65,19 +65,19 @@ def test_z_decreases_with_friction(z_of_mu):
 def test_low_pressure_frictional_z_between_3_and_4():
     for mu in (0.1, 0.5, 1.0, 10.0):
         pk = make_frictional_packing(1000, 1e-5, 0.2, seed=0, friction=mu)
-        print(f"\np = 1e-5, mu = {mu}: z_nr = {pk.info['z_nonrattler']:.3f}, steps {pk.info['steps']}")
-        assert 3.0 < pk.info["z_nonrattler"] < 4.0
+        print(f"\np = 1e-5, mu = {mu}: z_nr = {pk.info['z_no_rattlers']:.3f}, steps {pk.info['iterations']}")
+        assert 3.0 < pk.info["z_no_rattlers"] < 4.0
 
 
 @pytest.mark.parametrize("pressure, friction", [(1e-5, 0.5), (1e-1, 0.5), (1e-3, 10.0)])
 def test_hard_cases(pressure, friction):
     pk = make_frictional_packing(1000, pressure, 0.2, seed=1, friction=friction)
     info = pk.info
-    print(f"\np = {pressure:g}, mu = {friction:g}: {info['steps']} steps, {info['wall_s']:.1f} s, "
-          f"z_nr {info['z_nonrattler']:.3f}, phi {info['phi']:.4f}, mean overlap {info['mean_overlap']:.4f}")
+    print(f"\np = {pressure:g}, mu = {friction:g}: {info['iterations']} steps, {info['wall_s']:.1f} s, "
+          f"z_nr {info['z_no_rattlers']:.3f}, phi {info['area_fraction']:.4f}, mean overlap {info['mean_overlap']:.4f}")
     net = _network(pk)
     assert np.all(net.tangential <= friction * net.force * (1 + 1e-12))
-    assert info["force_residual"] < 1e-6 and info["pressure_error"] < 1e-4 and info["ke_per_grain"] < 1e-12
+    assert info["residual"] < 1e-6 and info["pressure_error"] < 1e-4 and info["ke_per_grain"] < 1e-12
 
 
 def test_tangential_forces_small_and_m2_same_for_normal_and_magnitude():
