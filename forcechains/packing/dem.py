@@ -42,7 +42,7 @@ import time
 import numpy as np
 
 from .. import _check
-from ..errors import ConvergenceError, ForceChainsError
+from ..errors import ConvergenceError, ForceChainsError, InvalidInputError
 from ..geometry import _neighbor_pairs_kernel
 from ..records import Packing
 from ._dem_kernels import _dem_steps_kernel
@@ -252,6 +252,9 @@ def make_frictional_packing(
     dt_factor = _check.real("dt_factor", dt_factor, 0.0, 0.5, low_open=True)
     skin = _check.real("skin", skin, 0.0, low_open=True)
     steps_per_call = _check.integer("steps_per_call", steps_per_call, minimum=1)
+    for name, fn in (("monitor", monitor), ("progress", progress)):
+        if fn is not None and not callable(fn):
+            raise InvalidInputError(f"{name}: expected a callable or None, got {type(fn).__name__}")
     params = dict(
         n_particles=n, pressure=pressure, polydispersity=d, seed=seed, friction=mu, ke_tol=ke_tol,
         force_tol=force_tol, torque_tol=torque_tol, pressure_tol=pressure_tol, phi_start=phi_start,
@@ -276,12 +279,11 @@ def make_frictional_packing(
         return dt_factor * math.sqrt(m_star_min / k_max)
 
     coef = np.array([
-        time_step(2.0 * radii.max()), mu, ktf, tau, tau, drag * omega0, pressure,
+        0.0, mu, ktf, tau, tau, drag * omega0, pressure,
         compress_rate * omega0, err_width, skin, radii.max(), radii.min(), 0.0,
     ])
     kernel_s = 0.0
     steps = 0
-    calls = 0
     last = {}
 
     def advance(n_steps, fixed_rate, coef_):
@@ -315,7 +317,7 @@ def make_frictional_packing(
         relax_steps += out[0]
         if out[0] == steps_per_call and out[3] < 1e-2 * pressure:
             break
-        if steps >= max_steps:
+        if steps >= max_steps or (max_wall_s is not None and time.perf_counter() - t_start > max_wall_s):
             break
     st.vel[:] = 0.0
     st.omg[:] = 0.0
@@ -327,7 +329,6 @@ def make_frictional_packing(
     first_close = None
     relax_wall = time.perf_counter() - t_start
     while steps < max_steps:
-        calls += 1
         coef[0] = time_step(max_overlap())
         done, invalid, ke, p, upot, fmax, tmax, fsum, ncon, nslide = advance(steps_per_call, False, coef)
         if done < steps_per_call:
