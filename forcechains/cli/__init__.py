@@ -13,6 +13,7 @@ from ..errors import ForceChainsError
 # One line per subcommand module (forcechains/cli/<name>.py); each defines register(subparsers).
 COMMANDS = (
     "bench",
+    "pack",
     "app",
     "collapse",
     "sweep",

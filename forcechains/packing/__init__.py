@@ -17,7 +17,7 @@ from .. import _check
 from ..errors import ConvergenceError, InvalidInputError
 from ..records import FORCE_LAWS, Packing
 
-__all__ = ["make_packing", "initial_state"]
+__all__ = ["make_packing", "check_parameters", "initial_state"]
 
 DEFAULT_RESIDUAL_TOL = 1e-10
 DEFAULT_PRESSURE_TOL = 1e-8
@@ -38,6 +38,26 @@ def initial_state(n_particles, polydispersity, seed, area_fraction=0.6):
     cell = np.floor(positions / 2.0).astype(np.int64)
     order = np.lexsort((cell[:, 0], cell[:, 1]))
     return positions[order].copy(), radii[order].copy(), box
+
+
+def check_parameters(n_particles, pressure, polydispersity=0.2, law="hertz", seed=0, residual_tol=None,
+                     pressure_tol=None, max_steps=None):
+    """Validate make_packing's parameters (the CLI calls it before creating any file).
+
+    Returns them cleaned, in the same order; raises InvalidInputError naming the bad value.
+    """
+    n_particles = _check.integer("n_particles", n_particles, minimum=2)
+    pressure = _check.real("pressure", pressure, 0.0, 1.0, low_open=True)
+    polydispersity = _check.real("polydispersity", polydispersity, 0.0, 1.0, high_open=True)
+    _check.choice("law", law, FORCE_LAWS)
+    seed = _check.integer("seed", seed, minimum=0)
+    if residual_tol is not None:
+        residual_tol = _check.real("residual_tol", residual_tol, 0.0, 1.0, low_open=True)
+    if pressure_tol is not None:
+        pressure_tol = _check.real("pressure_tol", pressure_tol, 0.0, 1.0, low_open=True)
+    if max_steps is not None:
+        max_steps = _check.integer("max_steps", max_steps, minimum=1)
+    return n_particles, pressure, polydispersity, law, seed, residual_tol, pressure_tol, max_steps
 
 
 def make_packing(
@@ -84,17 +104,8 @@ def make_packing(
     InvalidInputError for bad parameters; ConvergenceError (with `state`, the Packing reached,
     or None if the state was not finite) when the budget runs out.
     """
-    n_particles = _check.integer("n_particles", n_particles, minimum=2)
-    pressure = _check.real("pressure", pressure, 0.0, 1.0, low_open=True)
-    polydispersity = _check.real("polydispersity", polydispersity, 0.0, 1.0, high_open=True)
-    _check.choice("law", law, FORCE_LAWS)
-    seed = _check.integer("seed", seed, minimum=0)
-    if residual_tol is not None:
-        residual_tol = _check.real("residual_tol", residual_tol, 0.0, 1.0, low_open=True)
-    if pressure_tol is not None:
-        pressure_tol = _check.real("pressure_tol", pressure_tol, 0.0, 1.0, low_open=True)
-    if max_steps is not None:
-        max_steps = _check.integer("max_steps", max_steps, minimum=1)
+    n_particles, pressure, polydispersity, law, seed, residual_tol, pressure_tol, max_steps = check_parameters(
+        n_particles, pressure, polydispersity, law, seed, residual_tol, pressure_tol, max_steps)
     if time_limit is not None:
         time_limit = _check.real("time_limit", time_limit, 0.0, low_open=True)
     if progress is not None and not callable(progress):

@@ -1,0 +1,124 @@
+"""make_packing: convergence to the stated tolerances, hard cases, determinism, bad input.
+
+Every figure checked here is recomputed by contacts.packing_stats (numpy, independent of the
+minimiser's kernels) from the stored positions alone.
+"""
+import numpy as np
+import pytest
+
+from forcechains.contacts import packing_stats
+from forcechains.errors import ConvergenceError, InvalidInputError
+from forcechains.packing import make_packing
+from forcechains.records import Packing
+
+
+def _assert_converged(p, residual_tol=1e-10, pressure_tol=1e-8):
+    assert np.all(np.isfinite(p.positions)) and np.isfinite(p.box_length)
+    assert np.all((p.positions >= 0) & (p.positions < p.box_length))
+    st = packing_stats(p)
+    # the minimiser's test covers every grain; the recomputed figures may differ from its own
+    # only by summation order (1e-16 relative), far below the tolerances
+    assert st["residual"] <= residual_tol
+    assert abs(st["pressure_error"]) <= pressure_tol
+    assert st["n_rattler_bonds"] == 0  # rattlers were moved out of their last overlaps
+    assert p.info["residual"] == st["residual"]
+    return st
+
+
+@pytest.mark.parametrize("law", ["hertz", "harmonic"])
+def test_converges_with_recorded_parameters(law):
+    p = make_packing(200, 1e-3, 0.2, law, seed=5)
+    st = _assert_converged(p)
+    assert p.law == law
+    for key, value in {"n_particles": 200, "pressure": 1e-3, "polydispersity": 0.2, "law": law, "seed": 5,
+                       "residual_tol": 1e-10, "pressure_tol": 1e-8}.items():
+        assert p.params[key] == value
+    for key in ("iterations", "residual", "pressure", "pressure_error", "wall_s", "n_rattlers", "z"):
+        assert key in p.info
+    # a jammed frictionless packing has more than the isostatic 4 contacts per load-bearing grain
+    assert st["z_no_rattlers"] > 4.0
+    assert 0.8 < st["area_fraction"] < 0.95
+    radii = np.sort(p.radii)
+    assert radii[0] >= 0.8 and radii[-1] <= 1.2
+
+
+def test_same_seed_same_bits_other_seed_other_packing():
+    a = make_packing(150, 1e-3, seed=11)
+    b = make_packing(150, 1e-3, seed=11)
+    c = make_packing(150, 1e-3, seed=12)
+    assert a.positions.tobytes() == b.positions.tobytes()
+    assert a.radii.tobytes() == b.radii.tobytes()
+    assert a.box_length == b.box_length
+    assert not np.array_equal(a.radii, c.radii)
+
+
+@pytest.mark.parametrize(
+    "n, pressure, d, law",
+    [
+        (2, 1e-3, 0.2, "hertz"),  # a grain touches several images of the other
+        (3, 1e-3, 0.2, "hertz"),
+        (3, 0.3, 0.2, "harmonic"),
+        (150, 1e-6, 0.2, "hertz"),  # near jamming: overlaps ~1e-4, soft modes
+        (150, 0.3, 0.2, "hertz"),  # huge overlaps, many neighbours
+        (144, 1e-3, 0.0, "hertz"),  # monodisperse: crystallites, many exactly tied forces
+    ],
+)
+def test_hard_cases_converge_or_fail_cleanly(n, pressure, d, law):
+    try:
+        p = make_packing(n, pressure, d, law, seed=1, max_steps=200_000)
+    except ConvergenceError as exc:
+        assert exc.state is None or np.all(np.isfinite(exc.state.positions))
+        pytest.fail(f"did not converge: {exc}")
+    _assert_converged(p)
+
+
+def test_heavily_overlapping_start():
+    # random centres at area fraction 0.95: almost every grain overlaps several others
+    p = make_packing(150, 1e-3, seed=2, initial_area_fraction=0.95)
+    _assert_converged(p)
+
+
+def test_budget_exhausted_raises_with_the_state_reached():
+    with pytest.raises(ConvergenceError, match="residual") as info:
+        make_packing(100, 1e-3, seed=0, max_steps=50)
+    state = info.value.state
+    assert isinstance(state, Packing)
+    assert np.all(np.isfinite(state.positions))
+    assert state.info["iterations"] == 50 and state.info["converged"] is False
+
+
+def test_looser_tolerances_are_honoured():
+    p = make_packing(150, 1e-3, seed=3, residual_tol=1e-4, pressure_tol=1e-3)
+    _assert_converged(p, 1e-4, 1e-3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"n_particles": 1}, "n_particles"),
+        ({"n_particles": 2.5}, "n_particles"),
+        ({"pressure": 0.0}, "pressure"),
+        ({"pressure": -1e-3}, "pressure"),
+        ({"pressure": float("inf")}, "pressure"),
+        ({"pressure": float("nan")}, "pressure"),
+        ({"polydispersity": 1.0}, "polydispersity"),
+        ({"polydispersity": -0.1}, "polydispersity"),
+        ({"law": "lennard-jones"}, "law"),
+        ({"seed": -1}, "seed"),
+        ({"residual_tol": 0.0}, "residual_tol"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"initial_area_fraction": 1.2}, "initial_area_fraction"),
+    ],
+)
+def test_bad_input(kwargs, match):
+    args = {"n_particles": 10, "pressure": 1e-3} | kwargs
+    with pytest.raises(InvalidInputError, match=match):
+        make_packing(**args)
+
+
+def test_frictional_law_is_dispatched():
+    dem = pytest.importorskip("forcechains.packing.dem")
+    # the DEM module's own validation answers, which proves the dispatch without a DEM run
+    with pytest.raises(InvalidInputError):
+        make_packing(4, 1e-3, law="hertz-mindlin")
+    assert callable(dem.make_frictional_packing)
