@@ -45,7 +45,7 @@ import writer as _writer  # noqa: E402
 from forcechains.errors import ForceChainsError, InvalidInputError  # noqa: E402
 from forcechains.io.store import check_output  # noqa: E402
 from forcechains.io.tasks import read_job  # noqa: E402
-from forcechains.spec import differences, load_spec, only_counts_grew  # noqa: E402
+from forcechains.spec import KIND_FIELDS, differences, load_spec, only_counts_grew, spec_from_dict  # noqa: E402
 from forcechains.tasks import check_kinds_available, expand_tasks, run_task  # noqa: E402
 from forcechains.warmup import warm_up  # noqa: E402
 
@@ -71,6 +71,8 @@ def _parser():
     p.add_argument("--extend", action="store_true", help="accept a spec whose parameter-set counts grew")
     p.add_argument("--no-warmup", action="store_true", help="skip the numba warm-up on rank 0")
     p.add_argument("--no-root-work", action="store_true", help="rank 0 only coordinates (needs >= 2 ranks)")
+    p.add_argument("--count", type=int, default=None,
+                   help="replace every parameter set's count by this (a trial run; grow it later with --extend)")
     p.add_argument("--max-tasks", type=int, default=None, help="stop after this many tasks (run in chunks)")
     p.add_argument("--progress-interval", type=float, default=10.0, help="seconds between progress lines (0: every task)")
     p.add_argument("--summary-json", default=None, help="also write the end summary as JSON to this path")
@@ -110,6 +112,14 @@ def _setup(args):
     if args.progress_interval < 0:
         raise InvalidInputError(f"progress-interval: expected a number >= 0, got {args.progress_interval}")
     spec = load_spec(args.spec)
+    if args.count is not None:
+        if args.count < 0:
+            raise InvalidInputError(f"count: expected an integer >= 0, got {args.count}")
+        data = spec.to_dict()
+        for kind in KIND_FIELDS:
+            for entry in data.get(kind, []):
+                entry["count"] = args.count
+        spec = spec_from_dict(data)
     check_kinds_available(spec)
     if not _writer.wait_unlocked(args.out, timeout=60.0):
         raise InvalidInputError(f"out: expected a file no other process is writing, got {args.out!r} locked for 60 s")
