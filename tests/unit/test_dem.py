@@ -258,3 +258,36 @@ def test_energy_conserved_without_damping_and_friction():
     tenth = len(energies) // 10
     assert abs(energies[-tenth:].mean() / energies[:tenth].mean() - 1) < 1e-5
     assert st.rebuilds > 1 or np.abs(st.disp).max() > 0  # grains really moved
+
+
+def test_friction_without_damping_never_creates_energy():
+    """mu = 0.5, no dashpot, no drag, fixed cell: E = KE + Hertz + sum F_t^2 / (2 k_t) is the
+    energy of the incremental Mindlin spring; sliding and the unloading rescaling can only remove
+    it. It must never rise by more than the Verlet oscillation (1e-5 E at this dt, see above)
+    and must fall (grains shaken by random velocities slide)."""
+    pk = dem.make_frictional_packing(50, 1e-2, 0.2, seed=4, friction=0.5)
+    st = dem._State(pk.positions, pk.radii, pk.box_length, 0.5)
+    i, j = pk.spring_pairs.T
+    where = np.searchsorted(st.pi * 50 + st.pj, i * 50 + j)
+    d = pk.positions[j] - pk.positions[i]
+    d -= pk.box_length * np.round(d / pk.box_length)
+    r = np.linalg.norm(d, axis=1)
+    t = np.stack([-d[:, 1], d[:, 0]], axis=1) / r[:, None]
+    st.ft[where] = (pk.spring_forces * t).sum(axis=1)  # start from the packing's own springs
+    st.ap[where] = np.sqrt(pk.radii[i] * pk.radii[j] / (pk.radii[i] + pk.radii[j]) * (pk.radii[i] + pk.radii[j] - r))
+    rng = np.random.default_rng(0)
+    st.vel[:] = rng.normal(0.0, 0.02, (50, 2))
+    st.omg[:] = rng.normal(0.0, 0.02, 50)
+    ktf = dem.shear_stiffness_factor(0.3)
+    k_max = math.sqrt(0.5 * pk.radii.max() * 2 * st.contacts()[3].max())
+    coef = _coef(0.05 * math.sqrt(0.5 * math.pi * pk.radii.min() ** 2 / k_max), 0.5)
+    coef[10], coef[11] = pk.radii.max(), pk.radii.min()
+    _run(st, coef, 1)
+    energies = []
+    for _ in range(50):
+        res = _run(st, coef, 400, chunk=400)[-1]
+        live = st.ap > 0
+        energies.append(res[2] + res[4] + np.sum(st.ft[live] ** 2 / (2 * ktf * st.ap[live])))
+    energies = np.array(energies)
+    assert np.diff(energies).max() < 2e-5 * energies[0]
+    assert energies[-1] < 0.95 * energies[0]
