@@ -89,12 +89,12 @@ def _is_hdf5(path):
         raise InvalidInputError(f"INPUT: expected a readable file, got {path!r} ({exc.strerror})") from None
 
 
-def _control(net, args, index):
+def _control(net, args, index, repeat=0):
     from ..sources.percolation import iid_forces, shuffled_forces
 
     if args.control == "none":
         return net
-    rng = np.random.default_rng([args.seed, index])
+    rng = np.random.default_rng([args.seed, index, repeat])
     return shuffled_forces(net, rng) if args.control == "shuffled" else iid_forces(net, rng)
 
 
@@ -124,13 +124,15 @@ def _tables_from_packings(path, args, f_grid):
             spans = [[] for _ in range(levels)]
             groups = [[] for _ in range(levels)]
             for _, index, packing in read_packings(f, set_):
-                net = _control(find_contacts(packing), args, index)
-                for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
-                    for s in level:
-                        grids[k].append(m2_on_grid(s, f_grid))
-                        nbonds[k].append(s.n_bonds)
-                        spans[k].append(s.f_span)
-                        groups[k].append(index)
+                network = find_contacts(packing)
+                for r in range(args.repeat):
+                    net = _control(network, args, index, r)
+                    for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
+                        for s in level:
+                            grids[k].append(m2_on_grid(s, f_grid))
+                            nbonds[k].append(s.n_bonds)
+                            spans[k].append(s.f_span)
+                            groups[k].append(index * args.repeat + r)
             if not grids[0]:
                 continue
             name = set_ if args.control == "none" else f"{set_}_{args.control}"
@@ -147,8 +149,9 @@ def _tables_from_csv(paths, args, f_grid):
         raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
     samples = []
     for q, path in enumerate(paths):
-        net = _control(read_bonds_csv(path), args, q)
-        samples.append(sweep(net, variant=args.variant, force="normal"))
+        network = read_bonds_csv(path)
+        for r in range(args.repeat):
+            samples.append(sweep(_control(network, args, q, r), variant=args.variant, force="normal"))
     samples.sort(key=lambda s: s.n_bonds)
     sizes = []
     for s in samples:
@@ -181,7 +184,7 @@ def run(args):
 
     provenance = {"command": "forcechains sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] else "sweep",
                   "inputs": [os.path.abspath(p) for p in args.input], "levels": args.levels, "force": args.force,
-                  "control": args.control, "seed": args.seed, "package_version": __version__}
+                  "control": args.control, "seed": args.seed, "repeat": args.repeat, "package_version": __version__}
     write_outputs(args, tables, provenance)
     print_summary(tables)
     print(f"# {sum(int(sum(s.shape[0] for s in t.samples)) for t in tables)} samples in {time.perf_counter() - t0:.2f} s",
@@ -199,7 +202,10 @@ def register(sub):
                    help="normal force (default) or |F| with the tangential part (frictional packings)")
     p.add_argument("--control", default="none", choices=("none", "shuffled", "iid"),
                    help="replace the forces: shuffled among the bonds, or i.i.d. U(0,1) (percolation control)")
-    p.add_argument("--seed", type=int, default=0, help="seed of --control (per sample: [seed, packing index])")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of --control (per sample: [seed, packing or file index, repeat])")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="with --control: independent force draws per network (each its own bootstrap unit)")
     add_table_options(p)
     p.set_defaults(run=_validated(run))
 
@@ -210,5 +216,7 @@ def _validated(fn):
             raise InvalidInputError(f"levels: expected an integer in [1, 12], got {args.levels}")
         if args.seed < 0:
             raise InvalidInputError(f"seed: expected an integer >= 0, got {args.seed}")
+        if args.repeat < 1 or (args.repeat > 1 and args.control == "none"):
+            raise InvalidInputError(f"repeat: expected 1, or >= 1 with --control shuffled/iid, got {args.repeat}")
         return fn(args)
     return wrapper

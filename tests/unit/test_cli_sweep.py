@@ -17,7 +17,7 @@ from forcechains.io.sweeps import (
     write_table,
     write_tables_csv,
 )
-from forcechains.network import ensemble_table, sweep
+from forcechains.network import ensemble_table, m2_on_grid, sweep
 from forcechains.sources.percolation import lattice_network, percolation_table
 
 
@@ -139,13 +139,47 @@ def test_sweep_cli_on_csv_files(tmp_path):
         (["sweep", "BADCSV", "--levels", "3"], "levels: expected 1 for bond-list CSV input"),
         (["sweep", "BADCSV"], "line 2: force: expected a number, got 'x'"),
         (["sweep", "MISSING"], "expected a readable file"),
+        (["sweep", "BADCSV", "--repeat", "3"], "repeat: expected 1, or >= 1 with --control"),
     ],
 )
-def test_cli_bad_input_one_line_exit_2(tmp_path, argv, message):
+def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, argv, message):
     bad = tmp_path / "bad.csv"
     bad.write_text("i,j,force\n0,1,x\n")
     argv = [str(bad) if a == "BADCSV" else str(tmp_path / "nope.csv") if a == "MISSING" else a for a in argv]
-    r = subprocess.run([sys.executable, "-m", "forcechains", *argv], capture_output=True, text=True)
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], lines
+
+
+def test_exit_code_of_the_real_command(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("i,j,force\n0,1,-1\n")
+    r = subprocess.run([sys.executable, "-m", "forcechains", "sweep", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert r.stderr.strip().splitlines() == [f"forcechains: error: {bad} line 2: force: expected a finite number >= 0, got -1.0"]
+
+
+def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
+    make_packing = pytest.importorskip("forcechains.packing").make_packing
+    from forcechains.contacts import find_contacts
+    from forcechains.io import write_packing
+    from forcechains.sources.percolation import shuffled_forces
+    from forcechains.subsystems import sweep_levels
+
+    packing = make_packing(200, 1e-2, 0.2, "hertz", 3, residual_tol=1e-6, pressure_tol=1e-4)
+    with open_store(tmp_path / "p.h5", "a") as h:
+        write_packing(h, "s", 0, packing)
+    f = np.linspace(0, 4, 81)
+    assert main(["sweep", str(tmp_path / "p.h5"), "--levels", "3", "--out", str(tmp_path / "t.h5"),
+                 "--grid", "0", "4", "81"]) == 0
+    assert main(["sweep", str(tmp_path / "p.h5"), "--levels", "3", "--out", str(tmp_path / "t.h5"),
+                 "--grid", "0", "4", "81", "--control", "shuffled", "--repeat", "2", "--seed", "5"]) == 0
+    real, shuffled = read_m2_tables(tmp_path / "t.h5")
+    assert (real.set_name, shuffled.set_name) == ("s", "s_shuffled")
+    net = find_contacts(packing)
+    levels = sweep_levels(net, 3)
+    np.testing.assert_array_equal(real.samples[2][0], m2_on_grid(levels[0][0], f))
+    assert [x.shape[0] for x in real.samples] == [4, 2, 1] and [x.shape[0] for x in shuffled.samples] == [8, 4, 2]
+    np.testing.assert_array_equal(shuffled.groups[0], [0, 0, 0, 0, 1, 1, 1, 1])
+    again = sweep_levels(shuffled_forces(net, np.random.default_rng([5, 0, 1])), 3)
+    np.testing.assert_array_equal(shuffled.samples[2][1], m2_on_grid(again[0][0], f))
