@@ -13,8 +13,11 @@ wheel moves conserve the sum of internal forces). Time is counted in moves and i
 (one sweep = as many moves as wheels).
 
 Orientation: apex on top, row r = 0 ... n-1 from the apex holds disks k = 0 ... r at
-x = 2k - r, y = sqrt(3) (n - 1 - r). Boundary bits of a disk (for spanning): 1 left wall,
-2 right wall, 4 bottom wall, 8 the apex; left-right spanning joins the two slanted walls.
+x = 2k - r, y = sqrt(3) (n - 1 - r). Spanning **[choice]**: a cluster spans when it joins the
+lower halves (rows r >= (n-1)/2) of the two slanted walls, which are at least n/2 diameters
+apart; the whole walls would meet at the apex, where a single small cluster touches both.
+Boundary bits: 1 lower left wall, 2 lower right wall, 4 bottom wall (never paired with 8, so it
+plays no part in spanning).
 """
 from __future__ import annotations
 
@@ -47,7 +50,7 @@ class SnookerGeometry:
         unit normal (the wall pushes the disk along -wall_normal)
     interior : (n_wheels,) int64 interior disks, one wheel each
     wheels : (n_wheels, 12) int64 bond indices: 6 spokes then 6 rims, in angular order
-    boundary : (n_disks,) int64 bit mask (1 left, 2 right, 4 bottom, 8 apex)
+    boundary : (n_disks,) int64 bit mask (1 lower left wall, 2 lower right wall, 4 bottom wall)
     """
 
     n_rows: int
@@ -112,12 +115,12 @@ def snooker_geometry(n_rows) -> SnookerGeometry:
         for side, k in ((0, 0), (1, r)):
             wall_disk.append(index[r, k])
             wall_side.append(side)
-            boundary[index[r, k]] |= 1 << side
+            if 2 * r >= n - 1:
+                boundary[index[r, k]] |= 1 << side
     for k in range(n):
         wall_disk.append(index[n - 1, k])
         wall_side.append(2)
         boundary[index[n - 1, k]] |= 4
-    boundary[index[0, 0]] |= 8
     interior, wheels = [], []
     for r in range(2, n - 1):
         for k in range(1, r):

@@ -94,9 +94,11 @@ def test_network_record():
     assert net.n_contacts == 30 and net.n_nodes == 15 and net.source == "snooker"
     assert not net.periodic
     np.testing.assert_allclose(np.linalg.norm(net.branch, axis=1), 2.0)
-    assert net.boundary[g.wall_disk].min() > 0
-    assert np.count_nonzero(net.boundary & 1) == np.count_nonzero(net.boundary & 2) == 5
-    assert np.count_nonzero(net.boundary & 4) == 5
+    # lower halves of the slanted walls (rows 2, 3, 4) carry the spanning bits 1 and 2
+    rows = np.round((g.positions[:, 1].max() - g.positions[:, 1]) / np.sqrt(3)).astype(int)
+    assert sorted(rows[net.boundary & 1 > 0].tolist()) == [2, 3, 4]
+    assert sorted(rows[net.boundary & 2 > 0].tolist()) == [2, 3, 4]
+    assert np.count_nonzero(net.boundary & 4) == 5 and not np.any(net.boundary & 8)
 
 
 @pytest.mark.parametrize(
