@@ -66,10 +66,12 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
 
     Returns
     start, n_steps : (n_pieces,) int64 rows [start, start + n_steps) of each piece in the step
-    arrays; step_force : float64, s2 (sum of s^2 over clusters), s_max, n_clusters : int64 step
-    arrays; force_sum : (n_pieces,) float64 (summed in decreasing force order, so a piece swept
-    alone gives the same bits); n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64
-    force of the first spanning step (nan if none).
+    arrays; thresholds (step force / the piece's mean force), m2 (sum over clusters but the
+    largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2 clusters) : float64, and
+    s_max, n_clusters : int64 step arrays; mean : (n_pieces,) float64 mean force (summed in
+    decreasing force order, so a piece swept alone gives the same bits; 0 for a piece without
+    bonds); n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64 force of the first
+    spanning step (nan if none).
     """
     m = order.shape[0]
     n = node_piece.shape[0]
@@ -174,29 +176,34 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
                 if spanned[p] and np.isnan(span_force[p]):
                     span_force[p] = f
             n_touched = 0
-    if n_pieces == 1:
-        return (np.zeros(1, np.int64), n_steps, g_force[:k], g_s2[:k], g_smax[:k], g_ncl[:k],
-                force_sum, n_bonds, span_force)
-    # counting sort of the steps by piece (time order kept within a piece)
+    # mean force per piece, then the steps grouped by piece (time order kept within a piece)
+    # with thresholds in units of the piece's mean and m2 = (S2 - s_max^2) / N already divided
+    mean = np.zeros(n_pieces, np.float64)
+    for p in range(n_pieces):
+        if n_bonds[p] > 0:
+            mean[p] = force_sum[p] / np.float64(n_bonds[p])
     start = np.zeros(n_pieces, np.int64)
     acc = 0
     for p in range(n_pieces):
         start[p] = acc
         acc += n_steps[p]
     fill = start.copy()
-    step_force = np.empty(k, np.float64)
-    s2_out = np.empty(k, np.int64)
+    thresholds = np.empty(k, np.float64)
+    m2 = np.empty(k, np.float64)
+    m2c = np.empty(k, np.float64)
     smax_out = np.empty(k, np.int64)
     ncl_out = np.empty(k, np.int64)
     for q in range(k):
         p = g_piece[q]
         row = fill[p]
         fill[p] += 1
-        step_force[row] = g_force[q]
-        s2_out[row] = g_s2[q]
+        rest = np.float64(g_s2[q] - g_smax[q] * g_smax[q])
+        thresholds[row] = g_force[q] / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
+        m2[row] = rest / np.float64(n_bonds[p])
+        m2c[row] = rest / np.float64(g_ncl[q] - 1) if g_ncl[q] > 1 else 0.0
         smax_out[row] = g_smax[q]
         ncl_out[row] = g_ncl[q]
-    return start, n_steps, step_force, s2_out, smax_out, ncl_out, force_sum, n_bonds, span_force
+    return start, n_steps, thresholds, m2, m2c, smax_out, ncl_out, mean, n_bonds, span_force
 
 
 @njit

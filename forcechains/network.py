@@ -106,27 +106,11 @@ def _sweep_pieces(network, forces, node_piece, n_pieces, boundary, mode, variant
         boundary = np.zeros(1, np.int64)
     if cut is None:
         cut = np.zeros(0, np.bool_)
-    start, n_steps, step_force, s2, smax, ncl, fsum, nb, span = _sweep_kernel(
+    start, n_steps, thresholds, m2, m2c, smax, ncl, mean, nb, span = _sweep_kernel(
         order, network.i, network.j, forces[order], cut, image, node_piece, n_pieces, boundary, mode
     )
-    # derived arrays for all pieces at once (same divisions, so identical bits to one piece alone)
-    nbf = nb.astype(np.float64)
-    mean = np.zeros(n_pieces)
-    np.divide(fsum, nbf, out=mean, where=nb > 0)
     if np.any((nb > 0) & (mean <= 0.0)):
         raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
-    if n_pieces == 1:
-        thresholds = step_force / mean[0] if nb[0] else step_force
-        m2 = (s2 - smax * smax).astype(np.float64)
-        rest = m2.copy()
-        if nb[0]:
-            m2 /= nbf[0]
-    else:
-        row_piece = np.repeat(np.arange(n_pieces), n_steps)
-        thresholds = step_force / mean[row_piece]
-        rest = (s2 - smax * smax).astype(np.float64)
-        m2 = rest / nbf[row_piece]
-    m2c = np.where(ncl > 1, rest / np.maximum(ncl - 1, 1), 0.0)
     for a in (thresholds, m2, m2c, smax, ncl):
         a.setflags(write=False)
     out = []
