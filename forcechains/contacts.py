@@ -80,8 +80,9 @@ def _all_contacts(packing: Packing):
     radii = np.ascontiguousarray(packing.radii)
     box = float(packing.box_length)
     i, j, image = _neighbor_images_kernel(pos, radii, box, 0.0)
-    branch = pos[j] + image * box - pos[i]
-    length = np.hypot(branch[:, 0], branch[:, 1])
+    # this evaluation order is the minimiser's (packing/_fire_kernels.py): bit-identical forces
+    branch = (pos[j] - pos[i]) + image * box
+    length = np.sqrt(branch[:, 0] * branch[:, 0] + branch[:, 1] * branch[:, 1])
     overlap = radii[i] + radii[j] - length
     keep = overlap > 0.0
     i, j, image, branch, length, overlap = i[keep], j[keep], image[keep], branch[keep], length[keep], overlap[keep]

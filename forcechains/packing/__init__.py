@@ -17,7 +17,7 @@ from .. import _check
 from ..errors import ConvergenceError, InvalidInputError
 from ..records import FORCE_LAWS, Packing
 
-__all__ = ["make_packing", "check_parameters", "initial_state"]
+__all__ = ["make_packing", "check_parameters", "initial_state", "resolution_floor"]
 
 DEFAULT_RESIDUAL_TOL = 1e-10
 DEFAULT_PRESSURE_TOL = 1e-8
@@ -58,6 +58,19 @@ def check_parameters(n_particles, pressure, polydispersity=0.2, law="hertz", see
     if max_steps is not None:
         max_steps = _check.integer("max_steps", max_steps, minimum=1)
     return n_particles, pressure, polydispersity, law, seed, residual_tol, pressure_tol, max_steps
+
+
+def resolution_floor(law, box_length, mean_overlap):
+    """The residual float64 positions can resolve: (dF/dn / F) * spacing(L) ~ (3/2 or 1) eps L / n.
+
+    A grain can only be placed to within one unit in the last place of its coordinates (about
+    1.1e-16 L), which changes its contact forces by dF/dn times that: relative to <F> it is
+    1.5 / n (Hertz) or 1 / n (harmonic) times spacing(L), with n the mean overlap. Residual
+    tolerances far below this are unreachable with positions stored as float64.
+    """
+    if not mean_overlap > 0:
+        return float("nan")
+    return (1.0 if law == "harmonic" else 1.5) * float(np.spacing(box_length)) / mean_overlap
 
 
 def make_packing(
@@ -145,16 +158,16 @@ def make_packing(
                                        "z_no_rattlers", "area_fraction", "mean_overlap", "max_overlap",
                                        "n_rattler_bonds")})
     info["pressure"] = stats["virial_pressure"]
+    info["resolution_floor"] = resolution_floor(law, box, stats["mean_overlap"])
+    converged = info["residual"] <= residual_tol and abs(info["pressure_error"]) <= pressure_tol
+    info["converged"] = bool(converged)
     packing = Packing(positions, radii, box, law, params, info)
-    # the minimiser's own test (all grains, rattlers included) is the stricter one; the figures
-    # recomputed here differ from it only by summation order
-    converged = info["converged"] or (info["residual"] <= residual_tol
-                                      and abs(info["pressure_error"]) <= pressure_tol)
     if not converged:
         raise ConvergenceError(
             f"make_packing: expected residual <= {residual_tol:g} and |p/p_target - 1| <= {pressure_tol:g}, "
             f"got residual {info['residual']:.3e}, pressure error {info['pressure_error']:.3e} after "
-            f"{info['iterations']} steps",
+            f"{info['iterations']} steps (float64 positions resolve the residual to about "
+            f"{info['resolution_floor']:.0e} here)",
             state=packing,
         )
     return packing

@@ -207,10 +207,36 @@ def _fire_kernel(s, v, radii, law, target_p2d, cell_factor, skin, dt_factor, fst
 
 
 @njit
-def _pair_state_kernel(s, box, pi, pj, shift, rsum, coef, law):
-    """Per listed pair: (force F, stiffness dF/dn, length l, unit normal (m, 2) from i to j).
+def _build_absolute_list_kernel(x, radii, box, skin, law):
+    """Wrap absolute positions x into [0, box) and list all pair images within reach.
 
-    F = k = 0 for pairs not in contact.
+    Returns (pi, pj, image (m, 2) float64, rsum, coefficient).
+    """
+    n = x.shape[0]
+    for p in range(n):
+        for d in range(2):
+            x[p, d] -= math.floor(x[p, d] / box) * box
+            if x[p, d] >= box or x[p, d] < 0.0:
+                x[p, d] = 0.0
+    pi, pj, img = _neighbor_images_kernel(x, radii, box, skin)
+    m = pi.shape[0]
+    image = np.empty((m, 2))
+    rsum = np.empty(m)
+    coef = np.empty(m)
+    for k in range(m):
+        image[k, 0] = img[k, 0]
+        image[k, 1] = img[k, 1]
+        rsum[k] = radii[pi[k]] + radii[pj[k]]
+        coef[k] = _pair_coefficient(radii[pi[k]], radii[pj[k]], law)
+    return pi, pj, image, rsum, coef
+
+
+@njit
+def _pair_state_kernel(x, box, pi, pj, image, rsum, coef, law):
+    """Per listed pair of absolute positions: (F, dF/dn, l, unit normal (m, 2) from i to j).
+
+    The branch vector is evaluated as (x_j - x_i) + image * box, the order contacts.py uses,
+    so that the minimiser and the checks see bit-identical forces. F = k = 0 off contact.
     """
     m = pi.shape[0]
     force = np.zeros(m)
@@ -220,8 +246,8 @@ def _pair_state_kernel(s, box, pi, pj, shift, rsum, coef, law):
     for k in range(m):
         i = pi[k]
         j = pj[k]
-        dx = (s[j, 0] - s[i, 0] + shift[k, 0]) * box
-        dy = (s[j, 1] - s[i, 1] + shift[k, 1]) * box
+        dx = (x[j, 0] - x[i, 0]) + image[k, 0] * box
+        dy = (x[j, 1] - x[i, 1]) + image[k, 1] * box
         r = math.sqrt(dx * dx + dy * dy)
         length[k] = r
         normal[k, 0] = dx / r
@@ -232,7 +258,7 @@ def _pair_state_kernel(s, box, pi, pj, shift, rsum, coef, law):
 
 
 @njit
-def _clear_rattlers_kernel(s, box, pi, pj, shift, rsum, rattler, sweeps):
+def _clear_rattlers_kernel(x, box, pi, pj, image, rsum, rattler, sweeps):
     """Move rattlers (only) straight out of their remaining overlaps, Gauss-Seidel fashion.
 
     Lowers U without touching the load-bearing grains. Returns the number of overlaps left.
@@ -245,8 +271,8 @@ def _clear_rattlers_kernel(s, box, pi, pj, shift, rsum, rattler, sweeps):
             j = pj[k]
             if i == j or not (rattler[i] or rattler[j]):
                 continue
-            dx = (s[j, 0] - s[i, 0] + shift[k, 0]) * box
-            dy = (s[j, 1] - s[i, 1] + shift[k, 1]) * box
+            dx = (x[j, 0] - x[i, 0]) + image[k, 0] * box
+            dy = (x[j, 1] - x[i, 1]) + image[k, 1] * box
             r = math.sqrt(dx * dx + dy * dy)
             gap = rsum[k] - r
             if gap < 0.0:
@@ -256,10 +282,10 @@ def _clear_rattlers_kernel(s, box, pi, pj, shift, rsum, rattler, sweeps):
             move = gap + 1e-12 * rsum[k]
             wi = 0.5 if (rattler[i] and rattler[j]) else (1.0 if rattler[i] else 0.0)
             wj = 1.0 - wi
-            s[i, 0] -= wi * move * dx / r / box
-            s[i, 1] -= wi * move * dy / r / box
-            s[j, 0] += wj * move * dx / r / box
-            s[j, 1] += wj * move * dy / r / box
+            x[i, 0] -= wi * move * dx / r
+            x[i, 1] -= wi * move * dy / r
+            x[j, 0] += wj * move * dx / r
+            x[j, 1] += wj * move * dy / r
         if left == 0:
             break
     return left

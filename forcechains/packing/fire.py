@@ -69,48 +69,54 @@ def minimize_enthalpy(
     fstate = np.array([float(box_length), 0.0, 0.1 * dt_max, _k.ALPHA0, dt_max])
     istate = np.zeros(4, dtype=np.int64)
     out = None
+    x = None
     newton_iterations = 0
     newton_tries = 0
     next_newton = newton_below
+    polished = False
     while True:
         todo = min(chunk, max_steps - int(istate[2]))
         out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, max(todo, 0),
                               residual_tol, pressure_tol)
-        if out[0] != 1.0 and newton_below > 0 and out[1] <= next_newton and np.isfinite(out[1]):
+        finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
+        if not finite:
+            break
+        if newton_below > 0 and (out[0] == 1.0 or out[1] <= next_newton):
+            # Newton finishes on the absolute positions that will be stored, so that the figures
+            # a user recomputes from the file are the ones converged here
             newton_tries += 1
-            box, its, _ = _newton_polish(s, radii, float(fstate[0]), code, target, c, skin, residual_tol,
-                                         pressure_tol)
+            x = _absolute(s, float(fstate[0]))
+            box, its, polished = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
+                                                residual_tol, pressure_tol)
             newton_iterations += its
+            if polished or out[0] == 1.0:
+                fstate[0] = box
+                break
+            s[:] = x / box
             fstate[0] = box
             v[:] = 0.0
             fstate[1] = 0.0
             fstate[2] = 0.1 * fstate[4]
             fstate[3] = _k.ALPHA0
             istate[0] = istate[1] = 0
-            out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, 0,
-                                  residual_tol, pressure_tol)
-            # if Newton could not finish, let FIRE bring the state ten times closer first
+            # Newton could not finish: let FIRE bring the state ten times closer first
             next_newton = 0.1 * min(next_newton, float(out[1]))
         if progress is not None:
             progress(int(istate[2]), float(out[1]), float(out[2]))
-        finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
-        if out[0] == 1.0 or not finite:
+        if out[0] == 1.0:
             break
         if istate[2] >= max_steps or (time_limit is not None and time.perf_counter() - t0 > time_limit):
             break
     box = float(fstate[0])
     wall = time.perf_counter() - t0
     info = {
-        "method": "FIRE 2.0 on the enthalpy (cell as a coordinate)",
+        "method": "FIRE 2.0 on the enthalpy (cell as a coordinate), Newton polish",
         "iterations": int(istate[2]),
         "neighbor_rebuilds": int(istate[3]),
-        "residual_all": float(out[1]),
-        "pressure": float(out[5]) / (target / pressure),
-        "pressure_error": float(out[2]),
-        "n_contacts": int(out[3]),
-        "mean_force": float(out[4]),
+        "fire_residual": float(out[1]),
         "newton_iterations": newton_iterations,
         "newton_attempts": newton_tries,
+        "newton_converged": bool(polished),
         "wall_s": wall,
         "skin": float(skin),
         "dt_factor": float(dt_factor),
@@ -119,15 +125,21 @@ def minimize_enthalpy(
     if not finite:
         raise ConvergenceError(f"minimiser: expected a finite state, got NaN or inf after {info['iterations']} steps",
                                state=None)
-    s -= np.floor(s)
-    s[s >= 1.0] = 0.0
-    x = s * box
-    x[x >= box] = 0.0
-    info["converged"] = bool(out[0] == 1.0)
+    if x is None or not (polished or out[0] == 1.0):
+        x = _absolute(s, box)
+    if progress is not None:
+        progress(int(istate[2]), float(out[1]), float(out[2]))
     return x, box, info
 
 
-def _backbone(s, radii, box, code, target, c, skin):
+def _absolute(s, box):
+    """Absolute positions wrapped into [0, box)."""
+    x = (s - np.floor(s)) * box
+    x[(x >= box) | (x < 0.0)] = 0.0
+    return x
+
+
+def _backbone(x, radii, box, code, target, c, skin):
     """Neighbour list, rattlers and the enthalpy gradient of the load-bearing network.
 
     Bonds touching a rattler are left out (their grains are handled by clearing, not Newton).
@@ -137,8 +149,8 @@ def _backbone(s, radii, box, code, target, c, skin):
     from ..contacts import _rattlers_kernel
 
     n = radii.shape[0]
-    pi, pj, shift, rsum, coef = _k._build_list_kernel(s, radii, box, skin, code)
-    st = _pair_state(s, box, pi, pj, shift, rsum, coef, code)
+    pi, pj, shift, rsum, coef = _k._build_absolute_list_kernel(x, radii, box, skin, code)
+    st = _pair_state(x, box, pi, pj, shift, rsum, coef, code)
     touch = st["force"] > 0.0
     rattler = _rattlers_kernel(n, pi[touch], pj[touch], 3)
     bond = touch & ~rattler[pi] & ~rattler[pj]
@@ -147,8 +159,8 @@ def _backbone(s, radii, box, code, target, c, skin):
     return out
 
 
-def _pair_state(s, box, pi, pj, shift, rsum, coef, code):
-    force, stiff, length, normal = _k._pair_state_kernel(s, box, pi, pj, shift, rsum, coef, code)
+def _pair_state(x, box, pi, pj, shift, rsum, coef, code):
+    force, stiff, length, normal = _k._pair_state_kernel(x, box, pi, pj, shift, rsum, coef, code)
     return dict(force=force, stiff=stiff, length=length, normal=normal)
 
 
@@ -230,21 +242,26 @@ def _newton_step(st, n, box, target, c):
     return dx, du
 
 
-def _newton_polish(s, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=20):
+def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=20):
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
-    Modifies s in place; returns (box, iterations, success). Each step is damped (halved up to
-    6 times) until the squared gradient norm decreases, and kept below skin / 4 so the
-    neighbour list stays valid during the line search.
+    Works on absolute positions x (modified in place); returns (box, iterations, success).
+    Each step is damped (halved up to 6 times) until the squared gradient norm decreases, and
+    kept below skin / 4 so the neighbour list stays valid during the line search. Success means
+    the stated tolerances hold (with a factor 2 margin) with no overlap left on a rattler.
     """
     n = radii.shape[0]
-    st = _backbone(s, radii, box, code, target, c, skin)
+    st = _backbone(x, radii, box, code, target, c, skin)
     it = 0
     success = False
     while it < max_iter:
         if st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
-            success = True
-            break
+            left = _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"], 100)
+            st = _backbone(x, radii, box, code, target, c, skin)
+            clean = left == 0 and not np.any(st["force"][~st["bond"]] > 0.0)
+            if clean and st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
+                success = True
+                break
         step = _newton_step(st, n, box, target, c)
         if step is None:
             break
@@ -253,10 +270,11 @@ def _newton_polish(s, radii, box, code, target, c, skin, residual_tol, pressure_
         lam = min(1.0, 0.25 * skin / biggest) if biggest > 0 else 1.0
         accepted = False
         for _ in range(7):
-            s_try = s + lam * dx / box
-            box_try = box * math.exp(lam * du / c)
+            scale = math.exp(lam * du / c)
+            x_try = (x + lam * dx) * scale
+            box_try = box * scale
             trial = dict(st)
-            trial.update(_pair_state(s_try, box_try, st["pi"], st["pj"], st["shift"], st["rsum"], st["coef"], code))
+            trial.update(_pair_state(x_try, box_try, st["pi"], st["pj"], st["shift"], st["rsum"], st["coef"], code))
             trial["bond"] = st["bond"] & (trial["force"] > 0.0)
             _gradient(trial, n, box_try, target, c)
             if trial["merit"] < st["merit"]:
@@ -266,9 +284,7 @@ def _newton_polish(s, radii, box, code, target, c, skin, residual_tol, pressure_
         it += 1
         if not accepted:
             break
-        s[:] = s_try
+        x[:] = x_try
         box = box_try
-        st = _backbone(s, radii, box, code, target, c, skin)
-    if success:
-        _k._clear_rattlers_kernel(s, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"], 100)
+        st = _backbone(x, radii, box, code, target, c, skin)
     return box, it, success
