@@ -5,6 +5,7 @@ import importlib
 
 # One line per benchmark module; each defines register(subparsers) like a CLI command.
 BENCHES = (
+    "packing",
     "friction",
     "collapse",
     "snooker",

@@ -74,10 +74,13 @@ def minimize_enthalpy(
     newton_tries = 0
     next_newton = newton_below
     polished = False
+    fire_s = newton_s = 0.0
     while True:
         todo = min(chunk, max_steps - int(istate[2]))
+        t1 = time.perf_counter()
         out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, max(todo, 0),
                               residual_tol, pressure_tol)
+        fire_s += time.perf_counter() - t1
         finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
         if not finite:
             break
@@ -85,10 +88,12 @@ def minimize_enthalpy(
             # Newton finishes on the absolute positions that will be stored, so that the figures
             # a user recomputes from the file are the ones converged here
             newton_tries += 1
+            t1 = time.perf_counter()
             x = _absolute(s, float(fstate[0]))
             box, its, polished = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
                                                 residual_tol, pressure_tol)
             newton_iterations += its
+            newton_s += time.perf_counter() - t1
             if polished or out[0] == 1.0:
                 fstate[0] = box
                 break
@@ -118,6 +123,8 @@ def minimize_enthalpy(
         "newton_attempts": newton_tries,
         "newton_converged": bool(polished),
         "wall_s": wall,
+        "fire_s": fire_s,
+        "newton_s": newton_s,
         "skin": float(skin),
         "dt_factor": float(dt_factor),
         "cell_factor": float(cell_factor),
