@@ -2,7 +2,7 @@
 
 Units: times in milliseconds; f in units of the sample's mean force; N in bonds.
 
-1. Speed: the sweep of one ~25,000-bond network with all five subsystem levels (one sort, one
+1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five subsystem levels (one sort, one
    union-find pass per level: subsystems.sweep_levels), against np.argsort of its forces measured
    in the same process (the goal is a ratio <= 3); also the sweep of the full cell alone, the
    naive route (halve, then sweep every piece with its own sort) and one LabelIndex.labels call.
@@ -37,8 +37,20 @@ def _network(path, set_name):
     raise InvalidInputError(f"packing: expected a file with packings, got none in {path!r}")
 
 
+def _cpu_median(fn, repeats):
+    """Median CPU time of this thread (less sensitive than wall time to other processes)."""
+    import time
+
+    times = []
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        fn()
+        times.append(time.thread_time() - t0)
+    return sorted(times)[len(times) // 2]
+
+
 def speed(net, repeats=7):
-    """Rows of median times (ms) and their ratio to one np.argsort of the forces."""
+    """Rows of median wall and CPU times (ms) and their ratios to one np.argsort of the forces."""
     from ..network import LabelIndex, sweep
     from ..subsystems import halve, sweep_levels
 
@@ -46,24 +58,25 @@ def speed(net, repeats=7):
     sweep_levels(net, 5)  # compile outside the timings
     li = LabelIndex(net)
     li.labels(1.0)
-    t_sort, _ = median_time(lambda: np.argsort(net.force), repeats)
-    t_full, _ = median_time(lambda: sweep(net), repeats)
-    t_levels, _ = median_time(lambda: sweep_levels(net, 5), repeats)
     pieces = halve(net, 5)
-    t_halve, _ = median_time(lambda: halve(net, 5), max(3, repeats // 2))
-    t_naive, _ = median_time(lambda: [[sweep(p) for p in level] for level in pieces], max(3, repeats // 2))
-    t_labels, _ = median_time(lambda: li.labels(1.3), repeats)
-    t_summary, _ = median_time(lambda: li.summary(1.3), repeats)
-    rows = [
-        ("np.argsort(force) (baseline)", t_sort),
-        ("sweep, full cell", t_full),
-        ("sweep_levels, 5 levels (31 samples)", t_levels),
-        ("halve(5) (piece records)", t_halve),
-        ("sweep of every halve() piece, own sorts", t_naive),
-        ("LabelIndex.labels(f)", t_labels),
-        ("LabelIndex.summary(f)", t_summary),
+    cases = [
+        ("np.argsort(force) (baseline)", lambda: np.argsort(net.force), repeats),
+        ("sweep, full cell", lambda: sweep(net), repeats),
+        ("sweep_levels, 5 levels (31 samples)", lambda: sweep_levels(net, 5), repeats),
+        ("halve(5) (piece records)", lambda: halve(net, 5), max(3, repeats // 2)),
+        ("sweep of every halve() piece, own sorts", lambda: [[sweep(p) for p in level] for level in pieces],
+         max(3, repeats // 2)),
+        ("LabelIndex.labels(f)", lambda: li.labels(1.3), repeats),
+        ("LabelIndex.summary(f)", lambda: li.summary(1.3), repeats),
     ]
-    return [{"what": w, "ms": 1e3 * t, "x_argsort": t / t_sort} for w, t in rows]
+    rows = []
+    for what, fn, r in cases:
+        wall, _ = median_time(fn, r)
+        rows.append({"what": what, "ms": 1e3 * wall, "cpu_ms": 1e3 * _cpu_median(fn, r)})
+    for row in rows:
+        row["x_argsort"] = row["ms"] / rows[0]["ms"]
+        row["cpu_x_argsort"] = row["cpu_ms"] / rows[0]["cpu_ms"]
+    return rows
 
 
 def error_vs_samples(size=64, counts=(25, 100, 400, 1600), seed=0):
@@ -107,7 +120,7 @@ def run(args):
     net, what = _network(args.packing, args.set)
     print(f"# speed: {what}, {net.n_contacts} bonds, {net.n_nodes} grains")
     rows = speed(net, args.repeats)
-    print_table(rows, ["what", "ms", "x_argsort"])
+    print_table(rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
     print(f"# error: m2 at f_c, triangular lattice L={args.error_size}")
     err = error_vs_samples(args.error_size, tuple(sorted(args.samples)))
     print_table(err, ["samples", "N", "m2(f_c)", "rel_err", "rel_spread", "1.6/sqrt(n)", "seconds"])

@@ -132,7 +132,7 @@ def _tables_from_packings(path, args, f_grid):
                             grids[k].append(m2_on_grid(s, f_grid))
                             nbonds[k].append(s.n_bonds)
                             spans[k].append(s.f_span)
-                            groups[k].append(index * args.repeat + r)
+                            groups[k].append(index)  # force draws on one geometry are not independent units
             if not grids[0]:
                 continue
             name = set_ if args.control == "none" else f"{set_}_{args.control}"
@@ -205,7 +205,7 @@ def register(sub):
     p.add_argument("--seed", type=int, default=0,
                    help="seed of --control (per sample: [seed, packing or file index, repeat])")
     p.add_argument("--repeat", type=int, default=1,
-                   help="with --control: independent force draws per network (each its own bootstrap unit)")
+                   help="with --control: force draws per network (they share the packing's bootstrap unit)")
     add_table_options(p)
     p.set_defaults(run=_validated(run))
 

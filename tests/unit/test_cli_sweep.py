@@ -180,6 +180,6 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     levels = sweep_levels(net, 3)
     np.testing.assert_array_equal(real.samples[2][0], m2_on_grid(levels[0][0], f))
     assert [x.shape[0] for x in real.samples] == [4, 2, 1] and [x.shape[0] for x in shuffled.samples] == [8, 4, 2]
-    np.testing.assert_array_equal(shuffled.groups[0], [0, 0, 0, 0, 1, 1, 1, 1])
+    np.testing.assert_array_equal(shuffled.groups[0], [0] * 8)  # draws on one geometry share its unit
     again = sweep_levels(shuffled_forces(net, np.random.default_rng([5, 0, 1])), 3)
     np.testing.assert_array_equal(shuffled.samples[2][1], m2_on_grid(again[0][0], f))
