@@ -149,7 +149,7 @@ def test_frictionless_limit_matches_the_enthalpy_minimiser():
     from scipy.stats import ks_2samp
 
     z_dem, z_min, f_dem, f_min = [], [], [], []
-    for seed in range(5):
+    for seed in range(12):
         a = make_frictional_packing(1000, 1e-3, 0.2, seed=seed, friction=0.0)
         fa, za = _contacts(a.positions, a.radii, a.box_length)
         fb, zb = _contacts(*_minimiser_packing(1000, 1e-3, 0.2, seed + 100))
