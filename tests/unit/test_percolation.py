@@ -119,3 +119,20 @@ def test_table_deterministic_and_split_invariant():
     np.testing.assert_array_equal(np.vstack([a, b]), t.samples[1])
     assert np.all(t.m2_err > 0) == np.all(t.m2_err > 0)
     np.testing.assert_allclose(t.m2_err[1], t.samples[1].std(axis=0, ddof=1) / np.sqrt(6))
+
+
+@pytest.mark.slow
+def test_exact_exponents_from_large_lattices():
+    """2000 triangular lattices per size, L = 32 ... 128 (about 20 s of CPU). The wrapping
+    thresholds extrapolate to f_c = 1.305407 (measured 1.3057 with L = 16 ... 128), and m2 at
+    f_c grows as N^(43/48) = N^0.896 between the two largest sizes (measured 0.899; the
+    statistical error of that slope is ~0.04 from the 1.6 / sqrt(2000) spread of m2 at f_c)."""
+    fc = f_c_uniform("triangular")
+    sizes = [32, 64, 128]
+    t = percolation_table("triangular", sizes, 2000, seed=0)
+    means = np.array([s.mean() for s in t.f_span])
+    fc_est = np.linalg.lstsq(np.column_stack([np.ones(3), np.array(sizes, float) ** -0.75]), means, rcond=None)[0][0]
+    assert abs(fc_est - fc) < 0.003
+    m2_fc = np.array([np.interp(fc, t.f, t.m2[q]) for q in range(3)])
+    slope = np.log(m2_fc[2] / m2_fc[1]) / np.log(t.sizes[2] / t.sizes[1])
+    assert abs(slope - 43 / 48) < 0.08
