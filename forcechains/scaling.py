@@ -43,6 +43,10 @@ PHI_BOX = (0.0, 1.5)
 NU_BOX = (0.5, 5.0)
 #: x_max multipliers of the window scan that gives the systematic error over windows.
 WINDOW_FACTORS = (0.5, 0.75, 1.5, 2.0)
+#: a window of the scan enters the systematic error only if its S <= SYS_MAX_QUALITY * max(S, 1)
+#: of the central fit: where S >> 1 the data do not scale there (e.g. |x| <= 4 on percolation,
+#: S ~ 45), and such a window measures the breakdown of the ansatz, not an uncertainty.
+SYS_MAX_QUALITY = 3.0
 #: heights of the window scan in height mode.
 HEIGHT_SCAN = (0.3, 0.4, 0.5, 0.6, 0.7)
 #: the global grid search collapses the points with m2 >= START_HEIGHT * peak of their size: a
@@ -64,12 +68,15 @@ class CollapseFit:
         refits (NaN without bootstrap)
     quality : Houdayer-Hartmann S at the fit; n_points : points it averages
     window, window_kind : the window, |x| <= window ('x') or m2 >= window * peak ('height'); sizes : (s,) N of the sizes used; drop_smallest : sizes dropped
-    *_sys_window : largest |change| of the estimate over the other windows of the scan
+    *_sys_window : largest |change| of the estimate over the other windows of the scan whose S is
+        at most SYS_MAX_QUALITY * max(quality, 1) (all of them are kept in `scan`)
     *_sys_sizes : |change| when the next smallest size is also dropped (NaN if < 3 sizes)
     scan : (r, 7) float64 rows (window, drop_smallest, phi, nu, f_c, quality, n_points) of the
         central fit and every systematic refit
     bootstrap : (K, 3) float64 refits (phi, nu, f_c); bootstrap_failed : refits that found no
         valid window (left out of the errors, reported)
+    omega, correction, correction_err : the correction-to-scaling exponent (given) and the fitted
+        amplitude c of 1 + c N^{-omega/2} with its error (NaN without the correction)
     error_kind : 'groups' (resampled independent units), 'samples' (resampled samples),
         'parametric' (m2 ~ normal(m2, m2_err): tables without samples, e.g. from CSV; ignores
         the correlation of m2 between thresholds) or 'none'
@@ -97,6 +104,9 @@ class CollapseFit:
     bootstrap: np.ndarray
     error_kind: str
     bootstrap_failed: int = 0
+    omega: float = float("nan")
+    correction: float = float("nan")
+    correction_err: float = float("nan")
     set_name: str = "default"
 
     def _sys(self, name):
@@ -138,6 +148,7 @@ class CollapseFit:
             error_kind=self.error_kind,
             n_bootstrap=int(self.bootstrap.shape[0]),
             bootstrap_failed=self.bootstrap_failed,
+            omega=self.omega, correction=self.correction, correction_err=self.correction_err,
             scan=[dict(zip(("window", "drop_smallest", "phi", "nu", "fc", "quality", "n_points"), r)) for r in self.scan.tolist()],
         )
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
@@ -264,14 +275,21 @@ def collapsed(table: M2Table, phi: float, nu: float, f_c: float):
 # ---------------------------------------------------------------- single-set fit internals
 
 
-def _objective_single(data, m2, x_max, mask, min_count):
+def _objective_single(data, m2, x_max, mask, min_count, omega=None):
     ones = np.ones(data.logn.shape[0])
+    decay = None if omega is None else np.exp(-0.5 * omega * data.logn)
 
     def fn(p):
-        phi, a, fc = p
+        phi, a, fc = p[:3]
         if not (0.02 < a < 2.0):
             return np.inf
-        total, count = data.sum_quality(m2, phi, a, np.full_like(ones, fc), ones, ones, x_max, mask)
+        by = ones
+        if decay is not None:
+            corr = 1.0 + p[3] * decay
+            if np.any(corr <= 0.0):
+                return np.inf
+            by = 1.0 / corr
+        total, count = data.sum_quality(m2, phi, a, np.full_like(ones, fc), ones, by, x_max, mask)
         return total / count if count >= min_count and count > 0 else np.inf
 
     return fn
@@ -352,6 +370,7 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
         keep = 3
     else:
         offsets = np.linspace(-3.0, 3.0, 7)
+        around = np.asarray(around[:3], dtype=np.float64)
         phis = around[0] + offsets * steps[0]
         avals = np.maximum(around[1] + offsets * steps[1], 0.5 / NU_BOX[1])
         avals = np.unique(avals)
@@ -377,18 +396,26 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
     return starts, steps
 
 
-def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None):
-    """Fit from the global grid (start None) or a local grid around start: (params (phi, a, f_c), S, mask)."""
+def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, omega=None):
+    """Fit from the global grid (start None) or a local grid around start.
+
+    Returns (params (phi, a, f_c[, c]), S, mask); c is the amplitude of the correction
+    1 + c N^{-omega/2} when omega is given.
+    """
     m2 = data.m2 if m2 is None else m2
     fixed = None if height is None else data.height_mask(height, m2)
 
     def objective(mask, min_count):
-        return _objective_single(data, m2, x_max, mask, min_count)
+        return _objective_single(data, m2, x_max, mask, min_count, omega)
 
     def window(p):
         return _window_single(data, p, x_max) if fixed is None else fixed
 
     starts, steps = _grid_start(data, m2, table, drop_smallest, x_max, start)
+    if omega is not None:
+        c0 = float(start[3]) if start is not None and len(start) > 3 else 0.0
+        starts = [np.append(q, c0) for q in starts]
+        steps = np.append(steps, 0.5)
     if fixed is None:
         # The |x| window starts from the collapse of the fixed height window, so that the
         # first window it sees is already centred on the right (nu, f_c).
@@ -445,6 +472,7 @@ def _replicas(table, drop_smallest, count, rng):
 
 
 def _as_phys(p):
+    """(phi, a, f_c[, c]) -> (phi, nu, f_c)."""
     return np.array([p[0], 0.5 / p[1], p[2]])
 
 
@@ -455,7 +483,7 @@ def _half_width(values):
 
 def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float | None = None, drop_smallest: int = 0,
                  start=None, bootstrap: int = 0, rng=None, systematics: bool = True,
-                 err_floor: float = ERR_FLOOR) -> CollapseFit:
+                 err_floor: float = ERR_FLOOR, omega: float | None = None) -> CollapseFit:
     """Fit phi, nu, f_c of m2 = N^phi M((f - f_c) N^{1/(2 nu)}) by minimising the quality S.
 
     Parameters
@@ -473,6 +501,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
     systematics : also refit over windows (x_max * WINDOW_FACTORS or HEIGHT_SCAN) and with one
         more size dropped
     err_floor : relative floor of m2_err
+    omega : if given (> 0), fit m2 = N^phi M(x) (1 + c N^{-omega/2}) with a free amplitude c, a
+        leading correction to scaling of known exponent omega (L^{-omega} in lattice terms)
 
     Returns
     -------
@@ -480,6 +510,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
     """
     table = _check_table(table)
     drop_smallest = _check_sizes(table, drop_smallest)
+    if omega is not None:
+        omega = _check.real("omega", omega, low=0.0, low_open=True)
     x_max = _check.real("x_max", x_max, low=0.0, low_open=True)
     if height is not None:
         height = _check.real("height", height, low=0.0, high=1.0, low_open=True, high_open=True)
@@ -496,8 +528,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
 
     def fit_at(value, curves=data, drop=drop_smallest, x0=None, m2=None):
         if height is None:
-            return _fit_single(curves, table, drop, value, x0, m2=m2)
-        return _fit_single(curves, table, drop, x_max, x0, m2=m2, height=value)
+            return _fit_single(curves, table, drop, value, x0, m2=m2, omega=omega)
+        return _fit_single(curves, table, drop, x_max, x0, m2=m2, height=value, omega=omega)
 
     p, s, mask = fit_at(window, x0=start)
     central = _as_phys(p)
@@ -513,7 +545,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
                 q, sq, mq = fit_at(value, x0=p)
             except InvalidInputError:
                 continue
-            dev.append(_as_phys(q) - central)
+            if sq <= SYS_MAX_QUALITY * max(s, 1.0):
+                dev.append(_as_phys(q) - central)
             scan.append((value, drop_smallest, *_as_phys(q), sq, int(mq.sum())))
         if dev:
             sys_w = np.max(np.abs(dev), axis=0)
@@ -527,19 +560,23 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
 
     boot = np.empty((0, 3))
     err = np.full(3, np.nan)
+    amp_err = float("nan")
     kind = "none"
     if bootstrap:
         replicas, kind = _replicas(table, drop_smallest, bootstrap, rng)
-        out = []
+        out, amps = [], []
         for m2 in replicas:
             try:
                 q, _, _ = fit_at(window, x0=p, m2=m2)
             except InvalidInputError:
                 continue
             out.append(_as_phys(q))
+            amps.append(q[3] if omega is not None else np.nan)
         boot = np.array(out).reshape(-1, 3)
         if boot.shape[0] >= 2:
             err = _half_width(boot)
+            if omega is not None:
+                amp_err = float(_half_width(np.array(amps)))
     return CollapseFit(
         phi=float(central[0]), nu=float(central[1]), f_c=float(central[2]),
         phi_err=float(err[0]), nu_err=float(err[1]), f_c_err=float(err[2]),
@@ -550,7 +587,10 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
         phi_sys_sizes=float(sys_s[0]), nu_sys_sizes=float(sys_s[1]), f_c_sys_sizes=float(sys_s[2]),
         scan=_check.array("scan", np.array(scan, dtype=np.float64), np.float64, (None, 7)),
         bootstrap=_check.array("bootstrap", boot, np.float64, (None, 3)),
-        error_kind=kind, bootstrap_failed=bootstrap - boot.shape[0] if bootstrap else 0, set_name=table.set_name,
+        error_kind=kind, bootstrap_failed=bootstrap - boot.shape[0] if bootstrap else 0,
+        omega=float("nan") if omega is None else omega,
+        correction=float(p[3]) if omega is not None else float("nan"), correction_err=amp_err,
+        set_name=table.set_name,
     )
 
 

@@ -112,6 +112,8 @@ def register(sub):
                      help="fit window m2 >= H * peak of each size instead (e.g. 0.5), fixed points")
     p.add_argument("--bootstrap", type=int, default=100, metavar="K", help="bootstrap refits (default 100)")
     p.add_argument("--drop-smallest", type=int, default=0, metavar="D", help="leave out the D smallest sizes")
+    p.add_argument("--omega", type=float, metavar="W",
+                   help="fit a correction to scaling m2 = N^phi M(x) (1 + c N^(-W/2)) with free c (single set)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--no-systematics", action="store_true", help="skip the window and size refits")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -123,9 +125,11 @@ def run(args):
     window = dict(x_max=scaling.DEFAULT_X_MAX if args.window is None else args.window, height=args.height)
     common = dict(drop_smallest=args.drop_smallest, bootstrap=args.bootstrap, rng=args.seed, **window)
     if len(tables) == 1:
-        fit = scaling.fit_collapse(tables[0], systematics=not args.no_systematics, **common)
+        fit = scaling.fit_collapse(tables[0], systematics=not args.no_systematics, omega=args.omega, **common)
         out = fit.to_dict()
     else:
+        if args.omega is not None:
+            raise InvalidInputError(f"omega: expected a single-set table for the correction to scaling, got {len(tables)} sets")
         fit = scaling.fit_universal(tables, **common)
         out = fit.to_dict()
     if args.json:
@@ -152,6 +156,8 @@ def _summary(d, n_sets):
     if n_sets == 1:
         lines.append(f"f_c = {_pm(d, 'fc')}")
         lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points, sizes {d['sizes']}")
+        if d.get("omega") is not None:
+            lines.append(f"correction 1 + c N^(-{d['omega']:g}/2): c = {_pm(d, 'correction')}")
     else:
         lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points; reference set {d['reference']}")
         for s in d["sets"]:
