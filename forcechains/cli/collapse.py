@@ -9,97 +9,19 @@ under their own keys.
 """
 from __future__ import annotations
 
-import csv
 import json
-import math
-
-import numpy as np
 
 from .. import scaling
 from ..errors import InvalidInputError
-from ..records import M2Table
-
-_COLUMNS = ("N", "f", "m2", "m2_err")
-
-
-def _read_csv(path):
-    """M2Tables of a CSV with header N,f,m2,m2_err[,set], one per set in order of appearance."""
-    try:
-        fh = open(path, newline="")
-    except OSError as exc:
-        raise InvalidInputError(f"TABLE: expected a readable file, got {path!r} ({exc.strerror})") from None
-    with fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            raise InvalidInputError(f"TABLE: expected a header N,f,m2,m2_err, got an empty file {path!r}")
-        header = [h.strip() for h in header]
-        missing = [c for c in _COLUMNS if c not in header]
-        if missing:
-            raise InvalidInputError(f"TABLE: expected columns N,f,m2,m2_err, got header {','.join(header)} (missing {','.join(missing)})")
-        col = {c: header.index(c) for c in _COLUMNS}
-        set_col = header.index("set") if "set" in header else None
-        rows = {}
-        for line, row in enumerate(reader, start=2):
-            if not row or all(not v.strip() for v in row):
-                continue
-            if len(row) != len(header):
-                raise InvalidInputError(f"TABLE: expected {len(header)} fields on line {line}, got {len(row)}")
-            values = []
-            for c in _COLUMNS:
-                text = row[col[c]].strip()
-                try:
-                    v = float(text)
-                except ValueError:
-                    raise InvalidInputError(f"{c}: expected a number on line {line}, got {text!r}") from None
-                if not math.isfinite(v):
-                    raise InvalidInputError(f"{c}: expected a finite number on line {line}, got {text!r}")
-                values.append(v)
-            n, f, m2, err = values
-            if n <= 0:
-                raise InvalidInputError(f"N: expected a positive number of bonds on line {line}, got {n:g}")
-            if m2 < 0 or err < 0:
-                raise InvalidInputError(f"{'m2' if m2 < 0 else 'm2_err'}: expected >= 0 on line {line}, got {min(m2, err):g}")
-            name = row[set_col].strip() if set_col is not None else "default"
-            rows.setdefault(name, {}).setdefault(n, []).append((f, m2, err))
-    if not rows:
-        raise InvalidInputError(f"TABLE: expected data rows after the header, got none in {path!r}")
-    tables = []
-    for name, by_size in rows.items():
-        sizes = sorted(by_size)
-        grids = []
-        for n in sizes:
-            pts = sorted(by_size[n])
-            f = np.array([p[0] for p in pts])
-            if np.any(np.diff(f) <= 0):
-                raise InvalidInputError(f"f: expected distinct thresholds per size, got a repeated f at N={n:g} (set {name})")
-            grids.append((f, np.array([p[1] for p in pts]), np.array([p[2] for p in pts])))
-        f0 = grids[0][0]
-        for n, g in zip(sizes, grids):
-            if g[0].shape != f0.shape or not np.allclose(g[0], f0, rtol=0, atol=1e-12):
-                raise InvalidInputError(f"f: expected one threshold grid for every size, got a different grid at N={n:g} (set {name})")
-        tables.append(M2Table(f=f0, sizes=np.array(sizes), m2=np.array([g[1] for g in grids]),
-                              m2_err=np.array([g[2] for g in grids]), set_name=name))
-    return tables
-
 
 def read_tables(path):
-    """The M2Tables of a CSV or HDF5 table file, one per parameter set."""
-    try:
-        with open(path, "rb") as fh:
-            magic = fh.read(8)
-    except OSError as exc:
-        raise InvalidInputError(f"TABLE: expected a readable file, got {path!r} ({exc.strerror})") from None
-    if magic == b"\x89HDF\r\n\x1a\n":
-        try:
-            from ..io import sweeps
-        except ImportError:
-            raise InvalidInputError(f"TABLE: expected a CSV table, got HDF5 {path!r} and no HDF5 table reader in this build") from None
-        tables = list(sweeps.read_m2_tables(path))
-        if not tables:
-            raise InvalidInputError(f"TABLE: expected m2 tables in {path!r}, got none")
-        return tables
-    return _read_csv(path)
+    """The M2Tables of a CSV or HDF5 table file, one per parameter set (forcechains.io.sweeps)."""
+    from ..io.sweeps import read_m2_tables
+
+    tables = list(read_m2_tables(path))
+    if not tables:
+        raise InvalidInputError(f"TABLE: expected m2 tables in {path!r}, got none")
+    return tables
 
 
 def register(sub):

@@ -183,7 +183,7 @@ def test_cli_collapse_csv_json(tmp_path, exact, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["phi"] == pytest.approx(0.9, abs=0.01) and out["nu"] == pytest.approx(1.4, abs=0.03)
     assert out["fc"] == pytest.approx(1.3, abs=0.003)
-    assert out["error_kind"] == "parametric" and out["window"] == scaling.DEFAULT_X_MAX
+    assert out["error_kind"] == "parametric" and out["window"] == scaling.DEFAULT_X_MAX and out["window_kind"] == "x"
     for key in ("phi_err", "nu_err", "fc_err", "quality", "phi_sys", "nu_sys", "fc_sys"):
         assert key in out
 
@@ -200,10 +200,10 @@ def test_cli_collapse_sets_use_universal_fit(tmp_path, capsys):
 
 @pytest.mark.parametrize("content, message", [
     ("N,f,m2\n1,0.5,1\n", "missing m2_err"),
-    ("N,f,m2,m2_err\n1000,0.5,abc,0.1\n", "m2: expected a number on line 2, got 'abc'"),
-    ("N,f,m2,m2_err\n1000,0.5,nan,0.1\n", "m2: expected a finite number on line 2"),
-    ("N,f,m2,m2_err\n1000,0.5,1.0\n", "expected 4 fields on line 2"),
-    ("N,f,m2,m2_err\n1000,0.5,1.0,0.1\n1000,0.6,1.0,0.1\n", "expected at least 2 sizes"),
+    ("N,f,m2,m2_err\n1000,0.5,abc,0.1\n", "line 2: m2: expected a number, got 'abc'"),
+    ("N,f,m2,m2_err\n1000,0.5,nan,0.1\n", "line 2: m2: expected a finite number"),
+    ("N,f,m2,m2_err\n1000,0.5,1.0\n", "line 2: m2_err: expected a number"),
+    ("N,f,m2,m2_err\n1000,0.5,1.0,0.1\n1000,0.6,1.0,0.1\n", "table: expected at least 2 sizes"),
     ("", "empty file"),
 ])
 def test_cli_bad_tables_exit_2(tmp_path, capsys, content, message):
@@ -220,4 +220,16 @@ def test_cli_window_without_data_exit_2(tmp_path, exact, capsys):
     err = capsys.readouterr().err
     assert "window" in err and err.count("\n") == 1
     assert main(["collapse", str(tmp_path / "nope.csv")]) == 2
-    assert "TABLE: expected a readable file" in capsys.readouterr().err
+    assert "expected an existing file, got" in capsys.readouterr().err
+
+
+def test_correction_to_scaling_recovers_amplitude(exact):
+    c = 1 + 3.0 * exact.sizes[:, None] ** -0.4
+    corrected = M2Table(f=exact.f, sizes=exact.sizes, m2=exact.m2 * c, m2_err=exact.m2_err * c)
+    naive = scaling.fit_collapse(corrected, systematics=False)
+    fit = scaling.fit_collapse(corrected, systematics=False, omega=0.8)
+    assert abs(naive.phi - 0.9) > 0.03  # the naive fit is visibly biased
+    assert fit.phi == pytest.approx(0.9, abs=0.01) and fit.nu == pytest.approx(1.4, abs=0.03)
+    assert fit.correction == pytest.approx(3.0, rel=0.1) and fit.omega == 0.8
+    with pytest.raises(InvalidInputError, match="omega: expected a finite number in \\(0"):
+        scaling.fit_collapse(corrected, omega=-1.0)
