@@ -15,9 +15,13 @@ SPAN_OPEN = 1  # boundary bit masks: 1 left, 2 right, 4 bottom, 8 top
 SPAN_WRAP = 2  # periodic images of the bonds: a cycle with non-zero winding wraps the torus
 
 
+# Columns of the per-grain state: one row per grain keeps a find() on one cache line.
+_PARENT, _SIZE, _MASK, _PIECE, _OX, _OY = 0, 1, 2, 3, 4, 5
+
+
 @njit
 def _find_kernel(parent, x):
-    """Root of x, with path halving (no offsets)."""
+    """Root of x in a plain parent array, with path halving."""
     while parent[x] != x:
         parent[x] = parent[parent[x]]
         x = parent[x]
@@ -25,26 +29,35 @@ def _find_kernel(parent, x):
 
 
 @njit
-def _find_offset_kernel(parent, offset, x, out):
+def _find_node_kernel(node, x):
+    """Root of x in the grain-state table, with path halving (no offsets)."""
+    while node[x, 0] != x:
+        node[x, 0] = node[node[x, 0], 0]
+        x = node[x, 0]
+    return x
+
+
+@njit
+def _find_offset_kernel(node, x, out):
     """Root of x; out[:] = image of x relative to its root. Full path compression."""
     r = x
     ox = 0
     oy = 0
-    while parent[r] != r:
-        ox += offset[r, 0]
-        oy += offset[r, 1]
-        r = parent[r]
+    while node[r, 0] != r:
+        ox += node[r, 4]
+        oy += node[r, 5]
+        r = node[r, 0]
     out[0] = ox
     out[1] = oy
-    # second pass: point every node on the path at the root with its total offset
+    # second pass: point every grain on the path at the root with its total offset
     y = x
-    while y != r and parent[y] != r:
-        nxt = parent[y]
-        sx = offset[y, 0]
-        sy = offset[y, 1]
-        offset[y, 0] = ox
-        offset[y, 1] = oy
-        parent[y] = r
+    while y != r and node[y, 0] != r:
+        nxt = node[y, 0]
+        sx = node[y, 4]
+        sy = node[y, 5]
+        node[y, 4] = ox
+        node[y, 5] = oy
+        node[y, 0] = r
         ox -= sx
         oy -= sy
         y = nxt
@@ -52,14 +65,13 @@ def _find_offset_kernel(parent, offset, x, out):
 
 
 @njit
-def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, boundary, mode):
-    """Add bonds in `order` (force descending), tied forces as one step, per piece.
+def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode):
+    """Add bonds in decreasing force order, tied forces as one step, per piece.
 
-    Parameters (plain arrays)
-    order : (m,) int64 bond indices sorted by decreasing force
-    i, j : (m,) int64 grains; sorted_force : (m,) float64 force[order] (read in sequence)
-    cut : (m,) bool bonds excluded from every piece (crossing the periodic boundary), or (0,)
-    image : (m, 2) int64 bond images (mode SPAN_WRAP), else any (1, 2)
+    Parameters (plain arrays, bonds already in decreasing force order)
+    si, sj : (m,) int64 grains; sf : (m,) float64 forces, non-increasing
+    scut : (m,) bool bonds excluded from every piece (crossing the periodic boundary), or (0,)
+    simage : (m, 2) int64 bond images (mode SPAN_WRAP), else any (1, 2)
     node_piece : (n_nodes,) int32 piece of each grain (-1: none); a bond is in piece p when
         both its grains are and it is not cut
     boundary : (n_nodes,) int64 side bit masks (mode SPAN_OPEN), else any (1,)
@@ -73,16 +85,18 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
     bonds); n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64 force of the first
     spanning step (nan if none).
     """
-    m = order.shape[0]
+    m = si.shape[0]
     n = node_piece.shape[0]
-    use_cut = cut.shape[0] > 0
-    parent = np.arange(n).astype(np.int32)
-    size = np.zeros(n, np.int32)  # bonds of the cluster, at the root; 0 = grain in no cluster
-    if mode == SPAN_OPEN:
-        mask = boundary.astype(np.int32)  # sides touched, at the root
-    else:
-        mask = np.zeros(1, np.int32)
-    offset = np.zeros((n if mode == SPAN_WRAP else 1, 2), np.int32)
+    use_cut = scut.shape[0] > 0
+    # grain state: parent, bonds of the cluster (at the root; 0 = grain in no cluster), sides
+    # touched (at the root), piece, image offset to the parent (x, y)
+    # rows of 16 or 32 bytes stay inside one cache line
+    node = np.zeros((n, 8 if mode == SPAN_WRAP else 4), np.int32)
+    for x in range(n):
+        node[x, _PARENT] = x
+        node[x, _PIECE] = node_piece[x]
+        if mode == SPAN_OPEN:
+            node[x, _MASK] = boundary[x]
     s2 = np.zeros(n_pieces, np.int64)
     smax = np.zeros(n_pieces, np.int64)
     ncl = np.zeros(n_pieces, np.int64)
@@ -94,7 +108,7 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
     touched = np.zeros(n_pieces, np.bool_)
     touched_list = np.empty(n_pieces, np.int64)
     g_piece = np.empty(m, np.int64)
-    g_force = np.empty(m, np.float64)
+    g_t = np.empty(m, np.int64)
     g_s2 = np.empty(m, np.int64)
     g_smax = np.empty(m, np.int64)
     g_ncl = np.empty(m, np.int64)
@@ -103,12 +117,11 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
     n_touched = 0
     k = 0
     for t in range(m):
-        b = order[t]
-        f = sorted_force[t]
-        a = i[b]
-        c = j[b]
-        p = node_piece[a]
-        if p >= 0 and node_piece[c] == p and not (use_cut and cut[b]):
+        f = sf[t]
+        a = si[t]
+        c = sj[t]
+        p = node[a, _PIECE]
+        if p >= 0 and node[c, _PIECE] == p and not (use_cut and scut[t]):
             if not touched[p]:
                 touched[p] = True
                 touched_list[n_touched] = p
@@ -116,58 +129,58 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
             n_bonds[p] += 1
             force_sum[p] += f
             if mode == SPAN_WRAP:
-                ra = _find_offset_kernel(parent, offset, a, ua)
-                rc = _find_offset_kernel(parent, offset, c, uc)
+                ra = _find_offset_kernel(node, a, ua)
+                rc = _find_offset_kernel(node, c, uc)
             else:
-                ra = _find_kernel(parent, a)
-                rc = _find_kernel(parent, c)
+                ra = _find_node_kernel(node, a)
+                rc = _find_node_kernel(node, c)
             if ra == rc:
-                s = size[ra]
+                s = np.int64(node[ra, _SIZE])
                 snew = s + 1
-                size[ra] = snew
+                node[ra, _SIZE] = snew
                 s2[p] += 2 * s + 1
                 if s == 0:
                     ncl[p] += 1
                 if mode == SPAN_WRAP:
-                    if ua[0] + image[b, 0] != uc[0] or ua[1] + image[b, 1] != uc[1]:
+                    if ua[0] + simage[t, 0] != uc[0] or ua[1] + simage[t, 1] != uc[1]:
                         spanned[p] = True
                 elif mode == SPAN_OPEN:
-                    mk = mask[ra]
+                    mk = node[ra, _MASK]
                     if (mk & 3) == 3 or (mk & 12) == 12:
                         spanned[p] = True
             else:
-                sa = np.int64(size[ra])
-                sc = np.int64(size[rc])
+                sa = np.int64(node[ra, _SIZE])
+                sc = np.int64(node[rc, _SIZE])
                 snew = sa + sc + 1
                 s2[p] += snew * snew - sa * sa - sc * sc
                 ncl[p] += 1 - (1 if sa > 0 else 0) - (1 if sc > 0 else 0)
                 # union by size; the offset keeps c's image equal to a's image + the bond's
                 if sa >= sc:
                     root = ra
-                    parent[rc] = ra
+                    node[rc, _PARENT] = ra
                     if mode == SPAN_WRAP:
-                        offset[rc, 0] = ua[0] + image[b, 0] - uc[0]
-                        offset[rc, 1] = ua[1] + image[b, 1] - uc[1]
+                        node[rc, _OX] = ua[0] + simage[t, 0] - uc[0]
+                        node[rc, _OY] = ua[1] + simage[t, 1] - uc[1]
                 else:
                     root = rc
-                    parent[ra] = rc
+                    node[ra, _PARENT] = rc
                     if mode == SPAN_WRAP:
-                        offset[ra, 0] = uc[0] - image[b, 0] - ua[0]
-                        offset[ra, 1] = uc[1] - image[b, 1] - ua[1]
-                size[root] = snew
+                        node[ra, _OX] = uc[0] - simage[t, 0] - ua[0]
+                        node[ra, _OY] = uc[1] - simage[t, 1] - ua[1]
+                node[root, _SIZE] = snew
                 if mode == SPAN_OPEN:
-                    mk = mask[ra] | mask[rc]
-                    mask[root] = mk
+                    mk = node[ra, _MASK] | node[rc, _MASK]
+                    node[root, _MASK] = mk
                     if (mk & 3) == 3 or (mk & 12) == 12:
                         spanned[p] = True
             if snew > smax[p]:
                 smax[p] = snew
-        if n_touched > 0 and (t + 1 == m or sorted_force[t + 1] != f):
+        if n_touched > 0 and (t + 1 == m or sf[t + 1] != f):
             for q in range(n_touched):
                 p = touched_list[q]
                 touched[p] = False
                 g_piece[k] = p
-                g_force[k] = f
+                g_t[k] = t
                 g_s2[k] = s2[p]
                 g_smax[k] = smax[p]
                 g_ncl[k] = ncl[p]
@@ -198,7 +211,7 @@ def _sweep_kernel(order, i, j, sorted_force, cut, image, node_piece, n_pieces, b
         row = fill[p]
         fill[p] += 1
         rest = np.float64(g_s2[q] - g_smax[q] * g_smax[q])
-        thresholds[row] = g_force[q] / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
+        thresholds[row] = sf[g_t[q]] / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
         m2[row] = rest / np.float64(n_bonds[p])
         m2c[row] = rest / np.float64(g_ncl[q] - 1) if g_ncl[q] > 1 else 0.0
         smax_out[row] = g_smax[q]

@@ -92,22 +92,30 @@ def _span_mode(network):
     return SPAN_NONE
 
 
-def _sweep_pieces(network, forces, node_piece, n_pieces, boundary, mode, variant, order=None, cut=None):
-    """Sweep every piece of `network` after one sort: a bond whose grains both have piece p
-    (and which is not `cut`) belongs to sample p. Returns a list of n_pieces Sweeps.
-
-    node_piece : (n_nodes,) int32 (-1: in no piece); boundary : (n_nodes,) side masks for mode
-    SPAN_OPEN; order : the bond order by decreasing force, if already known.
-    """
+def _sorted_bonds(network, forces, order=None):
+    """Bond arrays gathered once into decreasing force order: (order, i, j, force, image)."""
     if order is None:
         order = np.argsort(-forces)
-    image = network.image if (mode == SPAN_WRAP) else np.zeros((1, 2), np.int64)
+    image = np.take(network.image, order, axis=0) if network.image is not None else None
+    return order, network.i[order], network.j[order], forces[order], image
+
+
+def _sweep_pieces(network, sorted_bonds, node_piece, n_pieces, boundary, mode, variant, cut=None):
+    """Sweep every piece of `network` in one pass: a bond whose grains both have piece p (and
+    which is not `cut`) belongs to sample p. Returns a list of n_pieces Sweeps.
+
+    sorted_bonds : from _sorted_bonds (one sort serves every level); node_piece : (n_nodes,)
+    int32 (-1: in no piece); boundary : (n_nodes,) side masks for mode SPAN_OPEN; cut : (m,) bool
+    in the network's bond order, or None.
+    """
+    order, si, sj, sf, simage = sorted_bonds
+    if mode != SPAN_WRAP or simage is None:
+        simage = np.zeros((1, 2), np.int64)
     if boundary is None or mode != SPAN_OPEN:
         boundary = np.zeros(1, np.int64)
-    if cut is None:
-        cut = np.zeros(0, np.bool_)
+    scut = np.zeros(0, np.bool_) if cut is None else cut[order]
     start, n_steps, thresholds, m2, m2c, smax, ncl, mean, nb, span = _sweep_kernel(
-        order, network.i, network.j, forces[order], cut, image, node_piece, n_pieces, boundary, mode
+        si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
     )
     if np.any((nb > 0) & (mean <= 0.0)):
         raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
@@ -162,7 +170,8 @@ def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", 
     _check.choice("variant", variant, VARIANTS)
     forces = _force_values(network, force)
     node_piece = np.zeros(network.n_nodes, np.int32)
-    return _sweep_pieces(network, forces, node_piece, 1, network.boundary, _span_mode(network), variant)[0]
+    return _sweep_pieces(network, _sorted_bonds(network, forces), node_piece, 1, network.boundary,
+                         _span_mode(network), variant)[0]
 
 
 def m2_on_grid(sweep: Sweep, f_grid) -> np.ndarray:
@@ -308,11 +317,10 @@ class LabelIndex:
             raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
         self.network = network
         forces = _force_values(network, force)
-        self._order = np.argsort(-forces)
+        bonds = _sorted_bonds(network, forces)
+        self._order = bonds[0]
         node_piece = np.zeros(network.n_nodes, np.int32)
-        self.sweep = _sweep_pieces(
-            network, forces, node_piece, 1, network.boundary, _span_mode(network), VARIANTS[0], order=self._order
-        )[0]
+        self.sweep = _sweep_pieces(network, bonds, node_piece, 1, network.boundary, _span_mode(network), VARIANTS[0])[0]
         mean = self.sweep.mean_force
         # forces in units of <F>, decreasing along the order (the same division as the sweep)
         self._sorted_f = forces[self._order] / mean if network.n_contacts else np.empty(0)

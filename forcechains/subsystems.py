@@ -118,19 +118,17 @@ def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "su
     force order sweeps them all; the bond order is computed once for all levels. The result is
     bit-identical to sweeping each piece of halve() on its own.
     """
-    from .network import VARIANTS, _force_values, _span_mode, _sweep_pieces
+    from .network import VARIANTS, _force_values, _sorted_bonds, _span_mode, _sweep_pieces
     from ._network_kernels import SPAN_OPEN
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
-    forces = _force_values(network, force)
-    order = np.argsort(-forces)
-    out = [_sweep_pieces(network, forces, np.zeros(network.n_nodes, np.int32), 1, network.boundary,
-                         _span_mode(network), variant, order=order)]
+    bonds = _sorted_bonds(network, _force_values(network, force))
+    out = [_sweep_pieces(network, bonds, np.zeros(network.n_nodes, np.int32), 1, network.boundary,
+                         _span_mode(network), variant)]
     if levels > 1:
         u, box, _, cut, diameter = _layout(network)
         for k in range(1, levels):
             piece, boundary, *_rest, nx, ny = _level(u, box, k, diameter)
-            out.append(_sweep_pieces(network, forces, piece, nx * ny, boundary, SPAN_OPEN, variant,
-                                     order=order, cut=cut))
+            out.append(_sweep_pieces(network, bonds, piece, nx * ny, boundary, SPAN_OPEN, variant, cut=cut))
     return out
