@@ -9,6 +9,8 @@ final packing (1000 steps at fixed cell, same kernel): total wall / baseline = s
 a figure the machine's load does not move much. Time is split into the overlap relaxation,
 the compression up to 1 % of the target pressure and the final settling; the step cost into the
 pair (contact) loop and the per-grain updates (the same kernel run with an empty pair list).
+cpu_s (process time) is reported beside wall_s: on a shared machine it is the figure that does not
+grow with other users' load.
 """
 from __future__ import annotations
 
@@ -86,7 +88,7 @@ def run(args):
         wall = info["wall_s"]
         compress = info["wall_to_pressure_1pct"] - info["relax_wall_s"]
         row = dict(
-            seed=seed, converged=info["converged"], wall_s=wall, steps=info["iterations"],
+            seed=seed, converged=info["converged"], wall_s=wall, cpu_s=info["cpu_s"], steps=info["iterations"],
             ms_per_step=1e3 * info["kernel_s"] / info["iterations"],
             baseline_ms_step=1e3 * cost["full"], steps_equiv=wall / cost["full"],
             kernel_pct=100 * info["kernel_s"] / wall, rebuild_pct=100 * info["rebuild_s"] / wall,
@@ -101,7 +103,7 @@ def run(args):
         level_rows.append(reach)
     print(f"frictional Hertz-Mindlin DEM: n={args.n}, p={args.pressure:g}, mu={args.friction:g}, "
           f"d={args.polydispersity:g}")
-    cols = ["seed", "converged", "wall_s", "steps", "ms_per_step", "baseline_ms_step", "steps_equiv",
+    cols = ["seed", "converged", "wall_s", "cpu_s", "steps", "ms_per_step", "baseline_ms_step", "steps_equiv",
             "kernel_pct", "rebuild_pct", "relax_pct", "compress_pct", "settle_pct", "pair_loop_pct",
             "z", "z_nr", "ft_max", "ft_mean"]
     print_table(rows, cols)
@@ -114,10 +116,12 @@ def run(args):
                           reached=f"{len(finite)}/{len(times)}"))
     print_table(table, ["tolerance", "median_wall_s", "reached"])
     med = statistics.median(r["wall_s"] for r in rows)
-    print(f"\nmedian wall time to static (default tolerances): {med:.1f} s over {len(rows)} seeds")
+    med_cpu = statistics.median(r["cpu_s"] for r in rows)
+    print(f"\nmedian time to static (default tolerances) over {len(rows)} seeds: wall {med:.1f} s, "
+          f"cpu {med_cpu:.1f} s (the machine's load inflates wall, not cpu)")
     if args.json:
         write_json(args.json, dict(n=args.n, pressure=args.pressure, friction=args.friction,
-                                   polydispersity=args.polydispersity, median_wall_s=med,
+                                   polydispersity=args.polydispersity, median_wall_s=med, median_cpu_s=med_cpu,
                                    levels=[dict(r) for r in table], seeds=_jsonable(results)))
     return 0
 

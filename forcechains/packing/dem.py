@@ -22,7 +22,9 @@ R sqrt(rho / E'); pressure p = p_2D / (2R) in E' with p_2D = (1 / 2A) sum_c F_n,
 - background drag -drag (m v, I omega) on velocities relative to the affine flow, so that
   rattlers and long-wavelength modes come to rest; it vanishes in the static state.
 - velocity Verlet with half-step velocities in the dissipative forces (as LAMMPS granular);
-  dt = dt_factor sqrt(m*_min / k_max), k_max the Hertz stiffness at the largest overlap seen.
+  dt = dt_factor sqrt(m*_min / k_max), k_max the Hertz stiffness sqrt(R*_max n) at n = the
+  larger of 1.2 x the current largest overlap and 2.5 x the overlap expected at the target,
+  recomputed between kernel calls (every `steps_per_call` steps).
 - cell: L' = L (1 + rate dt), positions scaled affinely; rate = rate_max clip((p/p_t - 1) /
   err_width, -1, 1): full compression rate while dilute, proportional control near target.
 
@@ -231,6 +233,7 @@ def make_frictional_packing(
     runs out.
     """
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     n = _check.integer("n_particles", n_particles, minimum=16)
     pressure = _check.real("pressure", pressure, 0.0, 0.5, low_open=True)
     d = _check.real("polydispersity", polydispersity, 0.0, 0.5, high_open=True)
@@ -362,6 +365,7 @@ def make_frictional_packing(
         steps_to_pressure_1pct=int(first_close[0]) if first_close else -1,
         wall_to_pressure_1pct=float(first_close[1]) if first_close else -1.0,
         dt_final=float(coef[0]), wall_s=time.perf_counter() - t_start, kernel_s=kernel_s,
+        cpu_s=time.process_time() - cpu_start,
         rebuild_s=st.rebuild_s, converged=ok,
     )
     packing = _packing(st, params, info)
