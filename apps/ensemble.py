@@ -34,16 +34,18 @@ class Sample:
     pieces: tuple  # pieces[level][piece] -> ContactNetwork
 
 
-def _read_tables(f, path):
-    """{name: M2Table} of every m2 table in the file (empty when it holds none)."""
-    try:
-        from forcechains.io import sweeps
-    except ImportError:
-        return {}
-    reader = getattr(sweeps, "read_tables", None)
-    if reader is None:
-        return {}
-    return dict(reader(f))
+def _read_tables(f):
+    """{set name: M2Table} of the tables under /tables (written by `forcechains sweep`)."""
+    from forcechains.io.sweeps import read_tables
+
+    return {t.set_name: t for t in read_tables(f).values()}
+
+
+def _job_tables(path):
+    """{set name: M2Table} assembled from the task groups of an MPI ensemble job file."""
+    from forcechains.io.tasks import read_tables
+
+    return {t.set_name: t for t in read_tables(path).values()}
 
 
 class Ensemble:
@@ -61,7 +63,10 @@ class Ensemble:
                     s: [int(k) for k in group_names(f, f"packings/{s}")] for s in group_names(f, "packings")
                 }
                 self.packing_sets = {s: v for s, v in self.packing_sets.items() if v}
-                self.tables = _read_tables(f, self.path)
+                self.tables = _read_tables(f)
+                is_job = "job" in f and "tasks" in f
+            if is_job:  # tables written by `forcechains sweep` take precedence over the job's own
+                self.tables = {**_job_tables(self.path), **self.tables}
         except ForceChainsError:
             raise
         except (OSError, KeyError, ValueError, RuntimeError) as exc:

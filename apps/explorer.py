@@ -58,7 +58,7 @@ class Explorer:
         self.file_input = pn.widgets.TextInput(name="Ensemble file (HDF5)", value=str(path or ""), width=280,
                                                css_classes=["file-input"])
         self.open_button = pn.widgets.Button(name="Open", button_type="primary", width=80)
-        self.open_button.on_click(lambda e: self.open(self.file_input.value))
+        self.open_button.on_click(self._on_open)
 
         self.set_select = pn.widgets.Select.from_param(s.param.set_name, name="Parameter set", width=280)
         self.sample_select = pn.widgets.Select.from_param(s.param.sample, name="Sample (packing)", width=280)
@@ -71,7 +71,8 @@ class Explorer:
                                                           css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
         self.info = pn.pane.HTML("", css_classes=["info"], width=640, min_height=44)
-        self.packing_pane = pn.pane.Bokeh(None, css_classes=["packing-pane"])
+        self.packing = views.PackingFigure(backend=backend)
+        self.packing_pane = pn.pane.Bokeh(self.packing.fig, css_classes=["packing-pane"], visible=False)
         self.bonds = None
 
         self.m2_fig, self.m2_src, self.m2_marker = views.m2_figure(backend=backend)
@@ -93,7 +94,7 @@ class Explorer:
         self.fit_button = pn.widgets.Button(name="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
         self.bootstrap = pn.widgets.IntInput(name="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
-                                             width=140)
+                                             width=140, css_classes=["bootstrap-input"])
         self.fit_button.on_click(self._start_fit)
         self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
         self.csv_download = pn.widgets.FileDownload(callback=self._collapsed_csv, filename="collapse.csv",
@@ -112,6 +113,16 @@ class Explorer:
             self.open(path)
 
     # ------------------------------------------------------------------ file
+    def _on_open(self, event):
+        # Button events run outside the Bokeh document lock; the redraw touches raw Bokeh models,
+        # so it is scheduled as a document callback (which holds the lock).
+        doc = pn.state.curdoc
+        path = self.file_input.value
+        if doc is None:
+            self.open(path)
+        else:
+            doc.add_next_tick_callback(lambda: self.open(path))
+
     def open(self, path):
         t0 = time.perf_counter()
         try:
@@ -123,8 +134,8 @@ class Explorer:
             self._rebuild_all()
         _timing("open", t0)
 
-    def _on_message(self, event):
-        msg = event.new
+    def _on_message(self, *events):
+        msg = self.state.message
         self.alert.object = msg
         self.alert.visible = bool(msg)
         if msg:
@@ -157,23 +168,24 @@ class Explorer:
     def _rebuild_packing(self):
         s = self.state
         if not s.has_packing:
-            self.packing_pane.object = None
-            self.info.object = "<i>this set has no packings in the file (tables only)</i>"
+            self.packing_pane.visible = False
+            self.size_note.object = ""
+            self.info.object = "<i>no packings for this set in the file (m2 tables only): see the other views</i>"
             self.bonds = None
             return
         network = s.network()
-        fig, self.bonds = views.packing_figure(network, backend=self.backend)
-        fig.title.text = f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}"
+        self.packing.show(network, f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}")
+        self.bonds = self.packing.bonds
         mean = float(network.force.mean()) if network.n_contacts else 1.0
         top = float(network.force.max() / mean) if network.n_contacts else 1.0
         self.f_slider.end = round(max(1.0, min(top, 8.0)), 2)
         kind = "periodic cell" if network.periodic else "open piece"
         self.size_note.object = (f"<small>this sample: {kind}, {network.n_nodes} grains, N = {network.n_contacts} bonds,"
                                  f" ⟨F⟩ = {mean:.4g} (force units of the file)</small>")
-        self.packing_pane.object = fig
-        self._on_threshold(None)
+        self.packing_pane.visible = True
+        self._on_threshold()
 
-    def _on_threshold(self, event):
+    def _on_threshold(self, *events):
         s = self.state
         if self.bonds is None:
             return
@@ -183,10 +195,9 @@ class Explorer:
         except ForceChainsError as exc:
             s.message = str(exc)
             return
-        order = self.bonds.data["bond"]
         network = s.network()
         with pn.io.hold():
-            self.bonds.data["c"] = colours[order]
+            self.packing.set_colours(colours)
             self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
                                                self._f_span())
             self.m2_marker.location = s.threshold
@@ -245,9 +256,9 @@ class Explorer:
         fig.title.text = f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
         self.collapse_note.object = ""
         self.collapse_pane.object = fig
-        self._on_collapse(None)
+        self._on_collapse()
 
-    def _on_collapse(self, event):
+    def _on_collapse(self, *events):
         s = self.state
         if not self.collapse_src or s.table() is None:
             return
@@ -265,6 +276,10 @@ class Explorer:
                 src.data = c
             self.collapse_window.left = -s.x_max
             self.collapse_window.right = s.x_max
+            x0, x1, y0, y1 = views.collapse_view_range(cols, s.x_max)
+            fig = self.collapse_pane.object
+            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
+            fig.y_range.update(start=y0, end=y1, reset_start=y0, reset_end=y1)
             text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
             self.quality_pane.object = (
                 f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"

@@ -9,7 +9,6 @@ Units: f, f_c in <F>; x_max in units of the scaling variable x = (f - f_c) N^(1/
 """
 from __future__ import annotations
 
-import inspect
 import math
 
 import numpy as np
@@ -23,14 +22,9 @@ from .views import cluster_colours
 
 def _default_x_max():
     """The library's default fit window, so the app's auto-fit equals `forcechains collapse`."""
-    try:
-        from forcechains.scaling import fit_collapse
-    except ImportError:
-        return 1.0
-    p = inspect.signature(fit_collapse).parameters.get("x_max")
-    if p is None or not isinstance(p.default, (int, float)) or not math.isfinite(p.default):
-        return 1.0
-    return float(p.default)
+    from forcechains.scaling import DEFAULT_X_MAX
+
+    return float(DEFAULT_X_MAX)
 
 
 class ExplorerState(param.Parameterized):

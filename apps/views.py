@@ -74,33 +74,51 @@ def bond_columns(network, scale) -> dict:
     }
 
 
-def packing_figure(network, width=620, backend="canvas"):
-    """Disks at their true radii and bonds as segments; returns (figure, bond source)."""
-    box = network.box if network.box is not None else np.ptp(network.positions, axis=0)
-    lx, ly = float(box[0]), float(box[1])
-    pad = 0.04 * max(lx, ly)
-    height = int(round(width * (ly + 2 * pad) / (lx + 2 * pad)))
-    fig = figure(
-        width=width, height=max(height, 200), output_backend=backend, tools=TOOLS, match_aspect=True,
-        x_range=Range1d(-pad, lx + pad), y_range=Range1d(-pad, ly + pad),
-        x_axis_label="x / R̄", y_axis_label="y / R̄", name="packing",
-    )
-    fig.grid.visible = False
-    fig.toolbar.logo = None
-    rattler = network.rattler if network.rattler is not None else np.zeros(network.n_nodes, bool)
-    disks = ColumnDataSource(
-        {"x": network.positions[:, 0], "y": network.positions[:, 1], "r": network.radii,
-         "fill": np.where(rattler, "#ffffff", "#efefef")},
-        name="disks",
-    )
-    fig.circle("x", "y", radius="r", source=disks, fill_color="fill", line_color="#a8a8a8", line_width=0.6)
-    fig.quad(left=0, right=lx, bottom=0, top=ly, fill_alpha=0, line_color="#555555", line_dash="dashed")
-    scale = bond_width_scale(network, width)
-    bonds = ColumnDataSource(bond_columns(network, scale), name="bonds")
-    cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
-    fig.segment("x0", "y0", "x1", "y1", source=bonds, line_width="w", line_cap="round",
-                line_color={"field": "c", "transform": cmap})
-    return fig, bonds
+class PackingFigure:
+    """The packing view: one figure whose sources are refilled when the selected network changes.
+
+    Disks at their true radii (rattlers white), the cell or piece outline dashed, bonds as
+    segments of width proportional to F / <F>, coloured by the column `c` (see cluster_colours).
+    """
+
+    def __init__(self, width=620, backend="canvas"):
+        self.width = width
+        self.fig = figure(
+            width=width, height=width, output_backend=backend, tools=TOOLS, match_aspect=True,
+            x_range=Range1d(0, 1), y_range=Range1d(0, 1), x_axis_label="x / R̄", y_axis_label="y / R̄",
+            name="packing",
+        )
+        self.fig.grid.visible = False
+        self.fig.toolbar.logo = None
+        self.disks = ColumnDataSource({"x": [], "y": [], "r": [], "fill": []}, name="disks")
+        self.outline = ColumnDataSource({"left": [0.0], "right": [1.0], "bottom": [0.0], "top": [1.0]}, name="outline")
+        self.bonds = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1", "w", "bond", "c")}, name="bonds")
+        self.fig.circle("x", "y", radius="r", source=self.disks, fill_color="fill", line_color="#a8a8a8",
+                        line_width=0.6)
+        self.fig.quad(left="left", right="right", bottom="bottom", top="top", source=self.outline, fill_alpha=0,
+                      line_color="#555555", line_dash="dashed")
+        cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
+        self.fig.segment("x0", "y0", "x1", "y1", source=self.bonds, line_width="w", line_cap="round",
+                         line_color={"field": "c", "transform": cmap})
+
+    def show(self, network, title=""):
+        """Refill every source for `network` (bond colours all 'below f' until set_colours)."""
+        box = network.box if network.box is not None else np.ptp(network.positions, axis=0)
+        lx, ly = float(box[0]), float(box[1])
+        pad = 0.04 * max(lx, ly)
+        self.fig.height = max(200, int(round(self.width * (ly + 2 * pad) / (lx + 2 * pad))))
+        self.fig.x_range.update(start=-pad, end=lx + pad, reset_start=-pad, reset_end=lx + pad)
+        self.fig.y_range.update(start=-pad, end=ly + pad, reset_start=-pad, reset_end=ly + pad)
+        rattler = network.rattler if network.rattler is not None else np.zeros(network.n_nodes, bool)
+        self.disks.data = {"x": network.positions[:, 0], "y": network.positions[:, 1], "r": network.radii,
+                           "fill": np.where(rattler, "#ffffff", "#efefef")}
+        self.outline.data = {"left": [0.0], "right": [lx], "bottom": [0.0], "top": [ly]}
+        self.bonds.data = bond_columns(network, bond_width_scale(network, self.width))
+        self.fig.title.text = title
+
+    def set_colours(self, colours):
+        """Send only the colour column: `colours` per bond of the network, in its bond order."""
+        self.bonds.data["c"] = np.asarray(colours, np.int32)[self.bonds.data["bond"]]
 
 
 def info_html(summary, f, n_bonds, kept, f_span=None) -> str:
@@ -174,6 +192,7 @@ def step_columns(thresholds, m2) -> dict:
 def collapse_figure(n_sizes, n_overlays=0, width=620, height=430, backend="canvas"):
     """N^-phi m2 against (f - f_c) N^(1/(2 nu)): one source per size, plus overlay slots."""
     fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="collapse",
+                 x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
                  x_axis_label="x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]",
                  y_axis_label="y = N^(−φ) · m₂")
     fig.toolbar.logo = None
@@ -194,7 +213,7 @@ def collapse_figure(n_sizes, n_overlays=0, width=620, height=430, backend="canva
         fig.line("x", "y", source=s, line_color=colour, line_width=2.5, line_dash="dotdash",
                  legend_label=f"overlay {q}")
         overlays.append(s)
-    fig.legend.location = "top_left"
+    fig.legend.location = "top_right"
     fig.legend.label_text_font_size = "9pt"
     fig.legend.click_policy = "hide"
     return fig, sources, overlays, window
@@ -209,3 +228,17 @@ def collapse_columns(x, y, dy, size_index, n_sizes) -> list:
         xs, ys, ds = x[sel][o], y[sel][o], dy[sel][o]
         out.append({"x": xs, "y": ys, "lo": ys - ds, "hi": ys + ds})
     return out
+
+
+def collapse_view_range(cols, x_max, factor=2.5):
+    """(x0, x1, y0, y1): the window widened by `factor`, y fitted to the points inside it."""
+    x0, x1 = -factor * x_max, factor * x_max
+    ys = [np.concatenate([c["lo"][(c["x"] >= x0) & (c["x"] <= x1)], c["hi"][(c["x"] >= x0) & (c["x"] <= x1)]])
+          for c in cols]
+    ys = np.concatenate(ys) if ys else np.empty(0)
+    ys = ys[np.isfinite(ys)]
+    if ys.size == 0:
+        return x0, x1, 0.0, 1.0
+    lo, hi = float(ys.min()), float(ys.max())
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.1
+    return x0, x1, lo - pad, hi + pad

@@ -127,6 +127,16 @@ def ensemble_file(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="session")
+def percolation_file(tmp_path_factory):
+    """Triangular-lattice bond percolation tables (no packings) from the library's CLI."""
+    path = tmp_path_factory.mktemp("percolation") / "percolation.h5"
+    subprocess.run([sys.executable, "-m", "forcechains", "percolation", "--lattice", "triangular", "--sizes", "8", "12",
+                    "16", "24", "--samples", "150", "--seed", "3", "--out", str(path)],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)
+    return path
+
+
 @pytest.fixture(scope="module")
 def served(ensemble_file):
     """`panel serve apps/explorer.py --args FILE`, the app exactly as shipped."""

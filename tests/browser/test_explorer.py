@@ -123,18 +123,27 @@ def test_phi_slider_changes_quality(page, served, ensemble_file, console, artifa
     assert not js_errors(console), console
 
 
-def test_autofit_equals_cli_collapse(page, served, ensemble_file, artifacts, console):
-    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(ensemble_file), "--json"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+def test_autofit_equals_cli_collapse(page, served, percolation_file, artifacts, console):
+    """The app's auto-fit (in a background thread) lands where `forcechains collapse` does."""
+    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(percolation_file), "--json",
+                          "--bootstrap", "5"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert cli.returncode == 0, cli.stderr
     want = json.loads(cli.stdout)
     goto_app(page, served.url)
+    page.locator(".file-input input").fill(str(percolation_file))
+    page.get_by_role("button", name="Open").click()
+    expect(page.locator(".info")).to_contain_text("no packings")
     page.get_by_text("Collapse", exact=True).click()
+    expect(page.locator(".s-value")).to_contain_text("S = ")
+    page.locator(".bootstrap-input input").fill("5")
+    page.locator(".bootstrap-input input").press("Enter")
     page.locator(".fit-button button").click()
-    expect(page.locator(".fit-done")).to_be_visible(timeout=300_000)
+    expect(page.locator(".fit-running")).to_be_visible()
+    expect(page.locator(".fit-done")).to_be_visible(timeout=600_000)
     got = {k: slider_value(page, c) for k, c in (("phi", "phi-slider"), ("nu", "nu-slider"), ("fc", "fc-slider"))}
     for key in ("phi", "nu", "fc"):
         assert got[key] == pytest.approx(want[key], rel=1e-9, abs=1e-12), (key, got, want)
+    expect(page.locator(".fit-result")).to_contain_text(f"{want['phi']:.4f} ± {want['phi_err']:.3f}")
     page.wait_for_timeout(300)
     png = page.screenshot(path=artifacts / "collapse_view.png")
     assert non_background_fraction(png) > 0.05
