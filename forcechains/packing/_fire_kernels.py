@@ -25,7 +25,8 @@ F_ALPHA = 0.99
 def _build_list_kernel(s, radii, box, skin, law):
     """Wrap s into [0, 1) and list all pair images within r_i + r_j + skin.
 
-    Returns (pi, pj, shift (m, 2) float64, rsum, coefficient).
+    Returns (pi, pj int32, shift (m, 2) int8, rsum, coefficient). Images beyond +-127 cannot
+    occur: a pair within reach is at most a few cells apart even in the smallest cells.
     """
     n = s.shape[0]
     for p in range(n):
@@ -34,16 +35,21 @@ def _build_list_kernel(s, radii, box, skin, law):
             if s[p, d] >= 1.0:  # floor of a tiny negative number rounds up to exactly 1
                 s[p, d] = 0.0
     x = s * box
-    pi, pj, img = _neighbor_images_kernel(x, radii, box, skin)
-    m = pi.shape[0]
-    shift = np.empty((m, 2))
+    ii, jj, img = _neighbor_images_kernel(x, radii, box, skin)
+    m = ii.shape[0]
+    # compact types: the force loop streams this list every step (26 instead of 48 bytes a pair)
+    pi = np.empty(m, dtype=np.int32)
+    pj = np.empty(m, dtype=np.int32)
+    shift = np.empty((m, 2), dtype=np.int8)
     rsum = np.empty(m)
     coef = np.empty(m)
     for k in range(m):
+        pi[k] = ii[k]
+        pj[k] = jj[k]
         shift[k, 0] = img[k, 0]
         shift[k, 1] = img[k, 1]
-        rsum[k] = radii[pi[k]] + radii[pj[k]]
-        coef[k] = _pair_coefficient(radii[pi[k]], radii[pj[k]], law)
+        rsum[k] = radii[ii[k]] + radii[jj[k]]
+        coef[k] = _pair_coefficient(radii[ii[k]], radii[jj[k]], law)
     return pi, pj, shift, rsum, coef
 
 
@@ -72,8 +78,9 @@ def _forces_kernel(s, box, pi, pj, shift, rsum, coef, law, force):
             fsum += f
             ksum += kk
             nc += 1
-            fx = f * dx / r
-            fy = f * dy / r
+            g = f / r
+            fx = g * dx
+            fy = g * dy
             force[i, 0] -= fx
             force[i, 1] -= fy
             force[j, 0] += fx

@@ -40,7 +40,7 @@ def minimize_enthalpy(
     pressure_tol=1e-8,
     max_steps=1_000_000,
     skin=None,
-    dt_factor=0.5,
+    dt_factor=0.45,
     cell_factor=1.0,
     chunk=500,
     newton_below=1e-3,
@@ -191,13 +191,13 @@ def _gradient(st, n, box, target, c):
     st["merit"] = float(np.sum(net[live] ** 2) + st["g_u"] ** 2)
 
 
-def _newton_step(st, n, box, target, c):
-    """Newton direction (dx (n, 2), du) of the enthalpy on the load-bearing grains, or None.
+def _factor(st, n, box, target, c):
+    """Factorise the Hessian of the enthalpy on the load-bearing grains, or None if unstable.
 
     The Hessian over the non-rattler positions (one grain pinned, which removes the two
     translations) is factorised with symmetric diagonal pivoting; then its pivots are its
     inertia (Sylvester), so a negative pivot proves the state is not a stable minimum and no
-    step is taken. The cell coordinate enters through its Schur complement.
+    step is taken. The cell coordinate enters through its Schur complement, which must be > 0.
     """
     b = st["bond"]
     live = np.flatnonzero(~st["rattler"])
@@ -230,7 +230,6 @@ def _newton_step(st, n, box, target, c):
     h = (np.sum(k * ell * ell - f * ell) + 4.0 * target * area) / (c * c)
     sel = live[1:]
     bvec = coupling[sel].ravel()
-    gx = st["g_x"][sel].ravel()
     try:
         lu = splinalg.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
@@ -238,45 +237,60 @@ def _newton_step(st, n, box, target, c):
         return None
     if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(lu.U.diagonal() > 0.0):
         return None
-    kg = lu.solve(gx)
     kb = lu.solve(bvec)
     schur = h - bvec @ kb
     if not schur > 0.0:
         return None
-    du = (-st["g_u"] + bvec @ kg) / schur
+    return {"lu": lu, "sel": sel, "bvec": bvec, "kb": kb, "schur": schur, "rattler": st["rattler"].copy()}
+
+
+def _solve(solver, st, n):
+    """Newton direction (dx (n, 2), du) for the gradient in st with a factorised Hessian."""
+    sel = solver["sel"]
+    kg = solver["lu"].solve(st["g_x"][sel].ravel())
+    du = (-st["g_u"] + solver["bvec"] @ kg) / solver["schur"]
     dx = np.zeros((n, 2))
-    dx[sel] = (-(kg + kb * du)).reshape(-1, 2)
+    dx[sel] = (-(kg + solver["kb"] * du)).reshape(-1, 2)
     return dx, du
 
 
-def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=20):
+def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=30):
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
     Works on absolute positions x (modified in place); returns (box, iterations, success).
-    Each step is damped (halved up to 6 times) until the squared gradient norm decreases, and
-    kept below skin / 4 so the neighbour list stays valid during the line search. Success means
-    the stated tolerances hold (with a factor 2 margin) with no overlap left on a rattler.
+    A factorisation is reused (chord steps) while each step still cuts the squared gradient
+    norm a hundredfold, and redone otherwise or when the rattlers change. Each step is damped
+    (halved up to 6 times) until the squared gradient norm decreases, and kept below skin / 4
+    so the neighbour list stays valid during the line search. Success means the stated
+    tolerances hold (with a factor 2 margin) with no overlap left on a rattler.
     """
     n = radii.shape[0]
     st = _backbone(x, radii, box, code, target, c, skin)
     it = 0
     success = False
+    solver = None
     while it < max_iter:
         if st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
-            left = _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"], 100)
+            # a rattler in a tight cage can take many projection sweeps
+            for _ in range(20):
+                if _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"],
+                                             500) == 0:
+                    break
             st = _backbone(x, radii, box, code, target, c, skin)
-            clean = left == 0 and not np.any(st["force"][~st["bond"]] > 0.0)
+            clean = not np.any(st["force"][~st["bond"]] > 0.0)
             if clean and st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
                 success = True
                 break
-        step = _newton_step(st, n, box, target, c)
-        if step is None:
-            break
-        dx, du = step
+        fresh = solver is None or not np.array_equal(solver["rattler"], st["rattler"])
+        if fresh:
+            solver = _factor(st, n, box, target, c)
+            if solver is None:
+                break
+        dx, du = _solve(solver, st, n)
         biggest = float(np.abs(dx).max()) + box * abs(math.expm1(du / c)) if n else 0.0
         lam = min(1.0, 0.25 * skin / biggest) if biggest > 0 else 1.0
         accepted = False
-        for _ in range(7):
+        for _ in range(7 if fresh else 1):
             scale = math.exp(lam * du / c)
             x_try = (x + lam * dx) * scale
             box_try = box * scale
@@ -290,7 +304,12 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
             lam *= 0.5
         it += 1
         if not accepted:
-            break
+            if fresh:
+                break
+            solver = None
+            continue
+        if trial["merit"] > 1e-2 * st["merit"]:
+            solver = None
         x[:] = x_try
         box = box_try
         st = _backbone(x, radii, box, code, target, c, skin)
