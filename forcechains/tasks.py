@@ -106,6 +106,7 @@ class TaskResult:
     summary : JSON-serialisable figures (packing statistics, convergence, ...)
     packing : the forcechains.records.Packing of a packing task, else None
     wall_s : wall time of the task in seconds
+    cpu_s : CPU time of the thread that ran it (wall_s / cpu_s > 1 means the core was shared)
     """
 
     task: TaskSpec
@@ -116,6 +117,7 @@ class TaskResult:
     error: str = ""
     traceback: str = ""
     wall_s: float = 0.0
+    cpu_s: float = 0.0
 
 
 def expand_tasks(spec: JobSpec) -> list:
@@ -235,7 +237,7 @@ def run_task(task: TaskSpec) -> TaskResult:
     """
     if not isinstance(task, TaskSpec):
         raise InvalidInputError(f"task: expected a TaskSpec, got {type(task).__name__}")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     try:
         arrays, summary, packing = _RUNNERS[task.kind](task)
     except Exception as exc:  # a task's failure is data: record it and go on
@@ -251,9 +253,10 @@ def run_task(task: TaskSpec) -> TaskResult:
             error=f"{type(exc).__name__}: {message[0] if message else ''}",
             traceback=_traceback.format_exc(),
             wall_s=time.perf_counter() - t0,
+            cpu_s=time.thread_time() - c0,
         )
     return TaskResult(task=task, ok=True, arrays=arrays, summary=_jsonable(summary), packing=packing,
-                      wall_s=time.perf_counter() - t0)
+                      wall_s=time.perf_counter() - t0, cpu_s=time.thread_time() - c0)
 
 
 def table_key(kind: str, params: dict) -> str:

@@ -54,6 +54,7 @@ def describe(s):
         "busy_fraction": [round(b, 4) for b in busy], "tasks_per_rank": [v["tasks"] for v in s["per_rank"].values()],
         "writer_s": s.get("writer", {}).get("write_s", 0.0) + s.get("writer", {}).get("tables_s", 0.0),
         "task_s_total": sum(v["busy_s"] for v in s["per_rank"].values()),
+        "task_cpu_s_total": sum(v.get("cpu_s", 0.0) for v in s["per_rank"].values()),
     }
 
 
@@ -72,12 +73,16 @@ def scaling(args):
     by = {r: [x for x in rows if x["ranks"] == r] for r in args.ranks}
     base = statistics.median(x["throughput_per_s"] for x in by[args.ranks[0]])
     print(f"\nspec {args.spec}: median throughput (tasks/s) and ratio to {args.ranks[0]} rank(s), {args.repeats} repeat(s)")
-    print(f"{'ranks':>5} {'tasks/s':>9} {'ratio':>6} {'compute_s':>9} {'sum task_s':>10} {'busy %':>14} {'writer_s':>8}")
+    print(f"{'ranks':>5} {'tasks/s':>9} {'ratio':>6} {'compute_s':>9} {'sum task_s':>10} {'sum cpu_s':>9} "
+          f"{'busy %':>10} {'writer_s':>8}")
     for r in args.ranks:
         med = statistics.median(x["throughput_per_s"] for x in by[r])
         last = by[r][-1]
         print(f"{r:>5} {med:>9.4g} {med / base:>6.3f} {last['compute_s']:>9.2f} {last['task_s_total']:>10.2f} "
-              f"{'/'.join(f'{100 * b:.0f}' for b in last['busy_fraction']):>14} {last['writer_s']:>8.2f}")
+              f"{last['task_cpu_s_total']:>9.2f} {'/'.join(f'{100 * b:.0f}' for b in last['busy_fraction']):>10} "
+              f"{last['writer_s']:>8.2f}")
+    print("busy % = time inside tasks / computing time per rank; sum task_s / sum cpu_s > 1 means the cores were "
+          "shared with other processes (task wall time inflated)")
     return {"spec": args.spec, "runs": rows, "baseline_ranks": args.ranks[0]}
 
 
@@ -94,9 +99,13 @@ def paper(args):
     print(json.dumps(s))
     print(f"\npaper spec at count {args.count} per set on {s['ranks']} rank(s): {s['tasks']} tasks "
           f"({s['failed']} failed) in {s['compute_s']:.1f} s computing, {s['job_wall_s']:.1f} s job wall; "
-          f"{per_task:.2f} s per task per job, mean task {s['task_s_total'] / s['tasks']:.2f} s")
-    print(f"extrapolated full study ({full} tasks): {estimate:.0f} s = {estimate / 3600:.2f} h on {s['ranks']} rank(s)")
-    return {"paper": s, "full_tasks": full, "extrapolated_s": estimate}
+          f"{per_task:.2f} s per task per job, mean task {s['task_s_total'] / s['tasks']:.2f} s wall, "
+          f"{s['task_cpu_s_total'] / s['tasks']:.2f} s CPU")
+    cpu_estimate = full * s["task_cpu_s_total"] / s["tasks"] / s["ranks"]
+    print(f"extrapolated full study ({full} tasks): {estimate:.0f} s = {estimate / 3600:.2f} h on {s['ranks']} rank(s) "
+          f"at this run's throughput; {cpu_estimate:.0f} s = {cpu_estimate / 3600:.2f} h from task CPU time "
+          f"(unshared cores, perfect balance)")
+    return {"paper": s, "full_tasks": full, "extrapolated_s": estimate, "extrapolated_cpu_bound_s": cpu_estimate}
 
 
 def main(argv=None):

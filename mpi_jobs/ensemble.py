@@ -247,7 +247,7 @@ def _root(comm, args, t_start):
     t0 = time.perf_counter()
     todo = collections.deque(pending)
     running = {}  # rank -> (task, start time)
-    per_rank = {r: {"tasks": 0, "failed": 0, "busy_s": 0.0} for r in range(size)}
+    per_rank = {r: {"tasks": 0, "failed": 0, "busy_s": 0.0, "cpu_s": 0.0} for r in range(size)}
     failures = []
     n_done = 0
     local = None if (args.no_root_work or not todo) else _LocalWorker()
@@ -271,6 +271,7 @@ def _root(comm, args, t_start):
         stats = per_rank[r]
         stats["tasks"] += 1
         stats["busy_s"] += result.wall_s
+        stats["cpu_s"] += result.cpu_s
         if not result.ok:
             stats["failed"] += 1
             failures.append((result.task.task_id, r, result.error))
@@ -350,10 +351,12 @@ def _print_summary(s):
           f"{s['done_before'] + s['failed_before']} before, {s['tasks_total']} in the spec; "
           f"wall {s['wall_s']:.1f} s (warm-up {s['warmup_s']:.1f} s, computing {s['compute_s']:.1f} s), "
           f"{s['throughput_per_s'] * 3600:.4g} tasks/hour on {s['ranks']} rank(s)", file=out)
-    print(f"{'rank':>6} {'host':>12} {'tasks':>6} {'failed':>6} {'busy_s':>9} {'busy%':>6}", file=out)
+    print(f"{'rank':>6} {'host':>12} {'tasks':>6} {'failed':>6} {'busy_s':>9} {'busy%':>6} {'cpu_s':>9} {'cpu%':>5}", file=out)
     for r, v in sorted(s["per_rank"].items(), key=lambda kv: int(kv[0])):
         busy = 100.0 * v["busy_s"] / s["compute_s"] if s["compute_s"] > 0 else 0.0
-        print(f"{r:>6} {s['hosts'].get(r, '?'):>12} {v['tasks']:>6} {v['failed']:>6} {v['busy_s']:>9.2f} {busy:>6.1f}", file=out)
+        cpu = 100.0 * v["cpu_s"] / v["busy_s"] if v["busy_s"] > 0 else 0.0
+        print(f"{r:>6} {s['hosts'].get(r, '?'):>12} {v['tasks']:>6} {v['failed']:>6} {v['busy_s']:>9.2f} {busy:>6.1f} "
+              f"{v['cpu_s']:>9.2f} {cpu:>5.0f}", file=out)
     w = s.get("writer") or {}
     if w:
         print(f"writer: {w.get('tasks', 0)} task groups in {w.get('batches', 0)} batches, {w.get('write_s', 0.0):.2f} s writing; "

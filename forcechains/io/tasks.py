@@ -5,7 +5,7 @@ Layout (docs/cluster.md):
 - ``/job`` (attrs ``kind = "forcechains-ensemble"``, ``spec`` canonical JSON, ``created``;
   dataset ``f_grid``) and ``/runs/<n>`` (one group per invocation: ranks, times, counts);
 - ``/tasks/<kind>/<set>/<index>``: attrs ``task`` (JSON: kind, set, index, params, seeds),
-  ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``rank``; datasets
+  ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``cpu_s``, ``rank``; datasets
   (ok tasks) ``level, piece, n_bonds, mean_force, f_span`` (rows,) and ``m2, m2_clusters``
   (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``;
 - ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing;
@@ -96,6 +96,7 @@ def write_task(f, result: TaskResult, rank: int = 0, host: str = "") -> None:
         "traceback": result.traceback,
         "summary": result.summary,
         "wall_s": float(result.wall_s),
+        "cpu_s": float(result.cpu_s),
         "rank": int(rank),
         "host": host,
         "finished": _now(),

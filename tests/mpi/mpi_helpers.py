@@ -63,6 +63,7 @@ def assert_same_arrays(a, b):
     assert da.keys() == db.keys()
     for key in da:
         assert da[key].dtype == db[key].dtype, key
-        assert np.array_equal(da[key], db[key], equal_nan=da[key].dtype.kind == "f"), key
+        assert np.array_equal(da[key], db[key], equal_nan=da[key].dtype.kind == "f"), (
+            f"{key}: {da[key].shape} {da[key].ravel()[:8]} vs {db[key].shape} {db[key].ravel()[:8]}")
 
 

@@ -264,6 +264,16 @@ def test_changed_spec_is_refused_saying_what_differs_and_counts_can_grow(tmp_pat
     assert_same_arrays(out, fresh)
 
 
+def test_max_tasks_runs_a_job_in_chunks(tmp_path):
+    spec = tmp_path / "chunks.toml"
+    spec.write_text(GOOD.replace("count = 1", "count = 3"))
+    out = tmp_path / "chunks.h5"
+    first = run_job(spec, out, 1, "--max-tasks", "2", "--no-warmup")
+    assert first.returncode == 0 and len(task_states(out)) == 2
+    second = run_job(spec, out, 1, "--no-warmup")
+    assert "2 done, 0 failed before, 1 to run" in second.stderr and len(task_states(out)) == 3
+
+
 def test_usage_error_is_one_line_exit_2(tmp_path):
     proc = subprocess.run(command(tmp_path / "x.toml", tmp_path / "x.h5", 2)[:-2], capture_output=True, text=True, timeout=TIMEOUT)
     assert proc.returncode == 2

@@ -131,6 +131,14 @@ def test_packing_task_stores_packing_and_levels(tmp_path):
     assert table.sizes.shape == (2,) and table.sizes[0] < table.sizes[1]
 
 
+@pytest.mark.skipif(not _have_packings(), reason="forcechains.packing not installed yet")
+def test_a_packing_that_does_not_converge_is_recorded_with_the_state_reached():
+    spec = job(packings=[{"law": "hertz", "pressure": 1e-2, "n_particles": 64, "count": 1, "levels": 1, "max_steps": 10}])
+    result = run_task(expand_tasks(spec)[0])
+    assert not result.ok and result.error.startswith("ConvergenceError: ")
+    assert "state_info" in result.summary
+
+
 def test_task_spec_refuses_wrong_input():
     with pytest.raises(InvalidInputError, match="task: expected a TaskSpec"):
         run_task({"kind": "snooker"})
