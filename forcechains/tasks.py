@@ -28,8 +28,10 @@ from .errors import InvalidInputError
 from .records import M2Table
 from .spec import JobSpec
 
-#: Row arrays every task result carries (one row per sample).
+#: Row arrays every task result carries (one row per sample). Frictional packings add
+#: MAGNITUDE_ARRAYS: the same with thresholds on |F| = sqrt(F_n^2 + F_t^2), in units of mean |F|.
 ROW_ARRAYS = ("level", "piece", "n_bonds", "mean_force", "f_span", "m2", "m2_clusters")
+MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "m2_magnitude", "m2_clusters_magnitude")
 
 # The function each task kind needs, imported lazily: the core must not import what a job does
 # not use, and a missing piece is reported when the spec is checked, not in the middle of a job.
@@ -187,18 +189,25 @@ def _run_packings(task):
     levels = _function("forcechains.subsystems", "halve")(network, p["levels"])
     from .network import sweep
 
-    sweeps, level, piece = [], [], []
+    frictional = network.tangential is not None
+    sweeps, magnitude, level, piece = [], [], [], []
     for k, pieces in enumerate(levels):
         for q, net in enumerate(pieces):
             sweeps.append(sweep(net))
+            if frictional:
+                magnitude.append(sweep(net, force="magnitude"))
             level.append(k)
             piece.append(q)
+    rows = _rows_from_sweeps(sweeps, task.f_grid, level, piece)
+    if frictional:  # the |F| = sqrt(F_n^2 + F_t^2) threshold variant (SCIENCE.md section 1)
+        extra = _rows_from_sweeps(magnitude, task.f_grid, level, piece)
+        rows.update({f"{key}_magnitude": extra[key] for key in ("mean_force", "f_span", "m2", "m2_clusters")})
     summary = {"n_contacts": network.n_contacts, "n_rattlers": int(np.sum(network.rattler)) if network.rattler is not None else None}
     stats = getattr(importlib.import_module("forcechains.contacts"), "packing_stats", None)
     if stats is not None:
         summary.update(stats(packing))
     summary["info"] = packing.info
-    return _rows_from_sweeps(sweeps, task.f_grid, level, piece), summary, packing
+    return rows, summary, packing
 
 
 def _run_percolation(task):

@@ -59,8 +59,14 @@ class _Usage(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    quiet = False  # ranks other than 0 do not print --help
+
     def error(self, message):
         raise _Usage(message)
+
+    def _print_message(self, message, file=None):
+        if not self.quiet:
+            super()._print_message(message, file)
 
 
 def _parser():
@@ -229,7 +235,8 @@ def _root(comm, args, t_start):
     t_warm = time.perf_counter()
     if pending and not args.no_warmup:
         warm = warm_up(spec)
-        _say("numba warm-up " + ", ".join(f"{lab} {s:.1f}s" for lab, s, _, _ in warm) + f" (total {time.perf_counter() - t_warm:.1f} s)")
+        _say("numba warm-up " + ", ".join(f"{lab} {s:.1f}s" + ("" if ok else f" (tiny task failed: {err})") for lab, s, ok, err in warm)
+             + f" (total {time.perf_counter() - t_warm:.1f} s)")
     t_warm = time.perf_counter() - t_warm
     writer = _Writer(args.out)
     if record:
@@ -390,6 +397,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     comm = MPI.COMM_WORLD
     rank = comm.Get_rank()
+    _Parser.quiet = rank != 0
     try:
         args = _parser().parse_args(argv)
     except _Usage as exc:

@@ -7,7 +7,9 @@ Layout (docs/cluster.md):
 - ``/tasks/<kind>/<set>/<index>``: attrs ``task`` (JSON: kind, set, index, params, seeds),
   ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``cpu_s``, ``rank``; datasets
   (ok tasks) ``level, piece, n_bonds, mean_force, f_span`` (rows,) and ``m2, m2_clusters``
-  (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``;
+  (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``; frictional packings
+  also ``mean_force_magnitude, f_span_magnitude, m2_magnitude, m2_clusters_magnitude`` (|F|
+  thresholds);
 - ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing;
 - ``/tables/<name>``: the m2 tables (forcechains.io.sweeps layout) rebuilt from all task groups
   at the end of every run, so `forcechains collapse` and the app read a job file directly.
@@ -26,7 +28,7 @@ import os
 import numpy as np
 
 from ..errors import InvalidInputError, SchemaError
-from ..tasks import ROW_ARRAYS, TaskResult, m2_table, table_key
+from ..tasks import MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, m2_table, table_key
 from .packings import write_packing
 from .store import group_names, open_store, read_group, write_group
 
@@ -108,7 +110,7 @@ def write_task(f, result: TaskResult, rank: int = 0, host: str = "") -> None:
             f.flush()
         write_packing(f, task.set_name, task.index, result.packing)
         attrs["packing"] = "/" + packing_path
-    arrays = {k: result.arrays[k] for k in ROW_ARRAYS} if result.ok else {}
+    arrays = {k: result.arrays[k] for k in ROW_ARRAYS + MAGNITUDE_ARRAYS if k in result.arrays} if result.ok else {}
     write_group(f, path, arrays, attrs, replace=True)
 
 
@@ -120,16 +122,20 @@ def read_task(f, task_id):
     return read_group(f, path)
 
 
-def tables_from_tasks(f, variant="sum_excl_largest_over_N") -> dict:
+def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> dict:
     """The M2Tables of the tasks in an open job file: {table name: M2Table}.
 
     Names from forcechains.tasks.table_key: a packing set gives one table whose sizes are its
     subsystem levels (groups = packing index); sets of other kinds that differ only in system
-    size form one table (groups = task index). Failed tasks are left out.
+    size form one table (groups = task index). Failed tasks are left out. force='magnitude'
+    gives the |F| threshold tables of the frictional sets only.
     """
     column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
     if column is None:
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
+    if force not in ("normal", "magnitude"):
+        raise InvalidInputError(f"force: expected 'normal' or 'magnitude', got {force!r}")
+    suffix = "_magnitude" if force == "magnitude" else ""
     if "job" not in f:
         raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
     f_grid = f["job/f_grid"][()]
@@ -138,14 +144,15 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N") -> dict:
         for set_ in group_names(f, f"tasks/{kind}"):
             for index in group_names(f, f"tasks/{kind}/{set_}"):
                 arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
-                if not attrs["ok"]:
+                if not attrs["ok"] or column + suffix not in arrays:
                     continue
                 key = table_key(kind, attrs["task"]["params"])
                 levels = arrays["level"]
                 for level in np.unique(levels):
                     rows = levels == level
                     sizes.setdefault(key, {}).setdefault((set_, int(level)), []).append(
-                        (arrays[column][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)), arrays["f_span"][rows])
+                        (arrays[column + suffix][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)),
+                         arrays["f_span" + suffix][rows])
                     )
     tables = {}
     for key, per_size in sorted(sizes.items()):
@@ -154,10 +161,10 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N") -> dict:
     return tables
 
 
-def read_tables(path, variant="sum_excl_largest_over_N") -> dict:
+def read_tables(path, variant="sum_excl_largest_over_N", force="normal") -> dict:
     """tables_from_tasks of the job file at `path`."""
     with open_store(path, "r") as f:
-        return tables_from_tasks(f, variant)
+        return tables_from_tasks(f, variant, force)
 
 
 def write_tables(f, provenance=None) -> list:
