@@ -61,16 +61,18 @@ def check_parameters(n_particles, pressure, polydispersity=0.2, law="hertz", see
 
 
 def resolution_floor(law, box_length, mean_overlap):
-    """The residual float64 positions can resolve: (dF/dn / F) * spacing(L) ~ (3/2 or 1) eps L / n.
+    """Estimated residual float64 positions can resolve: ~3 (dF/dn / F) spacing(L).
 
-    A grain can only be placed to within one unit in the last place of its coordinates (about
-    1.1e-16 L), which changes its contact forces by dF/dn times that: relative to <F> it is
-    1.5 / n (Hertz) or 1 / n (harmonic) times spacing(L), with n the mean overlap. Residual
-    tolerances far below this are unreachable with positions stored as float64.
+    A grain can only be placed to within one unit in the last place of its coordinates
+    (spacing(L) ~ 1.1e-16 L), which changes each contact force by dF/dn times that: relative to
+    <F> it is 1.5 / n (Hertz) or 1 / n (harmonic) times spacing(L), n the mean overlap; a
+    grain's ~5 contacts and 2 coordinates add up to about 3 times that (measured: harmonic
+    N = 1000, p = 1e-4 stalls at 1.3e-10 against 1.1e-10 estimated). Residual tolerances below
+    this are unreachable with positions stored as float64.
     """
     if not mean_overlap > 0:
         return float("nan")
-    return (1.0 if law == "harmonic" else 1.5) * float(np.spacing(box_length)) / mean_overlap
+    return 3.0 * (1.0 if law == "harmonic" else 1.5) * float(np.spacing(box_length)) / mean_overlap
 
 
 def make_packing(

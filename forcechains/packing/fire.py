@@ -94,17 +94,15 @@ def minimize_enthalpy(
                                                 residual_tol, pressure_tol)
             newton_iterations += its
             newton_s += time.perf_counter() - t1
-            if polished or out[0] == 1.0:
+            if polished:
                 fstate[0] = box
                 break
-            s[:] = x / box
-            fstate[0] = box
-            v[:] = 0.0
-            fstate[1] = 0.0
-            fstate[2] = 0.1 * fstate[4]
-            fstate[3] = _k.ALPHA0
-            istate[0] = istate[1] = 0
-            # Newton could not finish: let FIRE bring the state ten times closer first
+            # Newton could not finish (an unstable state, or a rattler it cannot free): its steps
+            # are discarded and FIRE goes on from where it was
+            x = None
+            if out[0] == 1.0:
+                break
+            # let FIRE bring the state ten times closer before the next attempt
             next_newton = 0.1 * min(next_newton, float(out[1]))
         if progress is not None:
             progress(int(istate[2]), float(out[1]), float(out[2]))
@@ -254,7 +252,7 @@ def _solve(solver, st, n):
     return dx, du
 
 
-def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=30):
+def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=60):
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
     Works on absolute positions x (modified in place); returns (box, iterations, success).
@@ -262,7 +260,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     norm a hundredfold, and redone otherwise or when the rattlers change. Each step is damped
     (halved up to 6 times) until the squared gradient norm decreases, and kept below skin / 4
     so the neighbour list stays valid during the line search. Success means the stated
-    tolerances hold (with a factor 2 margin) with no overlap left on a rattler.
+    tolerances hold (with a 10 % margin) with no overlap left on a rattler.
     """
     n = radii.shape[0]
     st = _backbone(x, radii, box, code, target, c, skin)
@@ -270,7 +268,8 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     success = False
     solver = None
     while it < max_iter:
-        if st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
+        # the margin covers the summation order of contacts.packing_stats (1e-16 relative)
+        if st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
             # a rattler in a tight cage can take many projection sweeps
             for _ in range(20):
                 if _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"],
@@ -278,7 +277,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
                     break
             st = _backbone(x, radii, box, code, target, c, skin)
             clean = not np.any(st["force"][~st["bond"]] > 0.0)
-            if clean and st["residual"] <= 0.5 * residual_tol and abs(st["pressure_error"]) <= 0.5 * pressure_tol:
+            if clean and st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
                 success = True
                 break
         fresh = solver is None or not np.array_equal(solver["rattler"], st["rattler"])
