@@ -81,36 +81,36 @@ def test_hard_cases(pressure, friction):
 
 
 def test_tangential_forces_small_and_m2_same_for_normal_and_magnitude():
-    from forcechains.network import DEFAULT_F_GRID, m2_on_grid, sweep
+    """30 packings, N = 1000, p = 1e-3, mu = 0.5: the ensemble-mean m2(f) thresholded on |F_n|
+    and on |F| (each f in units of its own mean) agree at every grid point within 3.5 combined
+    standard errors (401 correlated grid points: 3.5 sigma keeps the false-alarm rate small), and
+    so do the peak heights and positions."""
+    from forcechains.network import DEFAULT_F_GRID as grid, m2_on_grid, sweep
 
-    ratios_max, ratios_mean, dm2, peaks = [], [], [], []
-    for seed in range(10):
-        pk = make_frictional_packing(1000, 1e-3, 0.2, seed=seed, friction=0.5)
-        net = _network(pk)
+    k = 30
+    ratios_max, ratios_mean, m2_n, m2_f = [], [], [], []
+    for seed in range(k):
+        net = _network(make_frictional_packing(1000, 1e-3, 0.2, seed=seed, friction=0.5))
         mean_fn = net.force.mean()
         ratios_max.append(net.tangential.max() / mean_fn)
         ratios_mean.append(net.tangential.mean() / mean_fn)
-        a = m2_on_grid(sweep(net, force="normal"), DEFAULT_F_GRID)
-        b = m2_on_grid(sweep(net, force="magnitude"), DEFAULT_F_GRID)
-        dm2.append(a - b)
-        peaks.append((a.max(), b.max(), DEFAULT_F_GRID[a.argmax()], DEFAULT_F_GRID[b.argmax()]))
-    dm2 = np.array(dm2)
-    peaks = np.array(peaks)
-    mean_d = dm2.mean(axis=0)
-    se_d = dm2.std(axis=0, ddof=1) / math.sqrt(len(dm2))
-    pa, pb = _mean_se(peaks[:, 0]), _mean_se(peaks[:, 1])
-    fa, fb = _mean_se(peaks[:, 2]), _mean_se(peaks[:, 3])
-    print(f"\nmax |F_t|/<F_n> = {max(ratios_max):.3f} (mean over packings {np.mean(ratios_max):.3f}), "
+        m2_n.append(m2_on_grid(sweep(net, force="normal"), grid))
+        m2_f.append(m2_on_grid(sweep(net, force="magnitude"), grid))
+    m2_n, m2_f = np.array(m2_n), np.array(m2_f)
+    mean_n, mean_f = m2_n.mean(axis=0), m2_f.mean(axis=0)
+    se_n, se_f = (m2_n.std(axis=0, ddof=1) / math.sqrt(k)), (m2_f.std(axis=0, ddof=1) / math.sqrt(k))
+    ok = np.hypot(se_n, se_f) > 0
+    dev = np.abs(mean_n - mean_f)[ok] / np.hypot(se_n, se_f)[ok]
+    a, b = mean_n.argmax(), mean_f.argmax()
+    print(f"\nmax |F_t|/<F_n> = {max(ratios_max):.3f} (per-packing max, mean {np.mean(ratios_max):.3f}), "
           f"mean |F_t|/<F_n> = {np.mean(ratios_mean):.4f}")
-    print(f"peak m2: |F_n| {pa[0]:.3f} +- {pa[1]:.3f}, |F| {pb[0]:.3f} +- {pb[1]:.3f}; "
-          f"f at peak: {fa[0]:.3f} +- {fa[1]:.3f} vs {fb[0]:.3f} +- {fb[1]:.3f}")
-    ok = se_d > 0
-    print(f"paired difference m2(|F_n|) - m2(|F|): max |mean| / se = {np.max(np.abs(mean_d[ok]) / se_d[ok]):.2f} "
-          f"over {ok.sum()} grid points, max |mean| = {np.abs(mean_d).max():.3f}")
-    assert np.mean(ratios_mean) < 0.25  # f_c ~ 1.3-1.6 <F_n>: the mean F_t is far below it
-    # peak heights and positions agree within 3 combined standard errors of the ensemble
-    assert abs(pa[0] - pb[0]) < 3 * math.hypot(pa[1], pb[1])
-    assert abs(fa[0] - fb[0]) < 3 * math.hypot(fa[1], fb[1]) + 0.01
+    print(f"ensemble m2 peak: |F_n| {mean_n[a]:.3f} +- {se_n[a]:.3f} at f = {grid[a]:.2f}; "
+          f"|F| {mean_f[b]:.3f} +- {se_f[b]:.3f} at f = {grid[b]:.2f}; "
+          f"max |difference| / combined se over the grid = {dev.max():.2f}")
+    assert np.mean(ratios_mean) < 0.25  # f_c ~ 1.3-1.6 <F_n>: the typical F_t is far below it
+    assert dev.max() < 3.5
+    assert abs(mean_n[a] - mean_f[b]) < 3 * math.hypot(se_n[a], se_f[b])
+    assert abs(grid[a] - grid[b]) < 0.1
 
 
 def _minimiser_packing(n, pressure, d, seed):
