@@ -128,6 +128,8 @@ def _tables_from_packings(path, args, f_grid):
                 for r in range(args.repeat):
                     net = _control(network, args, index, r)
                     for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
+                        if args.square_only and k % 2:
+                            continue
                         for s in level:
                             grids[k].append(m2_on_grid(s, f_grid))
                             nbonds[k].append(s.n_bonds)
@@ -136,7 +138,9 @@ def _tables_from_packings(path, args, f_grid):
             if not grids[0]:
                 continue
             name = set_ if args.control == "none" else f"{set_}_{args.control}"
-            tables.append(table_from_grids([np.array(g) for g in grids], nbonds, f_grid, groups=groups, f_span=spans,
+            keep = [k for k in range(levels) if grids[k]]
+            tables.append(table_from_grids([np.array(grids[k]) for k in keep], [nbonds[k] for k in keep], f_grid,
+                                           groups=[groups[k] for k in keep], f_span=[spans[k] for k in keep],
                                            set_name=name, variant=args.variant))
     return tables
 
@@ -145,7 +149,7 @@ def _tables_from_csv(paths, args, f_grid):
     from ..io.sweeps import read_bonds_csv
     from ..network import ensemble_table, sweep
 
-    if args.levels not in (None, 1):
+    if args.levels not in (None, 1) or args.square_only:
         raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
     samples = []
     for q, path in enumerate(paths):
@@ -184,7 +188,7 @@ def run(args):
 
     provenance = {"command": "forcechains sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] else "sweep",
                   "inputs": [os.path.abspath(p) for p in args.input], "levels": args.levels, "force": args.force,
-                  "control": args.control, "seed": args.seed, "repeat": args.repeat, "package_version": __version__}
+                  "control": args.control, "square_only": args.square_only, "seed": args.seed, "repeat": args.repeat, "package_version": __version__}
     write_outputs(args, tables, provenance)
     print_summary(tables)
     print(f"# {sum(int(sum(s.shape[0] for s in t.samples)) for t in tables)} samples in {time.perf_counter() - t0:.2f} s",
@@ -197,6 +201,8 @@ def register(sub):
     p.add_argument("input", nargs="+", metavar="INPUT", help="packings HDF5 file, or bond-list CSV file(s)")
     p.add_argument("--levels", type=int, default=None,
                    help="subsystem sizes by halving (packings; default 5 = 1, 2, 4, 8, 16 pieces)")
+    p.add_argument("--square-only", action="store_true",
+                   help="keep only the levels with square pieces (0, 2, 4, ...: aspect ratio 1:1)")
     p.add_argument("--set", default=None, help="only this parameter set (packings) / the table's set name (CSV)")
     p.add_argument("--force", default="normal", choices=("normal", "magnitude"),
                    help="normal force (default) or |F| with the tangential part (frictional packings)")

@@ -183,3 +183,8 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     np.testing.assert_array_equal(shuffled.groups[0], [0] * 8)  # draws on one geometry share its unit
     again = sweep_levels(shuffled_forces(net, np.random.default_rng([5, 0, 1])), 3)
     np.testing.assert_array_equal(shuffled.samples[2][1], m2_on_grid(again[0][0], f))
+    assert main(["sweep", str(tmp_path / "p.h5"), "--levels", "3", "--square-only", "--csv", str(tmp_path / "q.csv"),
+                 "--grid", "0", "4", "81"]) == 0
+    (square,) = read_tables_csv(tmp_path / "q.csv")
+    np.testing.assert_array_equal(square.sizes, real.sizes[[0, 2]])  # levels 0 and 2 only
+    np.testing.assert_array_equal(square.m2, real.m2[[0, 2]])
