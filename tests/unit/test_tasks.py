@@ -129,6 +129,17 @@ def test_packing_task_stores_packing_and_levels(tmp_path):
         assert f"packings/{task.set_name}/000000" in f
     table = read_tables(out)[task.set_name]
     assert table.sizes.shape == (2,) and table.sizes[0] < table.sizes[1]
+    # the stored packing alone reproduces the stored rows (what `forcechains sweep` recomputes)
+    from forcechains.contacts import find_contacts
+    from forcechains.io import read_packing
+    from forcechains.network import m2_on_grid
+    from forcechains.subsystems import halve
+
+    with open_store(out) as f:
+        packing = read_packing(f, f"packings/{task.set_name}/000000")
+    pieces = [net for level in halve(find_contacts(packing), 2) for net in level]
+    again = np.array([m2_on_grid(sweep(net), spec.f_grid) for net in pieces])
+    assert np.array_equal(again, result.arrays["m2"])
 
 
 @pytest.mark.skipif(not _have_packings(), reason="forcechains.packing not installed yet")
