@@ -126,17 +126,17 @@ def _balance(packing, i, j, branch, length, overlap, force, tangential, rattler)
     n = packing.n_particles
     normal = branch / length[:, None]
     fvec = force[:, None] * normal  # force on j from i
-    net = np.zeros((n, 2))
-    np.add.at(net, j, fvec)
-    np.subtract.at(net, i, fvec)
+    net = np.empty((n, 2))
+    for d in range(2):
+        net[:, d] = np.bincount(j, fvec[:, d], minlength=n) - np.bincount(i, fvec[:, d], minlength=n)
     torque = np.zeros(n)
     if tangential is not None:
-        np.add.at(net, i, tangential)
-        np.subtract.at(net, j, tangential)
+        for d in range(2):
+            net[:, d] += np.bincount(i, tangential[:, d], minlength=n) - np.bincount(j, tangential[:, d], minlength=n)
         cross = normal[:, 0] * tangential[:, 1] - normal[:, 1] * tangential[:, 0]
         radii = packing.radii
-        np.add.at(torque, i, (radii[i] - 0.5 * overlap) * cross)
-        np.add.at(torque, j, (radii[j] - 0.5 * overlap) * cross)
+        torque = (np.bincount(i, (radii[i] - 0.5 * overlap) * cross, minlength=n)
+                  + np.bincount(j, (radii[j] - 0.5 * overlap) * cross, minlength=n))
     live = ~rattler
     if not live.any():
         return 0.0, 0.0

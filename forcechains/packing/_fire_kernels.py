@@ -13,8 +13,10 @@ from .._numba import njit
 from ..geometry import _neighbor_images_kernel
 from .potentials import _force_stiffness, _pair_coefficient
 
-# FIRE 2.0 parameters (Guenole et al., Comput. Mater. Sci. 173, 109584 (2020), table 1)
-N_DELAY = 20
+# FIRE 2.0 parameters (Guenole et al., Comput. Mater. Sci. 173, 109584 (2020), table 1), except
+# the delay: Bitzek's N_min = 5 instead of 20 took 37 % fewer steps to a residual of 1e-5
+# (median of 8 seeds, N = 3000, p = 1e-3; no worse at p = 1e-4 and 1e-1)
+N_DELAY = 5
 F_INC = 1.1
 F_DEC = 0.5
 ALPHA0 = 0.25

@@ -43,7 +43,9 @@ def minimize_enthalpy(
     dt_factor=0.45,
     cell_factor=1.0,
     chunk=500,
-    newton_below=1e-3,
+    newton_below=1e-5,
+    newton_stall_below=1e-3,
+    newton_stall_steps=10_000,
     progress=None,
     time_limit=None,
 ):
@@ -74,6 +76,7 @@ def minimize_enthalpy(
     newton_tries = 0
     next_newton = newton_below
     polished = False
+    stall_from = -1
     fire_s = newton_s = 0.0
     while True:
         todo = min(chunk, max_steps - int(istate[2]))
@@ -84,7 +87,12 @@ def minimize_enthalpy(
         finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
         if not finite:
             break
-        if newton_below > 0 and (out[0] == 1.0 or out[1] <= next_newton):
+        if out[1] <= newton_stall_below and stall_from < 0:
+            stall_from = int(istate[2])
+        # Newton when FIRE is close, or when it has crawled for long below newton_stall_below
+        stalled = stall_from >= 0 and istate[2] - stall_from >= newton_stall_steps
+        if newton_below > 0 and (out[0] == 1.0 or out[1] <= next_newton or stalled):
+            stall_from = int(istate[2])
             # Newton finishes on the absolute positions that will be stored, so that the figures
             # a user recomputes from the file are the ones converged here
             newton_tries += 1
@@ -169,13 +177,19 @@ def _pair_state(x, box, pi, pj, shift, rsum, coef, code):
     return dict(force=force, stiff=stiff, length=length, normal=normal)
 
 
+def _scatter(n, i, j, w):
+    """(n, 2): sum of w over bonds ending at a grain minus over bonds starting there."""
+    out = np.empty((n, 2))
+    for d in range(2):
+        out[:, d] = np.bincount(j, w[:, d], minlength=n) - np.bincount(i, w[:, d], minlength=n)
+    return out
+
+
 def _gradient(st, n, box, target, c):
     b = st["bond"]
     i, j = st["pi"][b], st["pj"][b]
     fvec = st["force"][b, None] * st["normal"][b]
-    net = np.zeros((n, 2))
-    np.add.at(net, j, fvec)
-    np.subtract.at(net, i, fvec)
+    net = _scatter(n, i, j, fvec)
     area = box * box
     virial = float(np.sum(st["force"][b] * st["length"][b]))
     nb = int(b.sum())
@@ -220,10 +234,7 @@ def _factor(st, n, box, target, c):
             cols.append(2 * db[ok] + cb)
             vals.append(sign * v[ok])
     hess = sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * m, 2 * m))
-    coupling = np.zeros((n, 2))
-    w = ((k * ell - f) / c)[:, None] * st["normal"][b]
-    np.add.at(coupling, j, w)
-    np.subtract.at(coupling, i, w)
+    coupling = _scatter(n, i, j, ((k * ell - f) / c)[:, None] * st["normal"][b])
     area = box * box
     h = (np.sum(k * ell * ell - f * ell) + 4.0 * target * area) / (c * c)
     sel = live[1:]
