@@ -92,10 +92,11 @@ class ExplorerState(param.Parameterized):
         self._update_level_bounds()
 
     def _seed_collapse(self, table):
-        """Start f_c at the peak of the largest size's m2 (a rough guess until a fit is run)."""
+        """Start f_c and the threshold at the peak of the largest size's m2, where clusters form."""
         k = int(np.argmax(table.m2[-1]))
-        f_c = float(np.clip(table.f[k], *self.param.f_c.bounds))
-        self.f_c = f_c
+        f_peak = float(np.clip(table.f[k], *self.param.f_c.bounds))
+        self.f_c = f_peak
+        self.threshold = round(f_peak, 2)
 
     @param.depends("sample", watch=True)
     def _update_level_bounds(self):

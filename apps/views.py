@@ -10,7 +10,7 @@ sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers 
 from __future__ import annotations
 
 import numpy as np
-from bokeh.models import BoxAnnotation, ColumnDataSource, LinearColorMapper, Range1d, Span
+from bokeh.models import BoxAnnotation, CDSView, ColumnDataSource, IndexFilter, LinearColorMapper, Range1d, Span
 from bokeh.plotting import figure
 
 BELOW = "#d4d4d4"  # bonds with F <= f
@@ -92,14 +92,22 @@ class PackingFigure:
         self.fig.toolbar.logo = None
         self.disks = ColumnDataSource({"x": [], "y": [], "r": [], "fill": []}, name="disks")
         self.outline = ColumnDataSource({"left": [0.0], "right": [1.0], "bottom": [0.0], "top": [1.0]}, name="outline")
-        self.bonds = ColumnDataSource({k: [] for k in ("x0", "y0", "x1", "y1", "w", "bond", "c")}, name="bonds")
+        cols = ("x0", "y0", "x1", "y1", "w")
+        self.background = ColumnDataSource({k: [] for k in cols}, name="bonds_all")
+        self.bonds = ColumnDataSource({k: [] for k in cols + ("bond", "c")}, name="bonds")
+        self.kept = IndexFilter(indices=[], name="kept_bonds")
         self.fig.circle("x", "y", radius="r", source=self.disks, fill_color="fill", line_color="#a8a8a8",
                         line_width=0.6)
         self.fig.quad(left="left", right="right", bottom="bottom", top="top", source=self.outline, fill_alpha=0,
                       line_color="#555555", line_dash="dashed")
+        self.fig.segment("x0", "y0", "x1", "y1", source=self.background, line_width="w", line_cap="round",
+                         line_color=BELOW)
         cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
-        self.fig.segment("x0", "y0", "x1", "y1", source=self.bonds, line_width="w", line_cap="round",
-                         line_color={"field": "c", "transform": cmap})
+        # The bonds with F > f are drawn on the overlay layer through an index filter: a threshold
+        # step then sends the colour column and the kept indices and repaints only that layer, not
+        # the disks and grey bonds of the primary layer (measured in apps/bench_redraw.py).
+        self.fig.segment("x0", "y0", "x1", "y1", source=self.bonds, view=CDSView(filter=self.kept), line_width="w",
+                         line_cap="round", line_color={"field": "c", "transform": cmap}, level="overlay")
 
     def show(self, network, title=""):
         """Refill every source for `network` (bond colours all 'below f' until set_colours)."""
@@ -113,12 +121,17 @@ class PackingFigure:
         self.disks.data = {"x": network.positions[:, 0], "y": network.positions[:, 1], "r": network.radii,
                            "fill": np.where(rattler, "#ffffff", "#efefef")}
         self.outline.data = {"left": [0.0], "right": [lx], "bottom": [0.0], "top": [ly]}
-        self.bonds.data = bond_columns(network, bond_width_scale(network, self.width))
+        cols = bond_columns(network, bond_width_scale(network, self.width))
+        self.background.data = {k: cols[k] for k in ("x0", "y0", "x1", "y1", "w")}
+        self.kept.indices = []
+        self.bonds.data = cols
         self.fig.title.text = title
 
     def set_colours(self, colours):
-        """Send only the colour column: `colours` per bond of the network, in its bond order."""
-        self.bonds.data["c"] = np.asarray(colours, np.int32)[self.bonds.data["bond"]]
+        """Send only the colour column and the kept indices (`colours` per bond, network order; 0 = F <= f)."""
+        c = np.asarray(colours, np.int32)[self.bonds.data["bond"]]
+        self.bonds.data["c"] = c
+        self.kept.indices = np.flatnonzero(c).astype(np.int32)
 
 
 def info_html(summary, f, n_bonds, kept, f_span=None) -> str:
@@ -151,7 +164,8 @@ def m2_figure(width=520, height=330, backend="canvas"):
     fig.line("f", "m2", source=src["mean"], line_color="#3b528b", line_width=2, legend_label="ensemble mean")
     fig.step("f", "m2", source=src["sample"], mode="after", line_color="#d62728", line_width=1.5,
              legend_label="this sample")
-    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5)
+    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5,
+                  level="overlay")  # moving it repaints only the overlay layer
     fig.add_layout(marker)
     fig.legend.location = "top_right"
     fig.legend.label_text_font_size = "9pt"
@@ -166,7 +180,8 @@ def hist_figure(width=520, height=260, backend="canvas"):
     src = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_hist")
     fig.quad(left="left", right="right", top="top", bottom="bottom", source=src,
              fill_color="#21918c", fill_alpha=0.6, line_color="#21918c")
-    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5)
+    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5,
+                  level="overlay")  # moving it repaints only the overlay layer
     fig.add_layout(marker)
     return fig, src, marker
 

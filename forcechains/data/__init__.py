@@ -38,7 +38,7 @@ def _progress(total, enabled, desc):
 
 
 def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, levels=4, seed=0, f_grid=None,
-                   progress=False):
+                   progress=False, desc="building the ensemble"):
     """Write `count` packings per parameter set and their m2 tables into a new store at `path`.
 
     Parameters
@@ -49,7 +49,7 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
     levels : subsystem sizes by halving (1 = the periodic cell only)
     seed : packing k of set q uses seed + 1000 q + k
     f_grid : common threshold grid in units of <F> (default the library's)
-    progress : show a tqdm bar on stderr
+    progress : show a tqdm bar on stderr (labelled `desc`)
 
     Returns the path. The packings' contact networks are swept per piece; pieces of one packing
     share a bootstrap group.
@@ -68,7 +68,7 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
     grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     if os.path.exists(path):
         raise InvalidInputError(f"path: expected a new file, got existing {path!r}")
-    bar = _progress(len(sets) * count, progress, "building the default ensemble")
+    bar = _progress(len(sets) * count, progress, desc)
     with open_store(path, "a") as f:
         for q, spec in enumerate(sets):
             name = set_name(spec["law"], spec["pressure"], spec["polydispersity"], n_particles)
@@ -103,7 +103,8 @@ def default_ensemble(progress=True) -> str:
     if tmp.exists():
         tmp.unlink()
     try:
-        build_ensemble(tmp, sets=DEFAULT_SETS, progress=progress, **DEFAULT_RECIPE)
+        build_ensemble(tmp, sets=DEFAULT_SETS, progress=progress, desc=f"building the default ensemble ({target})",
+                       **DEFAULT_RECIPE)
         os.replace(tmp, target)  # a crash leaves no half file under the final name
     finally:
         if tmp.exists():

@@ -14,6 +14,13 @@ def column(page, source_name, col):
     return None if values is None else np.asarray(values)
 
 
+def filter_indices(page, filter_name):
+    """The indices of the IndexFilter model named `filter_name` (the rows a renderer draws)."""
+    values = page.evaluate("""n => Array.from([...Bokeh.documents[0].all_models]
+        .find(m => m.type == 'IndexFilter' && m.name == n).indices)""", filter_name)
+    return np.asarray(values, dtype=np.int64)
+
+
 def source_length(page, source_name):
     return page.evaluate("""n => { const s = [...Bokeh.documents[0].all_models]
         .find(m => m.type == 'ColumnDataSource' && m.name == n); return s ? s.get_length() : null; }""", source_name)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect
 
-from bokeh_js import column, non_background_fraction, set_slider, slider_value, source_length
+from bokeh_js import column, filter_indices, non_background_fraction, slider_value, source_length
 from conftest import ROOT, goto_app, js_errors
 
 expect.set_options(timeout=60_000)  # first redraws on a loaded 2-core box can take seconds
@@ -61,11 +61,12 @@ def test_threshold_slider_recolours_to_library_clusters(page, served, ensemble_f
     network = _network(ensemble_file)
     index = LabelIndex(network)
     before = column(page, "bonds", "c")
+    f0 = slider_value(page, "f-slider")
     page.locator(".f-slider .noUi-handle").focus()
     for _ in range(15):  # 15 steps of 0.01 <F>, keyboard as a user does
         page.keyboard.press("ArrowRight")
     f = slider_value(page, "f-slider")
-    assert f == pytest.approx(1.15, abs=1e-9)
+    assert f == pytest.approx(f0 + 0.15, abs=1e-9)
     expect(page.locator(".info")).to_contain_text(f"f = {f:.3f}")
     summary = index.summary(f)
     expect(page.locator(".n-clusters")).to_have_text(str(summary["n_clusters"]))
@@ -73,7 +74,11 @@ def test_threshold_slider_recolours_to_library_clusters(page, served, ensemble_f
     drawn[column(page, "bonds", "bond")] = column(page, "bonds", "c")
     labels = index.labels(f)
     np.testing.assert_array_equal(drawn, cluster_colours(labels))
-    assert np.count_nonzero(drawn) == np.count_nonzero(network.force / network.force.mean() > f)
+    kept = network.force / network.force.mean() > f
+    assert np.count_nonzero(drawn) == np.count_nonzero(kept)
+    # the coloured layer draws exactly the bonds with F > f (rows of the force-sorted source)
+    np.testing.assert_array_equal(np.sort(column(page, "bonds", "bond")[filter_indices(page, "kept_bonds")]),
+                                  np.flatnonzero(kept))
     assert not np.array_equal(before, column(page, "bonds", "c"))
     page.screenshot(path=artifacts / "after_threshold.png")
     assert not js_errors(console), console
