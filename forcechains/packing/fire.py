@@ -1,19 +1,31 @@
-"""Frictionless packings at a target pressure: FIRE 2.0 on the enthalpy, the cell a coordinate.
+"""Frictionless packings at a target pressure: FIRE 2.0 on the enthalpy, then Newton.
 
 Units: lengths in the mean radius R; forces in E'R^2 (Hertz) or kR (harmonic); pressure
 p = p_2D / (2R) in E' (Hertz) or p = p_2D / k (harmonic), p_2D = (1/2A) sum_c F_c l_c.
 
 Method. H(x, L) = U(x) + P_2D L^2 is minimised over the grain positions and the side L of the
-periodic square cell with FIRE 2.0 (Guenole et al., Comput. Mater. Sci. 173, 109584 (2020);
-FIRE: Bitzek et al., PRL 97, 170201 (2006)), semi-implicit Euler, unit masses. Positions are
-kept scaled (s = x / L) so that a change of the cell coordinate u = c log L moves every grain
-affinely; its generalised force is -dH/du = (sum_c F_c l_c - 2 A P_2D) / c = 2A (p_2D - P_2D) / c.
-The cell factor c = cell_factor * sqrt(2N) gives the cell mode a stiffness comparable to one
-grain's (sum_c k l^2 ~ 8 N k against z k ~ 4 k), so neither slows the other. The largest time
-step follows the current mean contact stiffness (dt_max = dt_factor / sqrt(<dF/dn>)), which makes
-the minimiser scale-free from p = 1e-6 to p = 0.3. A Verlet list with a skin is rebuilt (cell
-list, geometry.py) only when the largest displacement or the cell shrinkage could let an unlisted
-pair touch. Python owns the outer loop: the kernel advances a chunk of steps and returns.
+periodic square cell.
+
+1. FIRE 2.0 (Guenole et al., Comput. Mater. Sci. 173, 109584 (2020); FIRE: Bitzek et al., PRL
+   97, 170201 (2006)), semi-implicit Euler, unit masses. Positions are kept scaled (s = x / L)
+   so that a change of the cell coordinate u = c log L moves every grain affinely; its
+   generalised force is -dH/du = (sum_c F_c l_c - 2 A P_2D) / c = 2A (p_2D - P_2D) / c. The
+   cell factor c = cell_factor sqrt(2N) gives the cell mode a stiffness comparable to one
+   grain's (sum_c k l^2 ~ 8 N k against z k ~ 4 k). The largest time step follows the current
+   mean contact stiffness (dt_max = dt_factor / sqrt(<dF/dn>)), which makes the minimiser
+   scale-free from p = 1e-6 to p = 0.3. A Verlet list with a skin is rebuilt (cell list,
+   geometry.py) only when the largest displacement or the cell shrinkage could let an unlisted
+   pair touch. The kernel advances a chunk of steps and returns; Python owns the loop.
+2. Newton on the load-bearing network (non-rattlers, one grain pinned), the cell coordinate
+   through a Schur complement, once FIRE's residual is below `newton_below` (or FIRE has
+   crawled for `newton_stall_steps` below `newton_stall_below`). The sparse Hessian is
+   factorised with symmetric diagonal pivoting, whose pivots give its inertia: a negative one
+   proves the state is not a stable minimum, and FIRE continues instead, so Newton never
+   converges onto a saddle. Steps are damped by a line search on the gradient norm; the
+   factorisation is reused while each step cuts that norm a hundredfold. Newton works on the
+   absolute positions that are stored, so the residual a user recomputes from the file is the
+   one reached here. Finally the rattlers (fewer than 3 contacts, iteratively) are moved
+   straight out of their last tiny overlaps, which only lowers H.
 """
 from __future__ import annotations
 
@@ -51,9 +63,10 @@ def minimize_enthalpy(
 ):
     """Minimise U + P A from a start; inputs are assumed valid (make_packing validates).
 
-    Returns (positions (n, 2) wrapped into [0, L), box_length, info dict). Raises
-    ConvergenceError with (positions, box_length, info) as `state` when `max_steps` or
-    `time_limit` (seconds) runs out, or when the state stops being finite.
+    Returns (positions (n, 2) wrapped into [0, L), box_length, info dict); the caller judges
+    convergence (make_packing recomputes the figures from the positions). Stops when FIRE or
+    Newton meets the tolerances, or `max_steps` FIRE steps or `time_limit` seconds are used.
+    Raises ConvergenceError (state None) only if the state stops being finite.
     """
     t0 = time.perf_counter()
     radii = np.ascontiguousarray(radii, dtype=np.float64)
