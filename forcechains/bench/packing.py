@@ -76,7 +76,9 @@ def _one(n, pressure, d, law, seed, tol):
 
     t0 = time.perf_counter()
     try:
-        p = make_packing(n, pressure, d, law, seed, residual_tol=tol, pressure_tol=1e-8)
+        # the DEM code keeps its own (looser) pressure tolerance
+        ptol = None if law == "hertz-mindlin" else 1e-8
+        p = make_packing(n, pressure, d, law, seed, residual_tol=tol, pressure_tol=ptol)
         ok = True
     except ConvergenceError as exc:
         p = exc.state

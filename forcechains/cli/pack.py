@@ -41,6 +41,7 @@ def register(sub):
                    help="|p / p_target - 1| (default 1e-8; DEM default for hertz-mindlin)")
     p.add_argument("--max-steps", type=int, default=None, help="step budget per packing (default 1e6)")
     p.add_argument("--friction", type=float, default=0.5, help="Coulomb coefficient (hertz-mindlin only)")
+    p.add_argument("--time-limit", type=float, default=None, help="wall-time budget per packing, seconds")
     p.add_argument("--json", action="store_true", help="print one JSON object per packing on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -72,6 +73,8 @@ def run(args):
     n, pressure, d, law, seed0, rtol, ptol, max_steps = check_parameters(
         args.n, args.pressure, args.polydispersity, law, seed0, args.residual_tol, args.pressure_tol,
         args.max_steps)
+    if args.time_limit is not None and not (0.0 < args.time_limit < float("inf")):
+        raise InvalidInputError(f"time-limit: expected a finite number of seconds > 0, got {args.time_limit}")
     if args.count < 1:
         raise InvalidInputError(f"count: expected an integer >= 1, got {args.count}")
     if law == "hertz-mindlin" and not (0.0 <= args.friction < float("inf")):
@@ -100,7 +103,8 @@ def run(args):
 
             try:
                 packing = make_packing(n, pressure, d, law, seed, residual_tol=rtol, pressure_tol=ptol,
-                                       max_steps=max_steps, friction=args.friction, progress=progress)
+                                       max_steps=max_steps, friction=args.friction, progress=progress,
+                                       time_limit=args.time_limit)
             except ConvergenceError as exc:
                 failed += 1
                 bar.write(f"forcechains: packing seed {seed} not converged, not written: {exc}", file=sys.stderr)
