@@ -376,8 +376,12 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
         avals = np.unique(avals)
         fcs = around[2] + offsets * steps[2]
         keep = 1
+    start_mask = data.height_mask(START_HEIGHT, m2)
+    # As in _polish: at least 80 % of the window must keep neighbours, or pulling the curves
+    # apart (nu -> 0) leaves a few overlapping points that collapse trivially.
+    min_points = max(_MIN_POINTS, int(np.ceil(0.8 * start_mask.sum())))
     grid = _grid_kernel(data.f, m2, data.err, data.starts, data.logn, fcs, avals, phis, x_max,
-                        data.height_mask(START_HEIGHT, m2), True, _MIN_POINTS, _MIN_PER_SIZE)
+                        start_mask, True, min_points, _MIN_PER_SIZE)
     order = np.argsort(grid, axis=None)
     chosen = []
     for flat in order:

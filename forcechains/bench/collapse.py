@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from .. import _check
+from ..errors import InvalidInputError
 from ..records import M2Table
 from . import median_time, print_table, write_json
 
@@ -76,15 +77,15 @@ def _speed(repeats, bootstrap):
     t_fit_h, fit = median_time(lambda: fit_collapse(table, height=0.5, systematics=False), repeats=repeats)
     t_fit_x, _ = median_time(lambda: fit_collapse(table, systematics=False), repeats=repeats)
     t0 = time.perf_counter()
-    boot = fit_collapse(table, height=0.5, systematics=False, bootstrap=bootstrap, rng=2)
-    t_boot = time.perf_counter() - t0 - t_fit_h
+    boot = fit_collapse(table, systematics=False, bootstrap=bootstrap, rng=2)
+    t_boot = time.perf_counter() - t0 - t_fit_x
     return [
         dict(what="sort of m2 (baseline)", seconds=base, ratio=1.0, note="np.sort of 5 x 200"),
         dict(what="one S evaluation, 5 sizes x 200", seconds=t_s, ratio=t_s / base, note="target <= 1e-3 s"),
         dict(what="one fit, height window", seconds=t_fit_h, ratio=t_fit_h / base,
              note=f"nu={fit.nu:.3f} target <= 1 s"),
-        dict(what="one fit, |x| window", seconds=t_fit_x, ratio=t_fit_x / base, note="target <= 1 s"),
-        dict(what=f"{bootstrap} bootstrap refits", seconds=t_boot, ratio=t_boot / base,
+        dict(what="one fit, |x| <= 2 window (default)", seconds=t_fit_x, ratio=t_fit_x / base, note="target <= 1 s"),
+        dict(what=f"{bootstrap} bootstrap refits, |x| window", seconds=t_boot, ratio=t_boot / base,
              note=f"nu_err={boot.nu_err:.3f} target <= 30 s"),
     ]
 
@@ -95,21 +96,30 @@ def _errors(replicas):
 
     rows = []
     all_sizes = (500, 1000, 2000, 4000, 8000, 16000)
-    for samples in (50, 200, 800):
+    for samples in (100, 400, 1600):
         for n_sizes in (3, 4, 6):
             sizes = all_sizes[-n_sizes:]
-            nus, errs, times = [], [], []
+            nus, errs, times, failed = [], [], [], 0
             for r in range(replicas):
-                table = synthetic_table(sizes=sizes, samples=samples, rng=1000 * samples + 10 * n_sizes + r)
+                table = synthetic_table(sizes=sizes, samples=samples, rng=1000 * samples + 10 * n_sizes + r,
+                                        f=np.linspace(0.3, 2.3, 401))
                 t0 = time.perf_counter()
-                fit = fit_collapse(table, height=0.5, systematics=False, bootstrap=40, rng=r)
+                try:
+                    fit = fit_collapse(table, systematics=False, bootstrap=40, rng=r)
+                except InvalidInputError:
+                    failed += 1
+                    continue
                 times.append(time.perf_counter() - t0)
                 nus.append(fit.nu)
                 errs.append(fit.nu_err)
             nus = np.array(nus)
-            rows.append(dict(samples=samples, sizes=n_sizes, nu_mean=float(nus.mean()),
-                             nu_scatter=float(nus.std(ddof=1)), nu_err_reported=float(np.median(errs)),
-                             bias=float(nus.mean() - 1.4), seconds_per_fit=float(np.median(times))))
+            ok = nus.size >= 2
+            rows.append(dict(samples=samples, sizes=n_sizes, failed=failed,
+                             nu_mean=float(nus.mean()) if ok else None,
+                             nu_scatter=float(nus.std(ddof=1)) if ok else None,
+                             nu_err_reported=float(np.median(errs)) if ok else None,
+                             bias=float(nus.mean() - 1.4) if ok else None,
+                             seconds_per_fit=float(np.median(times)) if ok else None))
     return rows
 
 
@@ -120,10 +130,11 @@ def _percolation(path):
     table = read_tables(path)[0]
     rows = []
     for drop in range(0, table.sizes.shape[0] - 1):
-        for height in (0.3, 0.5, 0.7):
+        for window in (dict(x_max=1.0), dict(x_max=1.5), dict(x_max=2.0), dict(x_max=3.0), dict(height=0.5)):
             t0 = time.perf_counter()
-            fit = fit_collapse(table, height=height, drop_smallest=drop, systematics=False, bootstrap=50, rng=0)
-            rows.append(dict(smallest_N=float(fit.sizes[0]), sizes=int(fit.sizes.shape[0]), height=height,
+            fit = fit_collapse(table, drop_smallest=drop, systematics=False, bootstrap=50, rng=0, **window)
+            name = f"|x|<={window['x_max']:g}" if "x_max" in window else f"m2>={window['height']:g}peak"
+            rows.append(dict(smallest_N=float(fit.sizes[0]), sizes=int(fit.sizes.shape[0]), window=name,
                              phi=fit.phi, phi_err=fit.phi_err, nu=fit.nu, nu_err=fit.nu_err, fc=fit.f_c,
                              fc_err=fit.f_c_err, S=fit.quality, seconds=time.perf_counter() - t0))
     return rows
@@ -138,12 +149,12 @@ def run(args):
     print_table(speed, ["what", "seconds", "ratio", "note"])
     errors = _errors(replicas)
     print(f"\nerror of nu against samples and sizes (synthetic, truth nu = 1.4, {replicas} replicas each)")
-    print_table(errors, ["samples", "sizes", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
+    print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
     payload = dict(speed=speed, errors=errors)
     if args.percolation:
         perc = _percolation(args.percolation)
-        print("\npercolation table: estimates against the window height and the smallest size used")
-        print_table(perc, ["smallest_N", "sizes", "height", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "S", "seconds"])
+        print("\npercolation table: estimates against the window and the smallest size used")
+        print_table(perc, ["smallest_N", "sizes", "window", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "S", "seconds"])
         payload["percolation"] = perc
     if args.json:
         write_json(args.json, payload)
