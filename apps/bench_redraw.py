@@ -153,7 +153,7 @@ def main(argv=None):
                 thr = run_slider(page, server, ".f-slider", "packing", ["bonds"], "threshold", a.presses)
                 page.get_by_text("Collapse", exact=True).click()
                 page.wait_for_timeout(1000)
-                names = [f"collapse_{q}" for q in range(5)]
+                names = ["collapse_points", "collapse_lines"]
                 col = run_slider(page, server, ".phi-slider", "collapse", names, "collapse", a.presses)
                 results.append({"backend": backend, "load_s": round(load_s, 2), "threshold": thr, "collapse": col})
                 page.close()

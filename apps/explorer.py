@@ -250,9 +250,8 @@ class Explorer:
             self.collapse_note.object = s.ensemble.no_sweeps_message if s.ensemble else ""
             self.quality_pane.object = ""
             return
-        fig, self.collapse_src, _, self.collapse_window = views.collapse_figure(len(table.sizes), backend=self.backend)
-        for item, n in zip(fig.legend[0].items, table.sizes):
-            item.label = {"value": f"N = {n:.0f}"}
+        fig, points, lines, self.collapse_window = views.collapse_figure(table.sizes, backend=self.backend)
+        self.collapse_src = [points, lines]
         fig.title.text = f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
         self.collapse_note.object = ""
         self.collapse_pane.object = fig
@@ -268,24 +267,34 @@ class Explorer:
         except ForceChainsError as exc:
             s.message = str(exc)
             return
-        cols = views.collapse_columns(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(idx),
-                                      len(self.collapse_src))
+        points, lines = views.collapse_data(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(idx),
+                                            len(s.table().sizes))
         quality, why = s.quality()
         with pn.io.hold():
-            for src, c in zip(self.collapse_src, cols):
-                src.data = c
+            src_points, src_lines = self.collapse_src
+            if events:  # the point colours and size rows do not change on a slider step
+                src_points.data.update(x=points["x"], y=points["y"], lo=points["lo"], hi=points["hi"])
+                src_lines.data.update(xs=lines["xs"], ys=lines["ys"])
+            else:
+                src_points.data = points
+                src_lines.data = lines
             self.collapse_window.left = -s.x_max
             self.collapse_window.right = s.x_max
-            x0, x1, y0, y1 = views.collapse_view_range(cols, s.x_max)
-            fig = self.collapse_pane.object
-            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
-            fig.y_range.update(start=y0, end=y1, reset_start=y0, reset_end=y1)
+            self._collapse_ranges(points, s.x_max, events)
             text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
             self.quality_pane.object = (
                 f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
                 f" S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, f_c = {s.f_c:.4f} ⟨F⟩"
             )
         _timing("collapse", t0)
+
+    def _collapse_ranges(self, points, x_max, events):
+        """Follow the window in x and the points inside it in y; a phi step only moves y."""
+        x0, x1, y0, y1 = views.collapse_view_range(points, x_max)
+        fig = self.collapse_pane.object
+        if not events or any(e.name == "x_max" for e in events) or fig.x_range.start != x0:
+            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
+        fig.y_range.update(start=y0, end=y1)
 
     def _start_fit(self, event):
         s = self.state

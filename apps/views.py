@@ -10,7 +10,8 @@ sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers 
 from __future__ import annotations
 
 import numpy as np
-from bokeh.models import BoxAnnotation, CDSView, ColumnDataSource, IndexFilter, LinearColorMapper, Range1d, Span
+from bokeh.models import (BoxAnnotation, CDSView, ColumnDataSource, IndexFilter, Legend, LegendItem, LinearColorMapper,
+                          Range1d, Span)
 from bokeh.plotting import figure
 
 BELOW = "#d4d4d4"  # bonds with F <= f
@@ -21,7 +22,6 @@ CLUSTER_COLOURS = [  # qualitative, no grey or black (those mean "below f" and "
 ]
 PALETTE = [BELOW, LARGEST] + CLUSTER_COLOURS
 SIZE_COLOURS = ["#440154", "#3b528b", "#21918c", "#5ec962", "#e5a000", "#d62728", "#8c564b", "#7f7f7f"]
-OVERLAY_COLOURS = ["#9e9e9e", "#c7a27c", "#9fb7d0", "#b49fd0"]
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
 
 
@@ -204,8 +204,13 @@ def step_columns(thresholds, m2) -> dict:
 
 
 # ---------------------------------------------------------------------- the collapse
-def collapse_figure(n_sizes, n_overlays=0, width=620, height=430, backend="canvas"):
-    """N^-phi m2 against (f - f_c) N^(1/(2 nu)): one source per size, plus overlay slots."""
+def collapse_figure(sizes, width=620, height=430, backend="canvas"):
+    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size.
+
+    Two sources whatever the number of sizes (fewer messages per slider step): `collapse_points`
+    (x, y, lo, hi and a fixed colour per point, drawn as error bars and markers) and
+    `collapse_lines` (one row per size). Returns (figure, points source, lines source, window box).
+    """
     fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="collapse",
                  x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
                  x_axis_label="x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]",
@@ -213,44 +218,41 @@ def collapse_figure(n_sizes, n_overlays=0, width=620, height=430, backend="canva
     fig.toolbar.logo = None
     window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
     fig.add_layout(window)
-    sources = []
-    for q in range(n_sizes):
-        colour = SIZE_COLOURS[q % len(SIZE_COLOURS)]
-        s = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": []}, name=f"collapse_{q}")
-        fig.segment("x", "lo", "x", "hi", source=s, line_color=colour, line_alpha=0.5)
-        fig.line("x", "y", source=s, line_color=colour, line_width=1.2, legend_label=f"size {q}")
-        fig.scatter("x", "y", source=s, size=3.5, color=colour)
-        sources.append(s)
-    overlays = []
-    for q in range(n_overlays):
-        colour = OVERLAY_COLOURS[q % len(OVERLAY_COLOURS)]
-        s = ColumnDataSource({"x": [], "y": []}, name=f"overlay_{q}")
-        fig.line("x", "y", source=s, line_color=colour, line_width=2.5, line_dash="dotdash",
-                 legend_label=f"overlay {q}")
-        overlays.append(s)
-    fig.legend.location = "top_right"
-    fig.legend.label_text_font_size = "9pt"
-    fig.legend.click_policy = "hide"
-    return fig, sources, overlays, window
+    colours = [SIZE_COLOURS[q % len(SIZE_COLOURS)] for q in range(len(sizes))]
+    points = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": [], "colour": []}, name="collapse_points")
+    lines = ColumnDataSource({"xs": [], "ys": [], "colour": colours}, name="collapse_lines")
+    fig.segment("x", "lo", "x", "hi", source=points, line_color="colour", line_alpha=0.5)
+    line_r = fig.multi_line("xs", "ys", source=lines, line_color="colour", line_width=1.2)
+    fig.scatter("x", "y", source=points, size=3.5, color="colour")
+    fig.add_layout(Legend(items=[LegendItem(label=f"N = {n:.0f}", renderers=[line_r], index=q)
+                                 for q, n in enumerate(sizes)], location="top_right", label_text_font_size="9pt"))
+    return fig, points, lines, window
 
 
-def collapse_columns(x, y, dy, size_index, n_sizes) -> list:
-    """Per size, the sorted collapse columns of the library's `collapsed(...)` output."""
-    out = []
+def collapse_data(x, y, dy, size_index, n_sizes):
+    """(points columns, lines columns) of the library's `collapsed(...)` output, sorted in x per size."""
+    xs, ys, lo, hi, colour = [], [], [], [], []
     for q in range(n_sizes):
         sel = size_index == q
-        o = np.argsort(x[sel], kind="stable")
-        xs, ys, ds = x[sel][o], y[sel][o], dy[sel][o]
-        out.append({"x": xs, "y": ys, "lo": ys - ds, "hi": ys + ds})
-    return out
+        a, b, d = x[sel], y[sel], dy[sel]
+        if a.size > 1 and np.any(np.diff(a) < 0):  # x = (f - f_c) N^(1/(2 nu)) is already increasing in f
+            o = np.argsort(a, kind="stable")
+            a, b, d = a[o], b[o], d[o]
+        xs.append(a)
+        ys.append(b)
+        lo.append(b - d)
+        hi.append(b + d)
+        colour.extend([SIZE_COLOURS[q % len(SIZE_COLOURS)]] * a.size)
+    cat = (lambda v: np.concatenate(v) if v else np.empty(0))  # noqa: E731
+    return ({"x": cat(xs), "y": cat(ys), "lo": cat(lo), "hi": cat(hi), "colour": colour},
+            {"xs": xs, "ys": ys, "colour": [SIZE_COLOURS[q % len(SIZE_COLOURS)] for q in range(n_sizes)]})
 
 
-def collapse_view_range(cols, x_max, factor=2.5):
+def collapse_view_range(points, x_max, factor=2.5):
     """(x0, x1, y0, y1): the window widened by `factor`, y fitted to the points inside it."""
     x0, x1 = -factor * x_max, factor * x_max
-    ys = [np.concatenate([c["lo"][(c["x"] >= x0) & (c["x"] <= x1)], c["hi"][(c["x"] >= x0) & (c["x"] <= x1)]])
-          for c in cols]
-    ys = np.concatenate(ys) if ys else np.empty(0)
+    inside = (points["x"] >= x0) & (points["x"] <= x1)
+    ys = np.concatenate([points["lo"][inside], points["hi"][inside]])
     ys = ys[np.isfinite(ys)]
     if ys.size == 0:
         return x0, x1, 0.0, 1.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from apps.state import ExplorerState
-from apps.views import PALETTE, bond_columns, cluster_colours, collapse_columns, step_columns
+from apps.views import PALETTE, bond_columns, cluster_colours, collapse_data, step_columns
 from forcechains.records import ContactNetwork
 
 
@@ -70,9 +70,11 @@ def test_step_and_collapse_columns():
     np.testing.assert_array_equal(c["m2"], [0.2, 0.5, 0.0])
     x = np.array([0.3, 0.1, -1.0, 2.0])
     y = np.array([1.0, 2.0, 3.0, 4.0])
-    out = collapse_columns(x, y, 0.1 * y, np.array([0, 0, 1, 1]), 2)
-    np.testing.assert_array_equal(out[0]["x"], [0.1, 0.3])
-    np.testing.assert_allclose(out[1]["hi"] - out[1]["lo"], [0.6, 0.8])
+    points, lines = collapse_data(x, y, 0.1 * y, np.array([0, 0, 1, 1]), 2)
+    np.testing.assert_array_equal(points["x"], [0.1, 0.3, -1.0, 2.0])  # sorted in x within each size
+    np.testing.assert_allclose(points["hi"] - points["lo"], [0.4, 0.2, 0.6, 0.8])
+    np.testing.assert_array_equal(lines["ys"][1], [3.0, 4.0])
+    assert points["colour"][0] == points["colour"][1] != points["colour"][2]
 
 
 @pytest.fixture(scope="module")
