@@ -720,6 +720,9 @@ def fit_universal(tables, *, x_max: float = DEFAULT_X_MAX, height: float | None 
     tables = [_check_table(t, f"tables[{i}]") for i, t in enumerate(tables)]
     for i, t in enumerate(tables):
         _check_sizes(t, drop_smallest, f"tables[{i}]")
+    variants = sorted({t.variant for t in tables})
+    if len(variants) > 1:
+        raise InvalidInputError(f"tables: expected one m2 definition in a universal fit, got {variants}")
     n = len(tables)
     reference = _check.integer("reference", reference, minimum=0, maximum=n - 1)
     x_max = _check.real("x_max", x_max, low=0.0, low_open=True)

@@ -165,6 +165,9 @@ def test_universal_fit_recovers_amplitudes():
     assert [s["set"] for s in d["sets"]] == ["one", "two"]
     with pytest.raises(InvalidInputError, match="tables: expected a list of at least 2"):
         scaling.fit_universal([t1])
+    other = M2Table(f=t2.f, sizes=t2.sizes, m2=t2.m2, m2_err=t2.m2_err, variant="mean_s2_over_clusters")
+    with pytest.raises(InvalidInputError, match="tables: expected one m2 definition"):
+        scaling.fit_universal([t1, other])
 
 
 def _write_csv(path, tables, with_set=False):
