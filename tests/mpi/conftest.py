@@ -6,8 +6,8 @@ from mpi_helpers import SLOW_TASKS, write_spec
 
 @pytest.fixture
 def tiny_spec(tmp_path):
-    """A cheap real job: flat-ensemble chains, percolation batches (and tiny packings when the
-    packing code is installed)."""
+    """A cheap real job with every task kind: flat-ensemble chains, percolation and q-model
+    batches, and tiny packings (when the packing code is installed)."""
     text = """
     seed = 4242
     [grid]
@@ -23,6 +23,11 @@ def tiny_spec(tmp_path):
     size = 8
     samples = 4
     count = 3
+    [[qmodel]]
+    width = 8
+    height = 8
+    samples = 2
+    count = 2
     """
     if _have_packings():
         text += """

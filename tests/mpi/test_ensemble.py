@@ -39,7 +39,9 @@ def test_one_and_two_ranks_and_plain_python_give_identical_arrays(tiny_spec, tmp
     assert_same_arrays(outs[1], outs[2])
     assert_same_arrays(outs[1], outs[None])
     tables = read_tables(outs[2])
-    assert "snooker" in tables and tables["snooker"].samples[0].shape == (3 * 6, 81)
+    assert tables["snooker"].samples[0].shape == (3 * 6, 81)
+    assert tables["qmodel_weightless"].samples[0].shape == (2 * 2, 81)
+    assert tables["percolation_triangular"].samples[0].shape == (3 * 4, 81)
 
 
 def _start(spec, out, ranks=2):
@@ -159,9 +161,9 @@ def test_a_failing_task_is_recorded_and_the_job_goes_on(tmp_path):
         assert g.attrs["error"].startswith("InvalidInputError: ") and "\n" not in g.attrs["error"]
         assert "Traceback" in g.attrs["traceback"]
     # a rerun skips the failed tasks; --retry-failed reruns (and here fails) them again
-    again = run_job(spec, out, 2)
+    again = run_job(spec, out, None, "--no-warmup")
     assert "2 done, 2 failed before, 0 to run" in again.stderr
-    retry = run_job(spec, out, 2, "--retry-failed")
+    retry = run_job(spec, out, None, "--retry-failed", "--no-warmup")
     assert "2 done, 2 failed before, 2 to run" in retry.stderr and retry.returncode == 0
 
 
@@ -245,22 +247,23 @@ def test_changed_spec_is_refused_saying_what_differs_and_counts_can_grow(tmp_pat
     spec = tmp_path / "job.toml"
     spec.write_text(GOOD)
     out = tmp_path / "job.h5"
-    assert run_job(spec, out, 1).returncode == 0
+    assert run_job(spec, out, None, "--no-warmup").returncode == 0
     before = datasets(out)
     spec.write_text(GOOD.replace("seed = 1", "seed = 2").replace("samples = 2", "samples = 3"))
     proc = run_job(spec, out, 2)
     assert proc.returncode == 2
     line = proc.stderr.strip()
     assert "\n" not in line and "percolation[0].samples: recorded 2, got 3" in line and "seed: recorded 1, got 2" in line
+    assert datasets(out).keys() == before.keys()
     spec.write_text(GOOD.replace("count = 1", "count = 3"))
-    assert "(counts may grow with --extend)" in run_job(spec, out, 2).stderr
-    grown = run_job(spec, out, 2, "--extend")
+    assert "(counts may grow with --extend)" in run_job(spec, out, None).stderr
+    grown = run_job(spec, out, 2, "--extend", "--no-warmup")
     assert grown.returncode == 0, grown.stderr
     assert "1 done, 0 failed before, 2 to run" in grown.stderr
     after = datasets(out)
     assert all((after[k] == v).all() for k, v in before.items() if k.startswith("tasks/"))
     fresh = tmp_path / "fresh.h5"
-    assert run_job(spec, fresh, 2).returncode == 0
+    assert run_job(spec, fresh, None, "--no-warmup").returncode == 0
     assert_same_arrays(out, fresh)
 
 
