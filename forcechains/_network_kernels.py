@@ -100,22 +100,36 @@ def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
     s2 = np.zeros(n_pieces, np.int64)
     smax = np.zeros(n_pieces, np.int64)
     ncl = np.zeros(n_pieces, np.int64)
-    n_bonds = np.zeros(n_pieces, np.int64)
-    force_sum = np.zeros(n_pieces, np.float64)
     n_steps = np.zeros(n_pieces, np.int64)
     spanned = np.zeros(n_pieces, np.bool_)
     span_force = np.full(n_pieces, np.nan)
     touched = np.zeros(n_pieces, np.bool_)
     touched_list = np.empty(n_pieces, np.int64)
-    g_piece = np.empty(m, np.int64)
-    g_t = np.empty(m, np.int64)
-    g_s2 = np.empty(m, np.int64)
-    g_smax = np.empty(m, np.int64)
-    g_ncl = np.empty(m, np.int64)
     ua = np.zeros(2, np.int64)
     uc = np.zeros(2, np.int64)
+    # first pass: bonds and mean force of each piece (summed in decreasing force order), so
+    # every step is written once, in final form, into its piece's block of the outputs
+    n_bonds = np.zeros(n_pieces, np.int64)
+    force_sum = np.zeros(n_pieces, np.float64)
+    for t in range(m):
+        p = node[si[t], _PIECE]
+        if p >= 0 and node[sj[t], _PIECE] == p and not (use_cut and scut[t]):
+            n_bonds[p] += 1
+            force_sum[p] += sf[t]
+    mean = np.zeros(n_pieces, np.float64)
+    start = np.zeros(n_pieces, np.int64)
+    acc = 0
+    for p in range(n_pieces):
+        start[p] = acc
+        acc += n_bonds[p]
+        if n_bonds[p] > 0:
+            mean[p] = force_sum[p] / np.float64(n_bonds[p])
+    thresholds = np.empty(acc, np.float64)
+    m2 = np.empty(acc, np.float64)
+    m2c = np.empty(acc, np.float64)
+    smax_out = np.empty(acc, np.int64)
+    ncl_out = np.empty(acc, np.int64)
     n_touched = 0
-    k = 0
     for t in range(m):
         f = sf[t]
         a = si[t]
@@ -126,8 +140,6 @@ def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-            n_bonds[p] += 1
-            force_sum[p] += f
             if mode == SPAN_WRAP:
                 ra = _find_offset_kernel(node, a, ua)
                 rc = _find_offset_kernel(node, c, uc)
@@ -179,43 +191,17 @@ def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
             for q in range(n_touched):
                 p = touched_list[q]
                 touched[p] = False
-                g_piece[k] = p
-                g_t[k] = t
-                g_s2[k] = s2[p]
-                g_smax[k] = smax[p]
-                g_ncl[k] = ncl[p]
-                k += 1
+                row = start[p] + n_steps[p]
                 n_steps[p] += 1
+                rest = np.float64(s2[p] - smax[p] * smax[p])
+                thresholds[row] = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
+                m2[row] = rest / np.float64(n_bonds[p])
+                m2c[row] = rest / np.float64(ncl[p] - 1) if ncl[p] > 1 else 0.0
+                smax_out[row] = smax[p]
+                ncl_out[row] = ncl[p]
                 if spanned[p] and np.isnan(span_force[p]):
                     span_force[p] = f
             n_touched = 0
-    # mean force per piece, then the steps grouped by piece (time order kept within a piece)
-    # with thresholds in units of the piece's mean and m2 = (S2 - s_max^2) / N already divided
-    mean = np.zeros(n_pieces, np.float64)
-    for p in range(n_pieces):
-        if n_bonds[p] > 0:
-            mean[p] = force_sum[p] / np.float64(n_bonds[p])
-    start = np.zeros(n_pieces, np.int64)
-    acc = 0
-    for p in range(n_pieces):
-        start[p] = acc
-        acc += n_steps[p]
-    fill = start.copy()
-    thresholds = np.empty(k, np.float64)
-    m2 = np.empty(k, np.float64)
-    m2c = np.empty(k, np.float64)
-    smax_out = np.empty(k, np.int64)
-    ncl_out = np.empty(k, np.int64)
-    for q in range(k):
-        p = g_piece[q]
-        row = fill[p]
-        fill[p] += 1
-        rest = np.float64(g_s2[q] - g_smax[q] * g_smax[q])
-        thresholds[row] = sf[g_t[q]] / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
-        m2[row] = rest / np.float64(n_bonds[p])
-        m2c[row] = rest / np.float64(g_ncl[q] - 1) if g_ncl[q] > 1 else 0.0
-        smax_out[row] = g_smax[q]
-        ncl_out[row] = g_ncl[q]
     return start, n_steps, thresholds, m2, m2c, smax_out, ncl_out, mean, n_bonds, span_force
 
 
