@@ -88,7 +88,7 @@ def minimize_enthalpy(
     newton_iterations = 0
     newton_tries = 0
     next_newton = newton_below
-    polished = False
+    polished = at_floor = False
     stall_from = -1
     fire_s = newton_s = 0.0
     while True:
@@ -111,11 +111,12 @@ def minimize_enthalpy(
             newton_tries += 1
             t1 = time.perf_counter()
             x = _absolute(s, float(fstate[0]))
-            box, its, polished = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
-                                                residual_tol, pressure_tol)
+            box, its, polished, at_floor = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
+                                                          residual_tol, pressure_tol)
             newton_iterations += its
             newton_s += time.perf_counter() - t1
-            if polished:
+            if polished or at_floor:
+                # at the float64 floor FIRE cannot do better either: keep Newton's state
                 fstate[0] = box
                 break
             # Newton could not finish (an unstable state, or a rattler it cannot free): its steps
@@ -141,6 +142,7 @@ def minimize_enthalpy(
         "newton_iterations": newton_iterations,
         "newton_attempts": newton_tries,
         "newton_converged": bool(polished),
+        "newton_at_floor": bool(at_floor),
         "wall_s": wall,
         "fire_s": fire_s,
         "newton_s": newton_s,
@@ -151,7 +153,7 @@ def minimize_enthalpy(
     if not finite:
         raise ConvergenceError(f"minimiser: expected a finite state, got NaN or inf after {info['iterations']} steps",
                                state=None)
-    if x is None or not (polished or out[0] == 1.0):
+    if x is None:
         x = _absolute(s, box)
     if progress is not None:
         progress(int(istate[2]), float(out[1]), float(out[2]))
@@ -279,7 +281,8 @@ def _solve(solver, st, n):
 def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=60):
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
-    Works on absolute positions x (modified in place); returns (box, iterations, success).
+    Works on absolute positions x (modified in place); returns (box, iterations, success,
+    at_floor), at_floor meaning that it stopped in rounding noise short of the tolerances.
     A factorisation is reused (chord steps) while each step still cuts the squared gradient
     norm a hundredfold, and redone otherwise or when the rattlers change. Each step is damped
     (halved up to 6 times) until the squared gradient norm decreases, and kept below skin / 4
@@ -291,6 +294,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     it = 0
     success = False
     solver = None
+    at_floor = False
     while it < max_iter:
         # the margin covers the summation order of contacts.packing_stats (1e-16 relative)
         if st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
@@ -328,6 +332,12 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
         it += 1
         if not accepted:
             if fresh:
+                # no descent along a fresh Newton direction of a stable state: rounding noise,
+                # the state is as balanced as float64 positions allow
+                b = st["bond"]
+                mean_overlap = float(np.mean(st["rsum"][b] - st["length"][b])) if b.any() else 0.0
+                floor = 3.0 * (1.0 if code == 0 else 1.5) * float(np.spacing(box)) / max(mean_overlap, 1e-300)
+                at_floor = st["residual"] <= 30.0 * floor
                 break
             solver = None
             continue
@@ -336,4 +346,4 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
         x[:] = x_try
         box = box_try
         st = _backbone(x, radii, box, code, target, c, skin)
-    return box, it, success
+    return box, it, success, at_floor
