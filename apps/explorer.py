@@ -320,6 +320,11 @@ class Explorer:
                     self.fit_pane.object = f"fit failed: {err}"
                     _log_error(err)
                     return
+                for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.f_c)):
+                    if value > slider.end:  # keep the result on the slider's track
+                        slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+                    if value < slider.start:
+                        slider.start = float(np.floor(value * 10) / 10)
                 s.apply_fit(fit)
                 self.fit_pane.object = _fit_html(fit, k, wall)
 
@@ -376,7 +381,9 @@ def _fit_html(fit, bootstrap, wall):
         f"<span class='fit-done'>auto-fit ({bootstrap} bootstrap resamples, {wall:.1f} s):</span> "
         + ", ".join([pm("φ", fit.phi, getattr(fit, "phi_err", None)), pm("ν", fit.nu, getattr(fit, "nu_err", None)),
                      pm("f_c", fit.f_c, getattr(fit, "f_c_err", None))])
-        + f", S = {fit.quality:.3g}"
+        + f", S = {fit.quality:.3g}; systematic (windows, sizes): "
+        + ", ".join(f"{n} ± {getattr(fit, a):.3f}" for n, a in (("φ", "phi_sys"), ("ν", "nu_sys"), ("f_c", "f_c_sys"))
+                    if np.isfinite(getattr(fit, a, np.nan)))
     )
 
 

@@ -125,6 +125,8 @@ def test_phi_slider_changes_quality(page, served, ensemble_file, console, artifa
     expected = quality(table, phi, nu, f_c, x_max=x_max)
     expect(page.locator(".s-value")).to_have_text(f"S = {expected:.4g}")
     assert page.locator(".s-value").inner_text() != s0
+    page.wait_for_timeout(300)
+    page.screenshot(path=artifacts / "collapse_view_packings.png")
     assert not js_errors(console), console
 
 
