@@ -10,6 +10,7 @@ BENCHES = (
     "collapse",
     "snooker",
     "sweep",
+    "app",
 )
 
 
