@@ -6,8 +6,9 @@ Units: times in milliseconds; f in units of the sample's mean force; N in bonds.
    union-find pass per level: subsystems.sweep_levels), against np.argsort of its forces measured
    in the same process (the goal is a ratio <= 3); also the sweep of the full cell alone, the
    naive route (halve, then sweep every piece with its own sort) and one LabelIndex.labels call.
-   The network is a packing from --packing FILE (forcechains.contacts), else a periodic
-   triangular lattice of L = 90 (24,300 bonds, i.i.d. forces).
+   The network is a packing's (forcechains.contacts): the first of --packing FILE, else a new
+   10,000-grain Hertz packing (p = 1e-2, d = 0.2; about 27,000 bonds); --lattice uses a periodic
+   triangular lattice of L = 90 instead (24,300 bonds, i.i.d. forces).
 2. Error: m2 at the exact f_c of triangular-lattice percolation (L = --error-size) as a function
    of the number of samples: the standard error of the mean over samples, relative, against the
    1.6 / sqrt(samples) rule of SCIENCE.md section 7, and the time per sample.
@@ -19,11 +20,22 @@ import numpy as np
 from . import median_time, print_table, write_json
 
 
-def _network(path, set_name):
-    if path is None:
+def _network(path, set_name, lattice=False):
+    if lattice:
         from ..sources.percolation import lattice_network
 
         return lattice_network("triangular", 90, 0), "triangular lattice L=90 (iid U(0,1))"
+    if path is None:
+        import time
+
+        from ..contacts import find_contacts
+        from ..packing import make_packing
+
+        t0 = time.perf_counter()
+        # tolerances relaxed from the defaults: the bench needs a realistic network, fast
+        packing = make_packing(10000, 1e-2, 0.2, "hertz", 1, residual_tol=1e-6, pressure_tol=1e-4)
+        return find_contacts(packing), (f"new Hertz packing, 10000 grains, p=1e-2, d=0.2, seed 1 "
+                                        f"(made in {time.perf_counter() - t0:.0f} s)")
     from ..contacts import find_contacts
     from ..io.packings import read_packings
     from ..io.store import open_store
@@ -102,7 +114,9 @@ def error_vs_samples(size=64, counts=(25, 100, 400, 1600), seed=0):
 
 def register(topics):
     p = topics.add_parser("sweep", help="sweep speed against one sort; m2 error against samples", description=__doc__)
-    p.add_argument("--packing", metavar="FILE", help="packings HDF5 file: bench its first packing's network")
+    p.add_argument("--packing", metavar="FILE",
+                   help="packings HDF5 file: bench its first packing's network (default: make one, ~10-60 s)")
+    p.add_argument("--lattice", action="store_true", help="bench a triangular lattice (L = 90) instead of a packing")
     p.add_argument("--set", default=None, help="parameter set in --packing")
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--error-size", type=int, default=64, help="lattice L of the error table")
@@ -117,7 +131,7 @@ def run(args):
     _check.integer("repeats", args.repeats, minimum=1)
     for n in args.samples:
         _check.integer("samples", n, minimum=2)
-    net, what = _network(args.packing, args.set)
+    net, what = _network(args.packing, args.set, args.lattice)
     print(f"# speed: {what}, {net.n_contacts} bonds, {net.n_nodes} grains")
     rows = speed(net, args.repeats)
     print_table(rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
