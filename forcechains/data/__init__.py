@@ -93,8 +93,16 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
     return path
 
 
+SHIPPED = Path(__file__).with_name("default_ensemble.h5")  # built by default_ensemble() with this recipe
+
+
 def default_ensemble(progress=True) -> str:
-    """Path of the cached default ensemble, built on first use (about a minute on one core)."""
+    """Path of the default ensemble: the copy shipped with the package, else built once and cached.
+
+    The build takes about a minute on one core (DEFAULT_SETS x DEFAULT_RECIPE).
+    """
+    if SHIPPED.exists():
+        return str(SHIPPED)
     target = cache_dir() / f"default_ensemble_v{_VERSION}.h5"
     if target.exists():
         return str(target)
