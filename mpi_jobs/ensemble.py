@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import fcntl
 import json
 import os
 import pickle
@@ -81,6 +82,8 @@ def _parser():
                    help="replace every parameter set's count by this (a trial run; grow it later with --extend)")
     p.add_argument("--max-tasks", type=int, default=None, help="stop after this many tasks (run in chunks)")
     p.add_argument("--progress-interval", type=float, default=10.0, help="seconds between progress lines (0: every task)")
+    p.add_argument("--lock-timeout", type=float, default=60.0,
+                   help="seconds to wait for another job (or its writer) holding OUT.lock (default 60)")
     p.add_argument("--summary-json", default=None, help="also write the end summary as JSON to this path")
     return p
 
@@ -111,6 +114,28 @@ def _maybe_crash(rank, where):
 
 
 # ----------------------------------------------------------------------------------- setup
+def _job_lock(out, timeout=60.0):
+    """Hold `<out>.lock` (flock) for the whole job, so two jobs never fill one file at once.
+
+    The lock passes to the writer process too, so it is held until the last result is written;
+    a new job waits up to `timeout` seconds for a writer that is still finishing.
+    """
+    path = os.fspath(out) + ".lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    t0 = time.monotonic()
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return fd
+        except BlockingIOError:
+            if time.monotonic() - t0 > timeout:
+                os.close(fd)
+                raise InvalidInputError(
+                    f"out: expected no other job writing {os.fspath(out)!r}, got one holding {path!r} for {timeout:.0f} s"
+                ) from None
+            time.sleep(0.2)
+
+
 def _setup(args):
     """Everything that can be wrong before work starts; raises ForceChainsError (one line)."""
     if args.max_tasks is not None and args.max_tasks < 0:
@@ -127,30 +152,45 @@ def _setup(args):
                 entry["count"] = args.count
         spec = spec_from_dict(data)
     check_kinds_available(spec)
-    if not _writer.wait_unlocked(args.out, timeout=60.0):
-        raise InvalidInputError(f"out: expected a file no other process is writing, got {args.out!r} locked for 60 s")
-    check_output(args.out)
-    job = read_job(args.out)
-    record = True
-    if job is not None:
-        diff = differences(job["spec"], spec.to_dict())
-        if diff and not (args.extend and only_counts_grew(job["spec"], spec.to_dict())):
-            hint = " (counts may grow with --extend)" if all(".count:" in d or d.endswith(" entries'") for d in diff) else ""
+    # The job lock first, so that a previous job's writer has finished before the file is read.
+    lock_path = os.fspath(args.out) + ".lock"
+    created = not os.path.exists(lock_path)
+    try:
+        lock = _job_lock(args.out, args.lock_timeout)
+    except OSError:  # no such directory, a directory, ...: check_output says which, in one line
+        check_output(args.out)
+        raise
+    try:
+        if not _writer.wait_unlocked(args.out, timeout=args.lock_timeout):  # an h5ls or h5py reader
             raise InvalidInputError(
-                f"spec: expected the spec recorded in {args.out!r}, got differences: " + "; ".join(diff) + hint
-            )
-        record = bool(diff)
-    done = job["done"] if job else {}
-    tasks = expand_tasks(spec)
-    known = {t.task_id for t in tasks}
-    stale = [t for t in done if t not in known]
-    if stale:
-        raise InvalidInputError(f"out: expected only tasks of this spec in {args.out!r}, got {len(stale)} others, e.g. {stale[0]!r}")
+                f"out: expected a file no other process is writing, got {args.out!r} locked for {args.lock_timeout:g} s")
+        check_output(args.out)
+        job = read_job(args.out)
+        record = True
+        if job is not None:
+            diff = differences(job["spec"], spec.to_dict())
+            if diff and not (args.extend and only_counts_grew(job["spec"], spec.to_dict())):
+                hint = " (counts may grow with --extend)" if all(".count:" in d or d.endswith(" entries'") for d in diff) else ""
+                raise InvalidInputError(
+                    f"spec: expected the spec recorded in {args.out!r}, got differences: " + "; ".join(diff) + hint
+                )
+            record = bool(diff)
+        done = job["done"] if job else {}
+        tasks = expand_tasks(spec)
+        known = {t.task_id for t in tasks}
+        stale = [t for t in done if t not in known]
+        if stale:
+            raise InvalidInputError(f"out: expected only tasks of this spec in {args.out!r}, got {len(stale)} others, e.g. {stale[0]!r}")
+    except BaseException:
+        if created:  # a refused output is left as it was
+            os.unlink(lock_path)
+        os.close(lock)
+        raise
     pending = [t for t in tasks if t.task_id not in done or (args.retry_failed and not done[t.task_id])]
     pending.sort(key=lambda t: -t.cost)  # longest first: the tail of the job is then short
     if args.max_tasks is not None:
         pending = pending[: args.max_tasks]
-    return spec, job, record, tasks, done, pending
+    return spec, job, record, tasks, done, pending, lock
 
 
 # --------------------------------------------------------------------------------- rank 0
@@ -178,12 +218,13 @@ class _LocalWorker:
 class _Writer:
     """The writer process (mpi_jobs/writer.py), fed through a pipe."""
 
-    def __init__(self, out):
+    def __init__(self, out, lock_fd):
         self.proc = subprocess.Popen(
             [sys.executable, _writer.__file__, out],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             start_new_session=True,  # out of reach of mpiexec's cleanup of the ranks
+            pass_fds=(lock_fd,),  # the job lock stays held until the writer is done
         )
 
     def send(self, *msg):
@@ -216,7 +257,7 @@ class _Stop:
 def _root(comm, args, t_start):
     size = comm.Get_size()
     try:
-        spec, job, record, tasks, done, pending = _setup(args)
+        spec, job, record, tasks, done, pending, lock = _setup(args)
         if args.no_root_work and size < 2:
             raise InvalidInputError(f"no-root-work: expected at least 2 ranks, got {size}")
     except ForceChainsError as exc:
@@ -238,7 +279,7 @@ def _root(comm, args, t_start):
         _say("numba warm-up " + ", ".join(f"{lab} {s:.1f}s" + ("" if ok else f" (tiny task failed: {err})") for lab, s, ok, err in warm)
              + f" (total {time.perf_counter() - t_warm:.1f} s)")
     t_warm = time.perf_counter() - t_warm
-    writer = _Writer(args.out)
+    writer = _Writer(args.out, lock)
     if record:
         writer.send("job", spec.to_json(), spec.f_grid)
     run = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "ranks": size, "status": "running",

@@ -267,6 +267,20 @@ def test_changed_spec_is_refused_saying_what_differs_and_counts_can_grow(tmp_pat
     assert_same_arrays(out, fresh)
 
 
+def test_a_second_job_on_the_same_output_is_refused(tmp_path):
+    import fcntl
+
+    spec = tmp_path / "job.toml"
+    spec.write_text(GOOD)
+    out = tmp_path / "job.h5"
+    with open(str(out) + ".lock", "w") as held:  # what a running job (or its writer) holds
+        fcntl.flock(held, fcntl.LOCK_EX)
+        proc = run_job(spec, out, None, "--lock-timeout", "0.5")
+    assert proc.returncode == 2 and not out.exists()
+    assert proc.stderr.startswith("ensemble: error: out: expected no other job writing") and proc.stderr.count("\n") == 1
+    assert run_job(spec, out, None, "--no-warmup").returncode == 0
+
+
 def test_max_tasks_runs_a_job_in_chunks(tmp_path):
     spec = tmp_path / "chunks.toml"
     spec.write_text(GOOD.replace("count = 1", "count = 3"))
