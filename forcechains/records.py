@@ -152,7 +152,7 @@ class M2Table:
     groups : per size a (n_samples,) int64 id of the independent unit a sample comes from
         (the packing or chain; subsystem pieces of one packing share it) for the bootstrap,
         or None
-    f_span : per size a (n_samples,) float64 spanning threshold per sample, or None
+    f_span : per size a (n_samples,) float64 spanning threshold per sample (NaN: never spans), or None
     set_name : the parameter set, e.g. 'hertz_p1e-03_d0.20_n10000'
     variant : 'sum_excl_largest_over_N' (default, SCIENCE.md section 1) or 'mean_s2_over_clusters'
     """
@@ -187,5 +187,9 @@ class M2Table:
                 raise InvalidInputError(f"{name}: expected one array per size ({s}), got {len(value)}")
             dtype = np.int64 if name == "groups" else np.float64
             shape = (None, k) if name == "samples" else (None,)
-            object.__setattr__(self, name, tuple(_check.array(f"{name}[{q}]", a, dtype, shape) for q, a in enumerate(value)))
+            # f_span is NaN for a sample that never spans.
+            finite = name != "f_span"
+            object.__setattr__(
+                self, name, tuple(_check.array(f"{name}[{q}]", a, dtype, shape, finite=finite) for q, a in enumerate(value))
+            )
         _check.choice("variant", self.variant, ("sum_excl_largest_over_N", "mean_s2_over_clusters"))

@@ -10,6 +10,19 @@ from .store import (
     write_group,
 )
 from .packings import read_packing, read_packings, set_name, write_packing
+from .sweeps import (
+    BOND_COLUMNS,
+    TABLE_COLUMNS,
+    read_bonds_csv,
+    read_m2_tables,
+    read_table,
+    read_tables,
+    read_tables_csv,
+    table_names,
+    write_m2_tables,
+    write_table,
+    write_tables_csv,
+)
 
 __all__ = [
     "CONVENTIONS",
@@ -24,4 +37,15 @@ __all__ = [
     "read_packings",
     "set_name",
     "write_packing",
+    "BOND_COLUMNS",
+    "TABLE_COLUMNS",
+    "read_bonds_csv",
+    "read_m2_tables",
+    "read_table",
+    "read_tables",
+    "read_tables_csv",
+    "table_names",
+    "write_m2_tables",
+    "write_table",
+    "write_tables_csv",
 ]
