@@ -122,3 +122,14 @@ def test_frictional_law_is_dispatched():
     with pytest.raises(InvalidInputError):
         make_packing(4, 1e-3, law="hertz-mindlin")
     assert callable(dem.make_frictional_packing)
+
+
+def test_bit_identical_in_a_fresh_process():
+    import subprocess
+    import sys
+
+    code = ("from forcechains.packing import make_packing; p = make_packing(120, 1e-3, seed=9); "
+            "import sys; sys.stdout.write((p.positions.tobytes() + p.radii.tobytes()).hex())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    p = make_packing(120, 1e-3, seed=9)
+    assert out == (p.positions.tobytes() + p.radii.tobytes()).hex()

@@ -84,11 +84,19 @@ def test_hertz_exponent_n1000():
 
 @pytest.mark.slow
 def test_harmonic_exponent_n1000():
-    # N = 1000, p = 1e-4 ... 1e-2, 3 seeds; measured 0.525. Harmonic packings below 1e-4 are
-    # not used: their residual cannot reach 1e-10 with float64 positions (resolution floor
-    # ~ eps L / <n> = 4e-10 at p = 1e-5), and FIRE at constant pressure relaxes very slowly
-    # there. Tolerance 0.05: local slopes 0.52 - 0.53, scatter +-0.02.
-    pressures = np.array([1e-4, 1e-3, 1e-2])
-    slope, dz, phi, checks = _excess("harmonic", 1000, pressures, 3)
+    # N = 1000, p = 1e-5 ... 1e-2, 3 seeds. The residual tolerance is 1e-8 here: at p = 1e-5 the
+    # float64 positions resolve a harmonic packing's residual only to ~1e-9 (resolution floor
+    # 3 spacing(L) / <n>, measured 1.4e-9), and FIRE at constant pressure is slow there
+    # (1.5e5 - 3.7e5 steps). Tolerance 0.05: local slopes 0.52 - 0.53 above 1e-4, scatter +-0.02.
+    pressures = np.array([1e-5, 1e-4, 1e-3, 1e-2])
+    dz, checks = [], []
+    for p in pressures:
+        rows = []
+        for seed in range(3):
+            st = packing_stats(make_packing(1000, p, 0.2, "harmonic", seed, residual_tol=1e-8))
+            rows.append(st["z_no_rattlers"] - (4.0 - 2.0 / (1000 - st["n_rattlers"])))
+            checks.append(st)
+        dz.append(np.mean(rows))
+    slope = np.polyfit(np.log(pressures), np.log(dz), 1)[0]
     assert slope == pytest.approx(1 / 2, abs=0.05)
-    _balanced(checks, pressures)
+    _balanced(checks, pressures, residual_tol=1e-8)
