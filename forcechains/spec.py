@@ -53,6 +53,8 @@ KIND_FIELDS = {
         "residual_tol": (_REAL, None, ("real", 0.0, None, True)),
         "pressure_tol": (_REAL, None, ("real", 0.0, None, True)),
         "max_steps": (_INT, None, ("int", 1)),
+        # a wall-clock cap per packing: bounded tasks, but machine-dependent outcomes
+        "time_limit": (_REAL, None, ("real", 0.0, None, True)),
         "friction": (_REAL, None, ("real", 0.0, None)),
     },
     "percolation": {

@@ -180,7 +180,7 @@ def _sample_rows(networks, f_grid):
 
 def _run_packings(task):
     p = task.params
-    kwargs = {k: p[k] for k in ("residual_tol", "pressure_tol", "max_steps") if p[k] is not None}
+    kwargs = {k: p[k] for k in ("residual_tol", "pressure_tol", "max_steps", "time_limit") if p.get(k) is not None}
     if p["law"] == "hertz-mindlin" and p["friction"] is not None:
         kwargs["friction"] = p["friction"]
     make_packing = _function(*_KIND_FUNCTIONS["packings"])

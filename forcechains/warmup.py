@@ -21,7 +21,8 @@ from .tasks import TaskSpec, check_kinds_available, run_task
 # Tiny tasks with the same argument types as real ones: numba compiles per type signature.
 _TINY = {
     "packings": {"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2, "n_particles": 32,
-                 "levels": 2, "residual_tol": None, "pressure_tol": None, "max_steps": None, "friction": None},
+                 "levels": 2, "residual_tol": None, "pressure_tol": None, "max_steps": None, "time_limit": None,
+                 "friction": None},
     "percolation": {"lattice": "triangular", "size": 4, "samples": 1},
     "snooker": {"rows": 5, "samples": 1, "thin": 1, "burn_in": 0},
     "qmodel": {"width": 4, "height": 4, "samples": 1, "variant": "weightless"},
