@@ -276,12 +276,17 @@ def _flatten(value, prefix=""):
 
 
 def differences(recorded: dict, current: dict) -> list:
-    """What differs between two canonical spec dicts, as 'key: recorded X, got Y' strings."""
+    """What differs between two canonical spec dicts, as 'key: recorded X, got Y' strings.
+
+    A key missing on one side and None (the library default) on the other is not a difference,
+    so files recorded before an optional key existed still resume.
+    """
     a, b = _flatten(recorded), _flatten(current)
     out = []
     for key in sorted(set(a) | set(b)):
         va, vb = a.get(key, "absent"), b.get(key, "absent")
-        if va != vb:
+        # an optional key added in a later version (default None) is no difference
+        if va != vb and {va, vb} != {"absent", None}:
             out.append(f"{key}: recorded {va!r}, got {vb!r}")
     return out
 

@@ -86,6 +86,9 @@ def test_differences_say_what_changed_and_counts_may_only_grow():
     b["seed"] = 6
     b["packings"][0]["pressure"] = 1e-2
     assert differences(a, a) == []
+    older = copy.deepcopy(a)
+    del older["packings"][0]["time_limit"]  # recorded before the optional key existed
+    assert differences(older, a) == []
     assert differences(a, b) == ["packings[0].pressure: recorded 0.001, got 0.01", "seed: recorded 5, got 6"]
     grown = copy.deepcopy(a)
     grown["packings"][0]["count"] = 10
