@@ -299,6 +299,8 @@ def only_counts_grew(recorded: dict, current: dict) -> bool:
         for kind in KIND_FIELDS:
             for q, entry in enumerate(d.get(kind, [])):
                 counts[(kind, q)] = entry.pop("count")
+                for key in [k for k, v in entry.items() if v is None]:
+                    del entry[key]  # as in differences: a None default equals an absent key
         return d, counts
 
     ra, ca = strip(recorded)
