@@ -80,7 +80,7 @@ def test_static_criterion_recomputed_from_the_output(packing):
     net, torque, fn, ft, r = static_forces(packing)
     mean_fn = fn.mean()
     # the same tolerances the run was asked for (SCIENCE.md defaults), measured independently
-    assert np.abs(net).max() / mean_fn < 1e-6 * math.sqrt(2)
+    assert np.linalg.norm(net, axis=1).max() / mean_fn < 1e-6
     assert np.abs(torque).max() / mean_fn < 1e-6
     p = np.sum(fn * r) / (4 * packing.box_length**2)
     assert abs(p / 1e-3 - 1) < 1e-4
@@ -160,7 +160,8 @@ def test_budget_exhausted_raises_with_state():
 def test_hard_cases_small(pressure, friction):
     pk = dem.make_frictional_packing(48, pressure, 0.2, seed=2, friction=friction)
     net, torque, fn, ft, r = static_forces(pk)
-    assert np.abs(net).max() / fn.mean() < 1.5e-6
+    assert np.linalg.norm(net, axis=1).max() / fn.mean() < 1e-6
+    assert np.abs(torque).max() / fn.mean() < 1e-6
     assert np.all(ft <= friction * fn * (1 + 1e-12))
     assert pk.info["pressure_error"] < 1e-4
 
