@@ -78,7 +78,8 @@ def minimize_enthalpy(
     if skin is None:
         skin = 0.3 * float(np.mean(radii))
     c = cell_factor * math.sqrt(2.0 * n)
-    # before the first contacts the step follows the stiffness expected at the target pressure
+    # before the first contacts the step follows the stiffness expected at the target pressure:
+    # <F> ~ 1.87 p_2D (z = 4, phi = 0.84), Hertz n = (<F> / ((2/3) sqrt(1/2)))^(2/3), k = sqrt(n / 2)
     k_guess = 1.0 if law == "harmonic" else math.sqrt(0.5 * (2.0 * pressure / 0.471) ** (2.0 / 3.0))
     dt_max = dt_factor / math.sqrt(k_guess)
     fstate = np.array([float(box_length), 0.0, 0.1 * dt_max, _k.ALPHA0, dt_max])
