@@ -292,3 +292,70 @@ def test_friction_without_damping_never_creates_energy():
     energies = np.array(energies)
     assert np.diff(energies).max() < 2e-5 * energies[0]
     assert energies[-1] < 0.95 * energies[0]
+
+
+def _reference_forces(pos, vel, omg, radii, mass, inertia, length, ft, ap, pairs, dt, mu, ktf, tau, drag):
+    """Naive per-pair transcription of the contact law (module docstring of dem.py)."""
+    frc = -drag * mass[:, None] * vel
+    trq = -drag * inertia * omg
+    ft = ft.copy()
+    for k, (i, j) in enumerate(pairs):
+        d = pos[j] - pos[i]
+        d -= length * np.round(d / length)
+        r = np.linalg.norm(d)
+        ov = radii[i] + radii[j] - r
+        if ov <= 0:
+            ft[k] = 0.0
+            continue
+        n = d / r
+        t = np.array([-n[1], n[0]])
+        a = math.sqrt(radii[i] * radii[j] / (radii[i] + radii[j]) * ov)
+        fn_el = 2 / 3 * a * ov
+        li, lj = radii[i] - ov / 2, radii[j] - ov / 2
+        dv = vel[j] - vel[i]
+        vn = dv @ n
+        vt = dv @ t - (omg[i] * li + omg[j] * lj)
+        fn = max(fn_el - tau * a * vn, 0.0)
+        f = ft[k] * (a / ap[k] if ap[k] > a else 1.0) + ktf * a * vt * dt
+        cap = mu * fn_el
+        if abs(f) >= cap:
+            f = math.copysign(cap, f)
+            ftot = f
+        else:
+            ftot = min(max(f + tau * ktf * a * vt, -cap), cap)
+        ft[k] = f
+        on_i = -fn * n + ftot * t
+        frc[i] += on_i
+        frc[j] -= on_i
+        trq[i] += li * ftot
+        trq[j] += lj * ftot
+    return frc, trq, ft
+
+
+def test_kernel_step_matches_naive_reference():
+    rng = np.random.default_rng(7)
+    n, length = 40, 12.0
+    radii = rng.uniform(0.8, 1.2, n)
+    st = _state(rng.uniform(0, length, (n, 2)), radii, length, rng.normal(0, 0.05, (n, 2)), rng.normal(0, 0.05, n))
+    fn_guess = 0.05
+    st.ft[:] = rng.uniform(-1, 1, st.ft.shape) * 0.5 * fn_guess  # some above the cap, some below
+    st.ap[:] = rng.uniform(0.0, 0.5, st.ap.shape)  # some contacts unload (a < ap)
+    pos0, vel0, omg0, ft0, ap0 = st.pos.copy(), st.vel.copy(), st.omg.copy(), st.ft.copy(), st.ap.copy()
+    dt, mu, tau, drag = 0.02, 0.5, 1.5, 0.01
+    coef = _coef(dt, mu, damping_time=tau, drag=drag)
+    out = _dem_steps_kernel(st.pos, st.vel, st.omg, st.frc, st.trq, st.disp, st.box, st.radii, st.mass,
+                            st.inertia, st.pi, st.pj, st.ft, st.ap, coef, 1, True)
+    assert out[0] == 1
+    # the first half kick uses zero forces, so the forces are evaluated at x + v dt with v
+    pos1 = (pos0 + vel0 * dt) % length
+    assert np.allclose(st.pos, pos1, atol=1e-13)
+    touching = (np.linalg.norm(((pos1[st.pj] - pos1[st.pi]) + length / 2) % length - length / 2, axis=1)
+                < radii[st.pi] + radii[st.pj])
+    assert touching.sum() > 20
+    frc, trq, ft = _reference_forces(pos1, vel0, omg0, radii, st.mass, st.inertia, length, ft0, ap0,
+                                     np.stack([st.pi, st.pj], 1), dt, mu, dem.shear_stiffness_factor(0.3), tau, drag)
+    assert np.allclose(st.frc, frc, rtol=1e-12, atol=1e-15)
+    assert np.allclose(st.trq, trq, rtol=1e-12, atol=1e-15)
+    assert np.allclose(st.ft, ft, rtol=1e-12, atol=1e-15)
+    # the final half kick
+    assert np.allclose(st.vel, vel0 + 0.5 * dt * frc / st.mass[:, None], rtol=1e-12, atol=1e-15)
