@@ -279,6 +279,14 @@ def _solve(solver, st, n):
     return dx, du
 
 
+def _clear_rattlers(x, box, st):
+    """Move rattlers out of their overlaps; a rattler in a tight cage can take many sweeps."""
+    for _ in range(20):
+        if _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"], 500) == 0:
+            return True
+    return False
+
+
 def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_tol, max_iter=60):
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
@@ -299,11 +307,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     while it < max_iter:
         # the margin covers the summation order of contacts.packing_stats (1e-16 relative)
         if st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
-            # a rattler in a tight cage can take many projection sweeps
-            for _ in range(20):
-                if _k._clear_rattlers_kernel(x, box, st["pi"], st["pj"], st["shift"], st["rsum"], st["rattler"],
-                                             500) == 0:
-                    break
+            _clear_rattlers(x, box, st)
             st = _backbone(x, radii, box, code, target, c, skin)
             clean = not np.any(st["force"][~st["bond"]] > 0.0)
             if clean and st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
@@ -339,6 +343,8 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
                 mean_overlap = float(np.mean(st["rsum"][b] - st["length"][b])) if b.any() else 0.0
                 floor = 3.0 * (1.0 if code == 0 else 1.5) * float(np.spacing(box)) / max(mean_overlap, 1e-300)
                 at_floor = st["residual"] <= 30.0 * floor
+                if at_floor:
+                    _clear_rattlers(x, box, st)
                 break
             solver = None
             continue
