@@ -14,6 +14,7 @@ def _command(script):
 def test_readme_commands_match_ci():
     readme = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```bash\n(.*?)\n```", readme, flags=re.S)
-    assert blocks[0].strip() == _command("main_job.sh")
+    main_job = re.search(r"^MAIN_JOB='(.*)'$", (ROOT / ".ci" / "main_job.sh").read_text(), flags=re.M)
+    assert blocks[0].strip() == main_job.group(1)
     assert blocks[1].strip() == _command("test.sh")
     assert readme.index(blocks[1]) < readme.index("**forcechains** is")  # the commands come first
