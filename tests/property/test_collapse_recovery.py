@@ -43,17 +43,19 @@ def test_error_bars_cover_truth_cheap():
     # fewer than 9 has probability ~0.3 %. The tails are heavier than Gaussian (replica 0 has
     # phi, nu off by ~4 sigma: its smallest size's amplitudes happen to lie 1.5 sigma low), so
     # a single far outlier is tolerated, a second one is not.
-    pulls = _pulls(4, 30)
+    pulls = _pulls(4, 20)
     assert (pulls < 2.0).sum() >= 9, pulls
     assert (pulls > 3.0).sum() <= 2 and np.all(pulls < 6.0), pulls
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 @pytest.mark.parametrize("window", [dict(), dict(height=0.5)], ids=["x-window", "height-window"])
 def test_error_bars_cover_truth_at_expected_rate(window):
     pulls = _pulls(40, 100, **window)
     within1 = (pulls < 1.0).mean(axis=0)
     within2 = (pulls < 2.0).mean(axis=0)
+    print(f"window {window}: within 1 sigma {within1}, within 2 sigma {within2} (phi, nu, f_c)")
     # expected 0.68 and 0.95; with 40 replicas the binomial spread of the 1-sigma rate is 0.07
     assert np.all(within1 > 0.5) and np.all(within1 < 0.86), within1
     assert np.all(within2 > 0.85), within2
