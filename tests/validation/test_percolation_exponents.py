@@ -7,8 +7,8 @@ f_c = 2 (1 - p_c) = 1.3054 in units of the mean force.
 
 Sizes and window follow the evidence in docs/collapse.md: L = 16 biases nu by about +0.1 (the
 known naive-collapse bias), so the default-suite control uses L = 32, 64, 128; at these sizes phi
-is still biased by about +0.015 (it reaches 0.898 with L >= 48 up to 256, the slow test), which
-the reported systematic error (dropping the smallest size) covers.
+is still biased by about +0.015 (0.895-0.899 with L = 48 ... 256), which the reported systematic
+error (dropping the smallest size) covers. The slow test uses L = 64, 128, 256.
 """
 import json
 import math
