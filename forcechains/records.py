@@ -71,6 +71,8 @@ class ContactNetwork:
     force : (m,) float64 normal force magnitude, >= 0 (units of the source; the sweep rescales
         by the sample's own mean)
     tangential : (m,) float64 tangential force magnitude, or None (frictionless sources)
+    sliding : (m,) bool, True where a frictional contact sits at its Coulomb cap
+        (|F_t| >= mu F_n to 1e-9 relative), or None (frictionless sources)
     branch : (m, 2) float64 vector from i to j's nearest image, or None
     image : (m, 2) int64 periodic image of j seen from i (branch = x_j + image * box - x_i),
         or None; used to detect wrapping clusters on a torus
@@ -89,6 +91,7 @@ class ContactNetwork:
     j: np.ndarray
     force: np.ndarray
     tangential: np.ndarray | None = None
+    sliding: np.ndarray | None = None
     branch: np.ndarray | None = None
     image: np.ndarray | None = None
     positions: np.ndarray | None = None
@@ -118,6 +121,7 @@ class ContactNetwork:
         set_("force", force)
         optional = {
             "tangential": (np.float64, (m,)),
+            "sliding": (np.bool_, (m,)),
             "branch": (np.float64, (m, 2)),
             "image": (np.int64, (m, 2)),
             "positions": (np.float64, (n, 2)),
