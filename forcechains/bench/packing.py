@@ -9,8 +9,10 @@ cannot reach its tolerance (float64 positions resolve the residual only to about
 1.5 eps L / <n>, see make_packing) is reported with the residual it reached, not dropped.
 
 Baseline measured in the same process: the time of one force evaluation on the final packing
-(the minimiser's inner loop), so `cost` = wall time / force evaluation is a machine-load-free
-figure of the work done. Units: seconds.
+(the minimiser's inner loop), so `cost` = wall time / force evaluation is a figure of the work
+done that depends less on the machine. On a shared machine the CPU time of the process
+(`cpu_s`, one thread) is the single-core time; wall time includes waiting for a core.
+Units: seconds.
 """
 from __future__ import annotations
 
@@ -75,6 +77,7 @@ def _one(n, pressure, d, law, seed, tol):
     from ..packing import make_packing
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         # the DEM code keeps its own (looser) pressure tolerance
         ptol = None if law == "hertz-mindlin" else 1e-8
@@ -83,7 +86,7 @@ def _one(n, pressure, d, law, seed, tol):
     except ConvergenceError as exc:
         p = exc.state
         ok = False
-    return p, ok, time.perf_counter() - t0
+    return p, ok, time.perf_counter() - t0, time.process_time() - c0
 
 
 def _force_eval_time(packing):
@@ -144,14 +147,15 @@ def run(args):
                 if tight is not None:
                     base.append(_force_eval_time(tight))
                 for t in tols:
-                    p, ok, wall = runs[t]
+                    p, ok, wall, cpu = runs[t]
                     change = _force_change(_bond_forces(p), ref) if (p is not None and ref is not None) else (math.nan,) * 3
-                    per_tol[t].append(dict(ok=ok, wall=wall, residual=p.info.get("residual") if p else math.nan,
+                    per_tol[t].append(dict(ok=ok, wall=wall, cpu=cpu, residual=p.info.get("residual") if p else math.nan,
                                            iterations=p.info.get("iterations") if p else None,
                                            newton=p.info.get("newton_iterations") if p else None,
                                            dF=change[0], dF_rel=change[1], bonds_diff=change[2]))
                 print(f"# N={n} p={pressure:g} seed={seed}: " + ", ".join(
-                    f"{t:g}: {runs[t][2]:.2f}s{'' if runs[t][1] else ' (not reached)'}" for t in tols),
+                    f"{t:g}: {runs[t][2]:.2f}s ({runs[t][3]:.2f}s CPU){'' if runs[t][1] else ' (not reached)'}"
+                    for t in tols),
                     file=sys.stderr, flush=True)
             feval = float(np.median(base)) if base else math.nan
             for t in tols:
@@ -162,6 +166,7 @@ def run(args):
                     "reached": f"{sum(x['ok'] for x in r)}/{len(r)}",
                     "wall_s": wall,
                     "wall_min_s": float(min(x["wall"] for x in r)),
+                    "cpu_s": float(np.median([x["cpu"] for x in r])),
                     "cost_force_evals": wall / feval if feval > 0 else math.nan,
                     "steps": float(np.median([x["iterations"] for x in r if x["iterations"] is not None] or [math.nan])),
                     "newton": float(np.median([x["newton"] for x in r if x["newton"] is not None] or [math.nan])),
@@ -171,8 +176,9 @@ def run(args):
                     "bonds_diff_max": int(max(x["bonds_diff"] for x in r)),
                     "force_eval_ms": 1e3 * feval,
                     "walls_s": [x["wall"] for x in r],
+                    "cpus_s": [x["cpu"] for x in r],
                 })
-    columns = ["n", "pressure", "residual_tol", "reached", "wall_s", "wall_min_s", "cost_force_evals", "steps",
+    columns = ["n", "pressure", "residual_tol", "reached", "wall_s", "wall_min_s", "cpu_s", "cost_force_evals", "steps",
                "newton", "residual_max", "dF_max", "dF_rel_max", "bonds_diff_max", "force_eval_ms"]
     print(f"packing bench: law {args.law}, d {args.polydispersity}, {seeds} seeds, medians; "
           f"dF against the tightest tolerance of the same seed")
@@ -191,14 +197,14 @@ def _profile(n, pressure, d, law, tol):
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()
-    p, ok, wall = _one(n, pressure, d, law, 0, tol)
+    p, ok, wall, cpu = _one(n, pressure, d, law, 0, tol)
     prof.disable()
     total = time.perf_counter() - t0
     info = p.info if p is not None else {}
     feval = _force_eval_time(p) if p is not None else math.nan
     steps = info.get("iterations", 0) or 0
     print(f"profile: N={n} p={pressure:g} d={d} law={law} residual_tol={tol:g} converged={ok}")
-    print(f"  total {total:.3f} s; minimiser {info.get('wall_s', math.nan):.3f} s")
+    print(f"  total {total:.3f} s wall, {cpu:.3f} s CPU; minimiser {info.get('wall_s', math.nan):.3f} s")
     print(f"  FIRE kernel {info.get('fire_s', math.nan):.3f} s for {steps} steps "
           f"({1e3 * info.get('fire_s', math.nan) / max(steps, 1):.3f} ms/step), "
           f"{info.get('neighbor_rebuilds')} neighbour-list rebuilds")
