@@ -72,9 +72,10 @@ def test_area_fraction_approaches_jamming():
 
 @pytest.mark.slow
 def test_hertz_exponent_n1000():
-    # The check: N = 1000, p = 1e-5 ... 1e-2, 3 seeds. Measured 0.334. With 4 pressures
-    # and ~3 % scatter per point the statistical error is ~0.01; corrections to scaling
-    # (local slopes 0.31 - 0.36) give the systematic part: tolerance 0.04.
+    # The check: N = 1000, p = 1e-5 ... 1e-2, 3 seeds. Measured 0.347 (local slopes
+    # 0.37, 0.35, 0.32 per decade; an earlier version of the minimiser, another protocol path,
+    # gave 0.334). With ~3 % scatter per point the statistical error is ~0.01; corrections to
+    # scaling give the systematic part: tolerance 0.04.
     pressures = np.array([1e-5, 1e-4, 1e-3, 1e-2])
     slope, dz, phi, checks = _excess("hertz", 1000, pressures, 3)
     assert slope == pytest.approx(1 / 3, abs=0.04)
@@ -84,19 +85,22 @@ def test_hertz_exponent_n1000():
 
 @pytest.mark.slow
 def test_harmonic_exponent_n1000():
-    # N = 1000, p = 1e-5 ... 1e-2, 3 seeds. The residual tolerance is 1e-8 here: at p = 1e-5 the
-    # float64 positions resolve a harmonic packing's residual only to ~1e-9 (resolution floor
-    # 3 spacing(L) / <n>, measured 1.4e-9), and FIRE at constant pressure is slow there
-    # (1.5e5 - 3.7e5 steps). Tolerance 0.05: local slopes 0.52 - 0.53 above 1e-4, scatter +-0.02.
-    pressures = np.array([1e-5, 1e-4, 1e-3, 1e-2])
+    # N = 1000, p = 1e-4 ... 1e-2, 3 seeds; measured 0.53 (local slopes 0.53, 0.53).
+    # p = 1e-5 is left out of the fit: there p N^2 = 10, at the finite-size crossover of
+    # harmonic packings (Goodrich et al. 2012: N dz = F(p N^2)), where dz drops towards 0 below
+    # the power law (measured local slope 0.69 between 1e-5 and 1e-4, with dz = 0.006 - 0.010,
+    # i.e. 6 - 10 excess contacts). The residual tolerance is 1e-9: float64 positions resolve a
+    # harmonic packing at p = 1e-4 only to ~1e-10 (resolution floor 3 spacing(L) / <n>).
+    # Tolerance 0.05: seed scatter of dz (~10 % at 1e-4) gives +-0.03 on the slope.
+    pressures = np.array([1e-4, 1e-3, 1e-2])
     dz, checks = [], []
     for p in pressures:
         rows = []
         for seed in range(3):
-            st = packing_stats(make_packing(1000, p, 0.2, "harmonic", seed, residual_tol=1e-8))
+            st = packing_stats(make_packing(1000, p, 0.2, "harmonic", seed, residual_tol=1e-9))
             rows.append(st["z_no_rattlers"] - (4.0 - 2.0 / (1000 - st["n_rattlers"])))
             checks.append(st)
         dz.append(np.mean(rows))
     slope = np.polyfit(np.log(pressures), np.log(dz), 1)[0]
     assert slope == pytest.approx(1 / 2, abs=0.05)
-    _balanced(checks, pressures, residual_tol=1e-8)
+    _balanced(checks, pressures, residual_tol=1e-9)
