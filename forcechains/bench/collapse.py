@@ -140,6 +140,46 @@ def _percolation(path):
     return rows
 
 
+def _subsample(table, n_units, drop):
+    """The table restricted to the first n_units independent units of each size (sizes drop..)."""
+    m2, err, samples, groups, spans = [], [], [], [], []
+    for q in range(drop, table.sizes.shape[0]):
+        g = table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0])
+        keep = np.isin(g, np.unique(g)[:n_units])
+        smp, gk = table.samples[q][keep], g[keep]
+        units = np.array([smp[gk == u].mean(axis=0) for u in np.unique(gk)])
+        m2.append(smp.mean(axis=0))
+        err.append(units.std(axis=0, ddof=1) / np.sqrt(units.shape[0]))
+        samples.append(smp)
+        groups.append(gk)
+        if table.f_span is not None:
+            spans.append(table.f_span[q][keep])
+    return M2Table(f=table.f, sizes=table.sizes[drop:], m2=np.array(m2), m2_err=np.array(err), samples=tuple(samples),
+                   groups=tuple(groups), f_span=tuple(spans) if spans else None, set_name=table.set_name)
+
+
+def _percolation_samples(table):
+    """Fitted nu and its error against the number of samples and of sizes, on a percolation table."""
+    from ..scaling import fit_collapse
+
+    rows = []
+    most = min(np.unique(g).size for g in table.groups) if table.groups is not None else min(s.shape[0] for s in table.samples)
+    counts = sorted({n for n in (most // 8, most // 4, most // 2, most) if n >= 20})
+    for drop in range(0, table.sizes.shape[0] - 2):
+        for n in counts:
+            sub = _subsample(table, n, drop)
+            t0 = time.perf_counter()
+            try:
+                fit = fit_collapse(sub, systematics=False, bootstrap=40, rng=0)
+            except InvalidInputError as exc:
+                rows.append(dict(samples=n, sizes=int(sub.sizes.shape[0]), smallest_N=float(sub.sizes[0]), note=str(exc)[:40]))
+                continue
+            rows.append(dict(samples=n, sizes=int(sub.sizes.shape[0]), smallest_N=float(sub.sizes[0]), phi=fit.phi,
+                             phi_err=fit.phi_err, nu=fit.nu, nu_err=fit.nu_err, fc=fit.f_c, fc_err=fit.f_c_err,
+                             seconds=time.perf_counter() - t0))
+    return rows
+
+
 def run(args):
     repeats = _check.integer("--repeats", args.repeats, minimum=1)
     replicas = _check.integer("--replicas", args.replicas, minimum=2)
@@ -152,10 +192,18 @@ def run(args):
     print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
     payload = dict(speed=speed, errors=errors)
     if args.percolation:
+        from ..cli.collapse import read_tables
+
         perc = _percolation(args.percolation)
         print("\npercolation table: estimates against the window and the smallest size used")
         print_table(perc, ["smallest_N", "sizes", "window", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "S", "seconds"])
         payload["percolation"] = perc
+        table = read_tables(args.percolation)[0]
+        if table.samples is not None:
+            sub = _percolation_samples(table)
+            print("\npercolation table: nu and its error against samples and sizes (|x| <= 2, 40 refits)")
+            print_table(sub, ["samples", "sizes", "smallest_N", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "seconds", "note"])
+            payload["percolation_samples"] = sub
     if args.json:
         write_json(args.json, payload)
     return 0
