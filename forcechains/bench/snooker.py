@@ -48,6 +48,7 @@ def _series(make_chain, n_records, f_grid):
     from ..network import m2_on_grid, sweep
 
     chain = make_chain()
+    m2_on_grid(sweep(chain.network()), f_grid)  # compile / load the sweep kernel outside the timing
     out = np.empty((n_records, f_grid.shape[0]))
     t_chain = t_sweep = 0.0
     for q in range(n_records):
