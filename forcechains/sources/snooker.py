@@ -253,30 +253,41 @@ def to_network(geometry: SnookerGeometry, forces) -> ContactNetwork:
     )
 
 
-def run_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every=0) -> list[ContactNetwork]:
-    """Sample one chain: `burn_in` sweeps, then `n_samples` samples `thin` sweeps apart.
+def iter_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every=0):
+    """Generator form of run_snooker_chain: one ContactNetwork at a time (constant memory).
 
-    The plain, deterministic task entry point (for the CLI and the MPI batch): everything is a
-    function of the arguments. `reproject_every` > 0 rebuilds the forces from the wheel amplitudes
-    every that many sweeps (rounding drift is measured to be far below 1e-10 without it; see
-    docs/sources.md), 0 never.
+    A network holds ~40 bytes per bond (n = 206: 2.5 MB), so long chains should be consumed
+    sample by sample (sweep each, keep only m2 on the grid) instead of as a list.
     """
     n_samples = _check.integer("n_samples", n_samples, minimum=0)
     thin = _check.integer("thin", thin, minimum=1)
     burn_in = _check.integer("burn_in", burn_in, minimum=0)
     reproject_every = _check.integer("reproject_every", reproject_every, minimum=0)
     chain = SnookerChain(n_rows, seed)
-    chain.sweep(burn_in)
-    out = []
-    since = 0
-    for _ in range(n_samples):
-        chain.sweep(thin)
-        since += thin
-        if reproject_every and since >= reproject_every:
-            chain.reproject()
-            since = 0
-        out.append(chain.network())
-    return out
+
+    def samples():
+        chain.sweep(burn_in)
+        since = 0
+        for _ in range(n_samples):
+            chain.sweep(thin)
+            since += thin
+            if reproject_every and since >= reproject_every:
+                chain.reproject()
+                since = 0
+            yield chain.network()
+
+    return samples()
+
+
+def run_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every=0) -> list[ContactNetwork]:
+    """Sample one chain: `burn_in` sweeps, then `n_samples` samples `thin` sweeps apart.
+
+    The plain, deterministic task entry point (for the CLI and the MPI batch): everything is a
+    function of the arguments. `reproject_every` > 0 rebuilds the forces from the wheel amplitudes
+    every that many sweeps (rounding drift is measured to be far below 1e-10 without it; see
+    docs/sources.md), 0 never. Bad input raises before any work (n_rows < 4, negative sweeps).
+    """
+    return list(iter_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every))
 
 
 def chain_seeds(seed, n_chains) -> list[np.random.SeedSequence]:

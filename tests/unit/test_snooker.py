@@ -82,6 +82,8 @@ def test_deterministic_and_independent_chains():
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.force, y.force)
     assert not np.array_equal(a[-1].force, c[-1].force)
+    streamed = list(sk.iter_snooker_chain(6, n_samples=3, thin=2, burn_in=5, seed=7))
+    np.testing.assert_array_equal(streamed[-1].force, a[-1].force)
     s1, s2 = sk.chain_seeds(5, 2)
     assert not np.array_equal(
         sk.run_snooker_chain(6, 1, 1, 3, s1)[0].force, sk.run_snooker_chain(6, 1, 1, 3, s2)[0].force
@@ -110,6 +112,7 @@ def test_network_record():
         (lambda: sk.run_snooker_chain(6, 2, 1, -5, 0), "burn_in: expected an integer >= 0, got -5"),
         (lambda: sk.run_snooker_chain(6, 2, 0, 1, 0), "thin: expected an integer >= 1, got 0"),
         (lambda: sk.run_snooker_chain(6, -2, 1, 1, 0), "n_samples: expected an integer >= 0, got -2"),
+        (lambda: sk.iter_snooker_chain(3, 2, 1, 1, 0), "n_rows: expected an integer >= 4, got 3"),
     ],
 )
 def test_bad_input(call, match):
