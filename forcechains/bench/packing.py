@@ -209,6 +209,8 @@ def _profile(n, pressure, d, law, tol):
           f"({1e3 * info.get('fire_s', math.nan) / max(steps, 1):.3f} ms/step), "
           f"{info.get('neighbor_rebuilds')} neighbour-list rebuilds")
     print(f"  of which force loops ~{steps * feval:.3f} s ({1e3 * feval:.3f} ms per evaluation)")
+    print(f"  CPU: FIRE {info.get('fire_cpu_s', math.nan):.3f} s, Newton {info.get('newton_cpu_s', math.nan):.3f} s, "
+          f"rest (start, checks, statistics) {cpu - info.get('fire_cpu_s', 0) - info.get('newton_cpu_s', 0):.3f} s")
     print(f"  Newton {info.get('newton_s', math.nan):.3f} s, {info.get('newton_iterations')} iterations in "
           f"{info.get('newton_attempts')} attempts")
     print(f"  reached residual {info.get('residual', math.nan):.2e}, pressure error "

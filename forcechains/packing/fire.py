@@ -91,13 +91,14 @@ def minimize_enthalpy(
     next_newton = newton_below
     polished = at_floor = False
     stall_from = -1
-    fire_s = newton_s = 0.0
+    fire_s = newton_s = fire_cpu = newton_cpu = 0.0
     while True:
         todo = min(chunk, max_steps - int(istate[2]))
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         out = _k._fire_kernel(s, v, radii, code, target, c, skin, dt_factor, fstate, istate, max(todo, 0),
                               residual_tol, pressure_tol)
         fire_s += time.perf_counter() - t1
+        fire_cpu += time.process_time() - c1
         finite = np.isfinite(fstate[0]) and np.isfinite(out[5]) and bool(np.all(np.isfinite(s)))
         if not finite:
             break
@@ -110,12 +111,13 @@ def minimize_enthalpy(
             # Newton finishes on the absolute positions that will be stored, so that the figures
             # a user recomputes from the file are the ones converged here
             newton_tries += 1
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             x = _absolute(s, float(fstate[0]))
             box, its, polished, at_floor = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
                                                           residual_tol, pressure_tol)
             newton_iterations += its
             newton_s += time.perf_counter() - t1
+            newton_cpu += time.process_time() - c1
             if polished or at_floor:
                 # at the float64 floor FIRE cannot do better either: keep Newton's state
                 fstate[0] = box
@@ -147,6 +149,8 @@ def minimize_enthalpy(
         "wall_s": wall,
         "fire_s": fire_s,
         "newton_s": newton_s,
+        "fire_cpu_s": fire_cpu,
+        "newton_cpu_s": newton_cpu,
         "skin": float(skin),
         "dt_factor": float(dt_factor),
         "cell_factor": float(cell_factor),
