@@ -67,6 +67,17 @@ def minimize_enthalpy(
     convergence (make_packing recomputes the figures from the positions). Stops when FIRE or
     Newton meets the tolerances, or `max_steps` FIRE steps or `time_limit` seconds are used.
     Raises ConvergenceError (state None) only if the state stops being finite.
+
+    Parameters
+    ----------
+    positions : (n, 2) float64 start; radii : (n,) float64; box_length : float
+    law : 'hertz' or 'harmonic'; pressure : float, target p (SCIENCE.md normalisation)
+    residual_tol, pressure_tol : float, the stopping tolerances
+    max_steps : int, FIRE step budget; time_limit : float seconds or None
+    skin : float, Verlet skin (default 0.3 <r>); dt_factor : float, dt_max sqrt(<dF/dn>);
+    cell_factor : float, c / sqrt(2N); chunk : int, FIRE steps per kernel call
+    newton_below, newton_stall_below, newton_stall_steps : when Newton is tried (see module)
+    progress : callable(steps, residual, pressure_error) or None
     """
     t0 = time.perf_counter()
     radii = np.ascontiguousarray(radii, dtype=np.float64)
