@@ -1,9 +1,9 @@
 """Private numba kernels of the force-network sweep (Newman-Ziff union-find over sorted bonds).
 
 Plain arrays in, plain arrays out, no validation: forcechains.network validates and wraps.
-Cluster size = number of bonds. Several disjoint samples ("pieces", e.g. the subsystems of one
-packing) are swept in one pass over one global force order: a grain belongs to one piece at most,
-so the pieces share the union-find arrays without interfering.
+Cluster size = number of bonds. Every subsystem level of one packing is swept in one pass over
+one global force order: a grain belongs to exactly one piece per level, so one union-find table
+per level over the global grain ids serves all pieces of that level without interference.
 """
 import numpy as np
 
@@ -15,8 +15,10 @@ SPAN_OPEN = 1  # boundary bit masks: 1 left, 2 right, 4 bottom, 8 top
 SPAN_WRAP = 2  # periodic images of the bonds: a cycle with non-zero winding wraps the torus
 
 
-# Columns of the per-grain state: one row per grain keeps a find() on one cache line.
-_PARENT, _SIZE, _MASK, _PIECE, _OX, _OY = 0, 1, 2, 3, 4, 5
+# Fields of the per-grain, per-level state node[x, level, :]: parent, bonds of the cluster (at the
+# root; 0 = grain in no cluster), then the image offset to the parent (SPAN_WRAP levels) or the
+# sides touched (at the root, SPAN_OPEN) and the grain's piece.
+_PARENT, _SIZE, _MASK, _PIECE, _OX, _OY = 0, 1, 2, 3, 2, 3
 
 
 @njit
@@ -29,35 +31,35 @@ def _find_kernel(parent, x):
 
 
 @njit
-def _find_node_kernel(node, x):
-    """Root of x in the grain-state table, with path halving (no offsets)."""
-    while node[x, 0] != x:
-        node[x, 0] = node[node[x, 0], 0]
-        x = node[x, 0]
+def _find_node_kernel(node, k, x):
+    """Root of x at level k of the grain-state table, with path halving (no offsets)."""
+    while node[x, k, 0] != x:
+        node[x, k, 0] = node[node[x, k, 0], k, 0]
+        x = node[x, k, 0]
     return x
 
 
 @njit
-def _find_offset_kernel(node, x, out):
-    """Root of x; out[:] = image of x relative to its root. Full path compression."""
+def _find_offset_kernel(node, k, x, out):
+    """Root of x at level k; out[:] = image of x relative to its root. Full path compression."""
     r = x
     ox = 0
     oy = 0
-    while node[r, 0] != r:
-        ox += node[r, 4]
-        oy += node[r, 5]
-        r = node[r, 0]
+    while node[r, k, 0] != r:
+        ox += node[r, k, _OX]
+        oy += node[r, k, _OY]
+        r = node[r, k, 0]
     out[0] = ox
     out[1] = oy
     # second pass: point every grain on the path at the root with its total offset
     y = x
-    while y != r and node[y, 0] != r:
-        nxt = node[y, 0]
-        sx = node[y, 4]
-        sy = node[y, 5]
-        node[y, 4] = ox
-        node[y, 5] = oy
-        node[y, 0] = r
+    while y != r and node[y, k, 0] != r:
+        nxt = node[y, k, 0]
+        sx = node[y, k, _OX]
+        sy = node[y, k, _OY]
+        node[y, k, _OX] = ox
+        node[y, k, _OY] = oy
+        node[y, k, 0] = r
         ox -= sx
         oy -= sy
         y = nxt
@@ -65,91 +67,126 @@ def _find_offset_kernel(node, x, out):
 
 
 @njit
-def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode):
-    """Add bonds in decreasing force order, tied forces as one step, per piece.
+def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
+                  smax_out, ncl_out):
+    """Add bonds in decreasing force order, tied forces as one step, at every level at once.
 
     Parameters (plain arrays, bonds already in decreasing force order)
     si, sj : (m,) int64 grains; sf : (m,) float64 forces, non-increasing
-    scut : (m,) bool bonds excluded from every piece (crossing the periodic boundary), or (0,)
-    simage : (m, 2) int64 bond images (mode SPAN_WRAP), else any (1, 2)
-    node_piece : (n_nodes,) int32 piece of each grain (-1: none); a bond is in piece p when
-        both its grains are and it is not cut
-    boundary : (n_nodes,) int64 side bit masks (mode SPAN_OPEN), else any (1,)
+    scut : (m,) bool bonds excluded from the pieces of levels >= cut_from, or (0,)
+    simage : (m, 2) int64 bond images (a level in mode SPAN_WRAP), else any (1, 2)
+    piece : (L, n_nodes) int32 piece of each grain at each level (-1: none); a bond is in piece
+        p of level k when both its grains are and it is not cut; a SPAN_WRAP level is one piece
+        holding every grain (its row is ignored)
+    n_pieces : (L,) int64 pieces per level
+    boundary : (L, n_nodes) int64 side bit masks of the SPAN_OPEN levels
+    modes : (L,) int64 span mode of each level
+    grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,)
+    thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs, filled here:
+        (R,) with R >= the total number of steps (at most m * L), or (0,) when G > 0. The caller
+        allocates them (one block of memory: fewer page faults than five fresh arrays).
 
-    Returns
-    start, n_steps : (n_pieces,) int64 rows [start, start + n_steps) of each piece in the step
-    arrays; thresholds (step force / the piece's mean force), m2 (sum over clusters but the
-    largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2 clusters) : float64, and
-    s_max, n_clusters : int64 step arrays; mean : (n_pieces,) float64 mean force (summed in
-    decreasing force order, so a piece swept alone gives the same bits; 0 for a piece without
-    bonds); n_bonds : (n_pieces,) int64; span_force : (n_pieces,) float64 force of the first
-    spanning step (nan if none).
+    Pieces are numbered globally, level by level. Fills the step arrays (rows [start, start +
+    n_steps) of each piece) with thresholds (step force / the piece's mean force), m2 (sum over
+    clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2
+    clusters), s_max and n_clusters, and returns
+    start, n_steps : (P,) int64; m2g, m2cg : (P, G) m2 and m2c
+    on the grid (the state of the last step with threshold > grid value; (P, 0) when G = 0);
+    mean : (P,) float64 mean force (summed in decreasing force order, so a piece swept alone
+    gives the same bits; 0 for a piece without bonds); n_bonds : (P,) int64; span_force : (P,)
+    float64 force of the first spanning step (nan if none).
     """
     m = si.shape[0]
-    n = node_piece.shape[0]
+    n = piece.shape[1]
+    L = piece.shape[0]
+    G = grid.shape[0]
     use_cut = scut.shape[0] > 0
-    # grain state: parent, bonds of the cluster (at the root; 0 = grain in no cluster), sides
-    # touched (at the root), piece, image offset to the parent (x, y)
-    # rows of 16 or 32 bytes stay inside one cache line
-    node = np.zeros((n, 8 if mode == SPAN_WRAP else 4), np.int32)
+    base = np.zeros(L + 1, np.int64)
+    for k in range(L):
+        base[k + 1] = base[k] + n_pieces[k]
+    P = base[L]
+    node = np.zeros((n, L, 4), np.int32)
     for x in range(n):
-        node[x, _PARENT] = x
-        node[x, _PIECE] = node_piece[x]
-        if mode == SPAN_OPEN:
-            node[x, _MASK] = boundary[x]
-    s2 = np.zeros(n_pieces, np.int64)
-    smax = np.zeros(n_pieces, np.int64)
-    ncl = np.zeros(n_pieces, np.int64)
-    n_steps = np.zeros(n_pieces, np.int64)
-    spanned = np.zeros(n_pieces, np.bool_)
-    span_force = np.full(n_pieces, np.nan)
-    touched = np.zeros(n_pieces, np.bool_)
-    touched_list = np.empty(n_pieces, np.int64)
+        for k in range(L):
+            node[x, k, _PARENT] = x
+            if modes[k] != SPAN_WRAP:
+                node[x, k, _PIECE] = piece[k, x]
+                if modes[k] == SPAN_OPEN:
+                    node[x, k, _MASK] = boundary[k, x]
+    s2 = np.zeros(P, np.int64)
+    smax = np.zeros(P, np.int64)
+    ncl = np.zeros(P, np.int64)
+    n_steps = np.zeros(P, np.int64)
+    spanned = np.zeros(P, np.bool_)
+    span_force = np.full(P, np.nan)
+    touched = np.zeros(P, np.bool_)
+    touched_list = np.empty(P, np.int64)
     ua = np.zeros(2, np.int64)
     uc = np.zeros(2, np.int64)
     # first pass: bonds and mean force of each piece (summed in decreasing force order), so
     # every step is written once, in final form, into its piece's block of the outputs
-    n_bonds = np.zeros(n_pieces, np.int64)
-    force_sum = np.zeros(n_pieces, np.float64)
+    n_bonds = np.zeros(P, np.int64)
+    force_sum = np.zeros(P, np.float64)
     for t in range(m):
-        p = node[si[t], _PIECE]
-        if p >= 0 and node[sj[t], _PIECE] == p and not (use_cut and scut[t]):
+        a = si[t]
+        c = sj[t]
+        cut_t = use_cut and scut[t]
+        for k in range(L):
+            if cut_t and k >= cut_from:
+                break
+            if modes[k] == SPAN_WRAP:
+                p = base[k]
+            else:
+                q = node[a, k, _PIECE]
+                if q < 0 or node[c, k, _PIECE] != q:
+                    continue
+                p = base[k] + q
             n_bonds[p] += 1
             force_sum[p] += sf[t]
-    mean = np.zeros(n_pieces, np.float64)
-    start = np.zeros(n_pieces, np.int64)
+    mean = np.zeros(P, np.float64)
+    start = np.zeros(P, np.int64)
     acc = 0
-    for p in range(n_pieces):
+    for p in range(P):
         start[p] = acc
         acc += n_bonds[p]
         if n_bonds[p] > 0:
             mean[p] = force_sum[p] / np.float64(n_bonds[p])
-    thresholds = np.empty(acc, np.float64)
-    m2 = np.empty(acc, np.float64)
-    m2c = np.empty(acc, np.float64)
-    smax_out = np.empty(acc, np.int64)
-    ncl_out = np.empty(acc, np.int64)
+    m2g = np.empty((P, G), np.float64)
+    m2cg = np.empty((P, G), np.float64)
+    gpos = np.full(P, G - 1, np.int64)  # next grid point to fill, from the top
+    last = np.zeros(P, np.float64)  # m2 and m2c of the last step (grid mode)
+    lastc = np.zeros(P, np.float64)
     n_touched = 0
     for t in range(m):
         f = sf[t]
         a = si[t]
         c = sj[t]
-        p = node[a, _PIECE]
-        if p >= 0 and node[c, _PIECE] == p and not (use_cut and scut[t]):
+        cut_t = use_cut and scut[t]
+        for k in range(L):
+            if cut_t and k >= cut_from:
+                break
+            mode = modes[k]
+            if mode == SPAN_WRAP:
+                p = base[k]
+            else:
+                q = node[a, k, _PIECE]
+                if q < 0 or node[c, k, _PIECE] != q:
+                    continue
+                p = base[k] + q
             if not touched[p]:
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
             if mode == SPAN_WRAP:
-                ra = _find_offset_kernel(node, a, ua)
-                rc = _find_offset_kernel(node, c, uc)
+                ra = _find_offset_kernel(node, k, a, ua)
+                rc = _find_offset_kernel(node, k, c, uc)
             else:
-                ra = _find_node_kernel(node, a)
-                rc = _find_node_kernel(node, c)
+                ra = _find_node_kernel(node, k, a)
+                rc = _find_node_kernel(node, k, c)
             if ra == rc:
-                s = np.int64(node[ra, _SIZE])
+                s = np.int64(node[ra, k, _SIZE])
                 snew = s + 1
-                node[ra, _SIZE] = snew
+                node[ra, k, _SIZE] = snew
                 s2[p] += 2 * s + 1
                 if s == 0:
                     ncl[p] += 1
@@ -157,32 +194,32 @@ def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
                     if ua[0] + simage[t, 0] != uc[0] or ua[1] + simage[t, 1] != uc[1]:
                         spanned[p] = True
                 elif mode == SPAN_OPEN:
-                    mk = node[ra, _MASK]
+                    mk = node[ra, k, _MASK]
                     if (mk & 3) == 3 or (mk & 12) == 12:
                         spanned[p] = True
             else:
-                sa = np.int64(node[ra, _SIZE])
-                sc = np.int64(node[rc, _SIZE])
+                sa = np.int64(node[ra, k, _SIZE])
+                sc = np.int64(node[rc, k, _SIZE])
                 snew = sa + sc + 1
                 s2[p] += snew * snew - sa * sa - sc * sc
                 ncl[p] += 1 - (1 if sa > 0 else 0) - (1 if sc > 0 else 0)
                 # union by size; the offset keeps c's image equal to a's image + the bond's
                 if sa >= sc:
                     root = ra
-                    node[rc, _PARENT] = ra
+                    node[rc, k, _PARENT] = ra
                     if mode == SPAN_WRAP:
-                        node[rc, _OX] = ua[0] + simage[t, 0] - uc[0]
-                        node[rc, _OY] = ua[1] + simage[t, 1] - uc[1]
+                        node[rc, k, _OX] = ua[0] + simage[t, 0] - uc[0]
+                        node[rc, k, _OY] = ua[1] + simage[t, 1] - uc[1]
                 else:
                     root = rc
-                    node[ra, _PARENT] = rc
+                    node[ra, k, _PARENT] = rc
                     if mode == SPAN_WRAP:
-                        node[ra, _OX] = uc[0] - simage[t, 0] - ua[0]
-                        node[ra, _OY] = uc[1] - simage[t, 1] - ua[1]
-                node[root, _SIZE] = snew
+                        node[ra, k, _OX] = uc[0] - simage[t, 0] - ua[0]
+                        node[ra, k, _OY] = uc[1] - simage[t, 1] - ua[1]
+                node[root, k, _SIZE] = snew
                 if mode == SPAN_OPEN:
-                    mk = node[ra, _MASK] | node[rc, _MASK]
-                    node[root, _MASK] = mk
+                    mk = node[ra, k, _MASK] | node[rc, k, _MASK]
+                    node[root, k, _MASK] = mk
                     if (mk & 3) == 3 or (mk & 12) == 12:
                         spanned[p] = True
             if snew > smax[p]:
@@ -191,18 +228,70 @@ def _sweep_kernel(si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
             for q in range(n_touched):
                 p = touched_list[q]
                 touched[p] = False
-                row = start[p] + n_steps[p]
-                n_steps[p] += 1
                 rest = np.float64(s2[p] - smax[p] * smax[p])
-                thresholds[row] = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
-                m2[row] = rest / np.float64(n_bonds[p])
-                m2c[row] = rest / np.float64(ncl[p] - 1) if ncl[p] > 1 else 0.0
-                smax_out[row] = smax[p]
-                ncl_out[row] = ncl[p]
+                thr = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
+                v = rest / np.float64(n_bonds[p])
+                vc = rest / np.float64(ncl[p] - 1) if ncl[p] > 1 else 0.0
+                if G == 0:
+                    row = start[p] + n_steps[p]
+                    thresholds[row] = thr
+                    m2[row] = v
+                    m2c[row] = vc
+                    smax_out[row] = smax[p]
+                    ncl_out[row] = ncl[p]
+                else:
+                    # grid values at or above this threshold keep the state before this step
+                    g = gpos[p]
+                    while g >= 0 and grid[g] >= thr:
+                        m2g[p, g] = last[p]
+                        m2cg[p, g] = lastc[p]
+                        g -= 1
+                    gpos[p] = g
+                    last[p] = v
+                    lastc[p] = vc
+                n_steps[p] += 1
                 if spanned[p] and np.isnan(span_force[p]):
                     span_force[p] = f
             n_touched = 0
-    return start, n_steps, thresholds, m2, m2c, smax_out, ncl_out, mean, n_bonds, span_force
+    for p in range(P):
+        for g in range(gpos[p] + 1):
+            m2g[p, g] = last[p]
+            m2cg[p, g] = lastc[p]
+    return start, n_steps, m2g, m2cg, mean, n_bonds, span_force
+
+
+@njit
+def _pieces_kernel(u, box, diameter, levels):
+    """Piece id of every grain at levels 1 .. levels-1 and its side masks (subsystems._level).
+
+    u : (n, 2) wrapped positions; returns piece (levels, n) int32 (row 0: every grain in piece 0)
+    and boundary (levels, n) int64 (row 0 zero), with the same float operations as _level.
+    """
+    n = u.shape[0]
+    piece = np.zeros((levels, n), np.int32)
+    boundary = np.zeros((levels, n), np.int64)
+    for k in range(1, levels):
+        nx = 2 ** ((k + 1) // 2)
+        ny = 2 ** (k // 2)
+        w0 = box[0] / np.float64(nx)
+        w1 = box[1] / np.float64(ny)
+        for x in range(n):
+            c0 = min(np.int64(np.floor(u[x, 0] / w0)), nx - 1)
+            c1 = min(np.int64(np.floor(u[x, 1] / w1)), ny - 1)
+            piece[k, x] = c1 * nx + c0
+            l0 = u[x, 0] - np.float64(c0) * w0
+            l1 = u[x, 1] - np.float64(c1) * w1
+            mk = 0
+            if l0 < diameter:
+                mk += 1
+            if l0 > w0 - diameter:
+                mk += 2
+            if l1 < diameter:
+                mk += 4
+            if l1 > w1 - diameter:
+                mk += 8
+            boundary[k, x] = mk
+    return piece, boundary
 
 
 @njit

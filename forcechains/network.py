@@ -100,45 +100,66 @@ def _sorted_bonds(network, forces, order=None):
     return order, network.i[order], network.j[order], forces[order], image
 
 
-def _sweep_pieces(network, sorted_bonds, node_piece, n_pieces, boundary, mode, variant, cut=None):
-    """Sweep every piece of `network` in one pass: a bond whose grains both have piece p (and
-    which is not `cut`) belongs to sample p. Returns a list of n_pieces Sweeps.
+def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, cut_from=1, grid=None):
+    """Sweep every piece of every level in one pass over the sorted bonds (_sweep_kernel).
 
-    sorted_bonds : from _sorted_bonds (one sort serves every level); node_piece : (n_nodes,)
-    int32 (-1: in no piece); boundary : (n_nodes,) side masks for mode SPAN_OPEN; cut : (m,) bool
-    in the network's bond order, or None.
+    sorted_bonds : from _sorted_bonds (one sort serves every level); piece : (L, n_nodes) int32
+    (-1: in no piece; ignored for a SPAN_WRAP level, one piece of every grain); n_pieces : (L,)
+    pieces per level; boundary : (L, n_nodes) side masks of the SPAN_OPEN levels; modes : (L,)
+    span modes; cut : (m,) bool in the network's bond order (bonds in no piece of levels >=
+    cut_from), or None; grid : (G,) non-decreasing thresholds for m2 on a grid instead of
+    per-step outputs, or None. Returns the kernel's arrays; raises for a piece with bonds but
+    zero mean force.
     """
     order, si, sj, sf, simage = sorted_bonds
-    if mode != SPAN_WRAP or simage is None:
+    if SPAN_WRAP not in modes or simage is None:
         simage = np.zeros((1, 2), np.int64)
-    if boundary is None or mode != SPAN_OPEN:
-        boundary = np.zeros(1, np.int64)
     scut = np.zeros(0, np.bool_) if cut is None else cut[order]
-    start, n_steps, thresholds, m2, m2c, smax, ncl, mean, nb, span = _sweep_kernel(
-        si, sj, sf, scut, simage, node_piece, n_pieces, boundary, mode
-    )
+    # the step outputs in one block (rows: thresholds, m2, m2c, s_max, n_clusters), sized for
+    # every bond in every level: one large allocation is faulted in far faster than five
+    steps = np.empty((5, 0 if grid is not None else si.shape[0] * len(n_pieces)))
+    grid = np.zeros(0) if grid is None else grid
+    cols = (steps[0], steps[1], steps[2], steps[3].view(np.int64), steps[4].view(np.int64))
+    out = _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, np.asarray(n_pieces, np.int64), boundary,
+                        np.asarray(modes, np.int64), grid, *cols)
+    mean, nb = out[4], out[5]
     if np.any((nb > 0) & (mean <= 0.0)):
         raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
+    return cols + out
+
+
+def _f_span(span, mean, n):
+    return float(span / mean) if n and not np.isnan(span) else float("nan")
+
+
+def _sweeps_from(out, n_pieces, variant):
+    """Per level, the list of Sweep records of _run_levels' per-step outputs (views, read-only)."""
+    thresholds, m2, m2c, smax, ncl, start, n_steps, _, _, mean, nb, span = out
     for a in (thresholds, m2, m2c, smax, ncl):
         a.setflags(write=False)
-    out = []
-    for p in range(n_pieces):
-        lo, hi = start[p], start[p] + n_steps[p]
-        n = int(nb[p])
-        out.append(
-            Sweep(
-                thresholds=thresholds[lo:hi],
-                m2=m2[lo:hi],
-                m2_clusters=m2c[lo:hi],
-                s_max=smax[lo:hi],
-                n_clusters=ncl[lo:hi],
-                f_span=float(span[p] / mean[p]) if n and not np.isnan(span[p]) else float("nan"),
-                n_bonds=n,
-                mean_force=float(mean[p]),
-                variant=variant,
-            )
-        )
-    return out
+    levels, p = [], 0
+    for count in n_pieces:
+        level = []
+        for _ in range(count):
+            lo, hi = start[p], start[p] + n_steps[p]
+            n = int(nb[p])
+            level.append(Sweep(thresholds=thresholds[lo:hi], m2=m2[lo:hi], m2_clusters=m2c[lo:hi], s_max=smax[lo:hi],
+                               n_clusters=ncl[lo:hi], f_span=_f_span(span[p], mean[p], n), n_bonds=n,
+                               mean_force=float(mean[p]), variant=variant))
+            p += 1
+        levels.append(level)
+    return levels
+
+
+def _sweep_one(network, sorted_bonds, variant):
+    """The Sweep of the whole network (level 0 alone)."""
+    n = network.n_nodes
+    mode = _span_mode(network)
+    boundary = np.zeros((1, n), np.int64)
+    if mode == SPAN_OPEN:
+        boundary[0] = network.boundary
+    out = _run_levels(sorted_bonds, np.zeros((1, n), np.int32), (1,), boundary, (mode,))
+    return _sweeps_from(out, (1,), variant)[0][0]
 
 
 def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", force: str = "normal") -> Sweep:
@@ -168,10 +189,7 @@ def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", 
     if not isinstance(network, ContactNetwork):
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
     _check.choice("variant", variant, VARIANTS)
-    forces = _force_values(network, force)
-    node_piece = np.zeros(network.n_nodes, np.int32)
-    return _sweep_pieces(network, _sorted_bonds(network, forces), node_piece, 1, network.boundary,
-                         _span_mode(network), variant)[0]
+    return _sweep_one(network, _sorted_bonds(network, _force_values(network, force)), variant)
 
 
 def m2_on_grid(sweep: Sweep, f_grid) -> np.ndarray:
@@ -319,8 +337,7 @@ class LabelIndex:
         forces = _force_values(network, force)
         bonds = _sorted_bonds(network, forces)
         self._order = bonds[0]
-        node_piece = np.zeros(network.n_nodes, np.int32)
-        self.sweep = _sweep_pieces(network, bonds, node_piece, 1, network.boundary, _span_mode(network), VARIANTS[0])[0]
+        self.sweep = _sweep_one(network, bonds, VARIANTS[0])
         mean = self.sweep.mean_force
         # forces in units of <F>, decreasing along the order (the same division as the sweep)
         self._sorted_f = forces[self._order] / mean if network.n_contacts else np.empty(0)

@@ -110,25 +110,41 @@ def halve(network: ContactNetwork, levels: int = 5) -> list[list[ContactNetwork]
     return out
 
 
+def _level_arrays(network, levels):
+    """Pieces of every level for the one-pass sweep: piece (levels, n) int32, n_pieces,
+    boundary (levels, n) int64 (row 0: the network's own masks when it is open), level-0 span
+    mode, and the crossing flags of the bonds."""
+    from ._network_kernels import SPAN_OPEN, _pieces_kernel
+    from .network import _span_mode
+
+    mode0 = _span_mode(network)
+    n_pieces = [1] + [2 ** ((k + 1) // 2) * 2 ** (k // 2) for k in range(1, levels)]
+    if levels > 1:
+        u, box, _, cut, diameter = _layout(network)
+        piece, boundary = _pieces_kernel(u, box, diameter, levels)
+    else:
+        cut = None
+        piece = np.zeros((1, network.n_nodes), np.int32)
+        boundary = np.zeros((1, network.n_nodes), np.int64)
+    if mode0 == SPAN_OPEN:
+        boundary[0] = network.boundary
+    return piece, n_pieces, boundary, mode0, cut
+
+
 def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "sum_excl_largest_over_N",
                  force: str = "normal"):
     """[[sweep(piece) for piece in level] for level in halve(network, levels)], after one sort.
 
-    The pieces of one level share nothing, so one union-find pass over the network's bonds in
-    force order sweeps them all; the bond order is computed once for all levels. The result is
-    bit-identical to sweeping each piece of halve() on its own.
+    A grain is in exactly one piece per level, so one union-find pass over the network's bonds
+    in force order sweeps every piece of every level at once (one table per level over the
+    global grain ids). The result is bit-identical to sweeping each piece of halve() on its own.
     """
-    from .network import VARIANTS, _force_values, _sorted_bonds, _span_mode, _sweep_pieces
     from ._network_kernels import SPAN_OPEN
+    from .network import VARIANTS, _force_values, _run_levels, _sorted_bonds, _sweeps_from
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
     bonds = _sorted_bonds(network, _force_values(network, force))
-    out = [_sweep_pieces(network, bonds, np.zeros(network.n_nodes, np.int32), 1, network.boundary,
-                         _span_mode(network), variant)]
-    if levels > 1:
-        u, box, _, cut, diameter = _layout(network)
-        for k in range(1, levels):
-            piece, boundary, *_rest, nx, ny = _level(u, box, k, diameter)
-            out.append(_sweep_pieces(network, bonds, piece, nx * ny, boundary, SPAN_OPEN, variant, cut=cut))
-    return out
+    piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
+    modes = [mode0] + [SPAN_OPEN] * (levels - 1)
+    return _sweeps_from(_run_levels(bonds, piece, n_pieces, boundary, modes, cut=cut), n_pieces, variant)
