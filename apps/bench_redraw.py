@@ -33,7 +33,8 @@ PROBE = r"""([figName, srcNames]) => {
   const doc = Bokeh.documents[0], now = () => performance.timeOrigin + performance.now();
   const models = [...doc.all_models];
   const fig = models.find(m => m.name == figName);
-  const srcs = models.filter(m => m.type == 'ColumnDataSource' && srcNames.includes(m.name));
+  const srcs = [...new Set(fig.renderers.filter(r => r.data_source && srcNames.includes(r.data_source.name))
+                                 .map(r => r.data_source))];
   const M = window.__m = {n_sources: srcs.length};
   M.reset = () => { M.keydown = null; M.data = {}; M.paints = []; };
   M.reset();

@@ -105,7 +105,11 @@ class Explorer:
         self.collapse_window = None
         self.collapse_note = pn.pane.HTML("", width=620, css_classes=["collapse-note"])
 
+        self._build_universal_widgets()
+
         s.param.watch(self._on_selection, ["set_name", "sample", "level", "piece"])
+        s.param.watch(self._on_universal, ["phi", "nu", "f_c", "x_max", "amplitudes"])
+        s.param.watch(self._rebuild_universal, ["universal_sets"])
         s.param.watch(self._on_threshold, ["threshold"])
         s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
         s.param.watch(self._on_message, ["message"])
@@ -131,7 +135,8 @@ class Explorer:
             self.state.message = str(exc)
             ok = False
         if ok:
-            self._rebuild_all()
+            with pn.io.hold():
+                self._rebuild_all()
         _timing("open", t0)
 
     def _on_message(self, *events):
@@ -152,6 +157,7 @@ class Explorer:
         self._guard(self._rebuild_packing)
         self._guard(self._rebuild_m2)
         self._guard(self._rebuild_collapse)
+        self._guard(self._rebuild_universal)
 
     # ------------------------------------------------------------------ packing view
     def _on_selection(self, *events):
@@ -174,7 +180,8 @@ class Explorer:
             self.bonds = None
             return
         network = s.network()
-        self.packing.show(network, f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}")
+        colours, _, _ = s.clusters_at()
+        self.packing.show(network, colours, f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}")
         self.bonds = self.packing.bonds
         mean = float(network.force.mean()) if network.n_contacts else 1.0
         top = float(network.force.max() / mean) if network.n_contacts else 1.0
@@ -205,8 +212,7 @@ class Explorer:
         _timing("threshold", t0)
 
     def _f_span(self):
-        sweep = getattr(self, "_sweep", None)
-        return None if sweep is None else float(sweep.f_span)
+        return float(self.state.sample_sweep().f_span)
 
     # ------------------------------------------------------------------ m2 and P(F)
     def _rebuild_m2(self):
@@ -272,7 +278,7 @@ class Explorer:
         quality, why = s.quality()
         with pn.io.hold():
             src_points, src_lines = self.collapse_src
-            if events:  # the point colours and size rows do not change on a slider step
+            if events and len(src_points.data["x"]) == len(points["x"]):  # same table: colours stay
                 src_points.data.update(x=points["x"], y=points["y"], lo=points["lo"], hi=points["hi"])
                 src_lines.data.update(xs=lines["xs"], ys=lines["ys"])
             else:
@@ -335,6 +341,157 @@ class Explorer:
 
         threading.Thread(target=work, daemon=True, name="forcechains-fit").start()
 
+    # ------------------------------------------------------------------ the universal collapse
+    def _build_universal_widgets(self):
+        s = self.state
+        self.u_sets = pn.widgets.MultiChoice.from_param(s.param.universal_sets, name="Tables in the universal collapse",
+                                                        width=600, css_classes=["u-sets"])
+        self.u_phi = pn.widgets.FloatSlider.from_param(s.param.phi, name="φ (common)", start=0.0, end=2.0, step=0.005,
+                                                       width=240, css_classes=["uphi-slider"])
+        self.u_nu = pn.widgets.FloatSlider.from_param(s.param.nu, name="ν (common)", start=0.3, end=5.0, step=0.01,
+                                                      width=240, css_classes=["unu-slider"])
+        self.u_adjust = pn.widgets.Select(name="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
+        self.u_fc = pn.widgets.FloatSlider(name="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
+                                           css_classes=["ufc-slider"])
+        self.u_a = pn.widgets.FloatSlider(name="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                                          css_classes=["ua-slider"])
+        self.u_b = pn.widgets.FloatSlider(name="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                                          css_classes=["ub-slider"])
+        self.u_fit_button = pn.widgets.Button(name="Universal fit (library, background)", button_type="success",
+                                              width=280, css_classes=["ufit-button"])
+        self.u_fit_button.on_click(self._start_universal_fit)
+        self.u_bootstrap = pn.widgets.IntInput(name="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+                                               width=140, css_classes=["ubootstrap-input"])
+        self.u_quality = pn.pane.HTML("", width=620, css_classes=["u-quality"])
+        self.u_fit_pane = pn.pane.HTML("", width=620, css_classes=["ufit-result"])
+        self.u_note = pn.pane.HTML("", width=620, css_classes=["u-note"])
+        self.u_pane = pn.pane.Bokeh(None, css_classes=["universal-pane"])
+        self.u_src = None
+        self._u_syncing = False
+        self.u_adjust.param.watch(lambda e: self._sync_amplitude_sliders(), "value")
+        for w, key in ((self.u_fc, "f_c"), (self.u_a, "A"), (self.u_b, "B")):
+            w.param.watch(lambda e, key=key: self._on_amplitude_slider(key, e.new), "value")
+
+    def _sync_amplitude_sliders(self):
+        name = self.u_adjust.value
+        if not name:
+            return
+        f_c, a, b = self.state.amplitude(name)
+        self._u_syncing = True
+        try:
+            for w, v in ((self.u_fc, f_c), (self.u_a, a), (self.u_b, b)):
+                if v > w.end:
+                    w.end = float(np.ceil(v * 1.25 * 10) / 10)
+                if v < w.start:
+                    w.start = float(np.floor(v * 10) / 10)
+                w.value = float(v)
+        finally:
+            self._u_syncing = False
+
+    def _on_amplitude_slider(self, key, value):
+        if self._u_syncing or not self.u_adjust.value:
+            return
+        self.state.set_amplitude(self.u_adjust.value, **{key: float(value)})
+
+    def _rebuild_universal(self, *events):
+        s = self.state
+        names = list(s.universal_sets)
+        self.u_adjust.options = names
+        if names and self.u_adjust.value not in names:
+            self.u_adjust.value = names[0]
+        if len(names) < 2:
+            self.u_pane.visible = False
+            self.u_src = None
+            self.u_note.object = ("choose at least two tables (parameter sets or other sources in the file) "
+                                  "for the universal collapse")
+            self.u_quality.object = ""
+            return
+        self.u_src = views.universal_figure(names, backend=self.backend)
+        fig = self.u_src[0]
+        self.u_note.object = ""
+        self.u_pane.object = fig
+        self.u_pane.visible = True
+        self._sync_amplitude_sliders()
+        self._on_universal()
+
+    def _on_universal(self, *events):
+        s = self.state
+        if self.u_src is None or s.ensemble is None:
+            return
+        t0 = time.perf_counter()
+        fig, sources, window = self.u_src
+        try:
+            per_table = s.universal_points()
+            q = s.universal_quality()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        all_x, all_lo, all_hi = [], [], []
+        with pn.io.hold():
+            for (points_src, lines_src), (x, y, dy, idx), table in zip(sources, per_table, s.universal_tables()):
+                points, lines = views.collapse_data(x, y, dy, idx, len(table.sizes))
+                points_src.data = {k: points[k] for k in ("x", "y", "lo", "hi")}
+                lines_src.data = {"xs": lines["xs"], "ys": lines["ys"]}
+                all_x.append(points["x"])
+                all_lo.append(points["lo"])
+                all_hi.append(points["hi"])
+            window.left, window.right = -s.x_max, s.x_max
+            merged = {"x": np.concatenate(all_x), "lo": np.concatenate(all_lo), "hi": np.concatenate(all_hi)}
+            x0, x1, y0, y1 = views.collapse_view_range(merged, s.x_max)
+            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
+            fig.y_range.update(start=y0, end=y1, reset_start=y0, reset_end=y1)
+            joint = s.universal_fit.quality if s.universal_fit is not None else math.nan
+            self.u_quality.object = (
+                "live S per table (its own window |x| ≤ x_max / A): "
+                + ", ".join(f"{n}: <b>{v:.4g}</b>" for n, v in q.items())
+                + (f"<br>joint S of the last universal fit: <b class='u-joint'>{joint:.4g}</b>" if math.isfinite(joint) else "")
+            )
+        _timing("universal", t0)
+
+    def _start_universal_fit(self, event):
+        s = self.state
+        if len(s.universal_sets) < 2:
+            self.u_fit_pane.object = "choose at least two tables"
+            return
+        doc = pn.state.curdoc
+        k = int(self.u_bootstrap.value or 0)
+        self.u_fit_button.disabled = True
+        self.u_fit_pane.object = f"<i class='ufit-running'>fitting common φ, ν and per-table f_c, A, B ({k} bootstrap)…</i>"
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                fit, err = s.run_universal_fit(bootstrap=k), None
+            except ForceChainsError as exc:
+                fit, err = None, str(exc)
+            wall = time.perf_counter() - t0
+
+            def done():
+                self.u_fit_button.disabled = False
+                if err:
+                    self.u_fit_pane.object = f"fit failed: {err}"
+                    _log_error(err)
+                    return
+                for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
+                    if value > slider.end:
+                        slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+                s.apply_universal(fit)
+                self._sync_amplitude_sliders()
+                rows = "".join(
+                    f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td></tr>"
+                    for q, n in enumerate(fit.set_names))
+                self.u_fit_pane.object = (
+                    f"<span class='ufit-done'>universal fit ({k} bootstrap, {wall:.1f} s):</span> "
+                    f"φ = <b>{fit.phi:.4f}</b>, ν = <b>{fit.nu:.4f}</b>, joint S = {fit.quality:.3g}"
+                    f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th></tr>{rows}</table>")
+
+            if doc is not None:
+                doc.add_next_tick_callback(done)
+            else:
+                done()
+
+        threading.Thread(target=work, daemon=True, name="forcechains-universal-fit").start()
+
     def _collapsed_csv(self):
         s = self.state
         buf = io.StringIO()
@@ -368,7 +525,14 @@ class Explorer:
             pn.Row(self.fit_button, self.bootstrap, self.csv_download),
             self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse",
         )
-        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, css_classes=["views"], dynamic=False)
+        universal_tab = pn.Column(
+            self.u_sets,
+            pn.Row(pn.Column(self.u_phi, self.u_nu), pn.Column(self.u_adjust, self.u_fc),
+                   pn.Column(self.u_a, self.u_b)),
+            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_pane,
+            name="Universal collapse",
+        )
+        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False)
         return pn.Column(self.alert, pn.Row(controls, tabs))
 
 

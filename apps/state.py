@@ -43,6 +43,9 @@ class ExplorerState(param.Parameterized):
     x_max = param.Number(default=1.0, bounds=(0.01, None), doc="fit window |x| <= x_max")
     fit = param.Parameter(default=None, doc="the last CollapseFit of the auto-fit")
     fit_status = param.String(default="")
+    universal_sets = param.ListSelector(default=[], objects=[], doc="tables in the universal collapse")
+    amplitudes = param.Dict(default={}, doc="per table: f_c, A (x scale), B (y scale) of the universal collapse")
+    universal_fit = param.Parameter(default=None, doc="the last UniversalFit")
 
     def __init__(self, path="", **params):
         params.setdefault("x_max", _default_x_max())
@@ -68,6 +71,11 @@ class ExplorerState(param.Parameterized):
         self.message = ""
         names = ens.set_names
         self.param.set_name.objects = names
+        tables = list(ens.tables)
+        self.param.universal_sets.objects = tables
+        self.universal_fit = None
+        self.amplitudes = {}
+        self.universal_sets = tables if len(tables) >= 2 else []
         first = next(iter(ens.packing_sets), names[0])
         if self.set_name == first:
             self._on_set()
@@ -137,7 +145,13 @@ class ExplorerState(param.Parameterized):
         return cluster_colours(labels), dict(li.summary(f)), int(np.count_nonzero(labels >= 0))
 
     def sample_sweep(self):
-        """The library's sweep of the selected piece (thresholds decreasing, m2 per step)."""
+        """The library's sweep of the selected piece (thresholds decreasing, m2 per step).
+
+        The LabelIndex already holds it (the same sweep, computed once per piece).
+        """
+        li = self.label_index()
+        if getattr(li, "sweep", None) is not None:
+            return li.sweep
         from forcechains.network import sweep
 
         return sweep(self.network())
@@ -185,3 +199,60 @@ class ExplorerState(param.Parameterized):
             self.phi = float(fit.phi)
             self.nu = float(fit.nu)
             self.f_c = float(fit.f_c)
+
+    # ------------------------------------------------------------------ the universal collapse
+    def universal_tables(self):
+        return [self.ensemble.tables[n] for n in self.universal_sets]
+
+    def amplitude(self, name):
+        """(f_c, A, B) of one table in the universal collapse (default: the common f_c, A = B = 1)."""
+        a = self.amplitudes.get(name, {})
+        return a.get("f_c", self.f_c), a.get("A", 1.0), a.get("B", 1.0)
+
+    def set_amplitude(self, name, **values):
+        new = dict(self.amplitudes)
+        new[name] = {**dict(zip(("f_c", "A", "B"), self.amplitude(name))), **values}
+        self.amplitudes = new
+
+    def universal_points(self):
+        """Per selected table: (x, y, dy, size index) of B N^-phi m2 against A (f - f_c) N^(1/(2 nu))."""
+        from forcechains.scaling import collapsed
+
+        out = []
+        for name in self.universal_sets:
+            f_c, a, b = self.amplitude(name)
+            x, y, dy, idx = collapsed(self.ensemble.tables[name], self.phi, self.nu, f_c)
+            out.append((a * np.asarray(x), b * np.asarray(y), b * np.asarray(dy), np.asarray(idx)))
+        return out
+
+    def universal_quality(self):
+        """Per selected table, the library's S of its own collapse at phi, nu, its f_c, window x_max / A.
+
+        (B rescales values and errors alike and leaves S unchanged.) The joint S over all tables is
+        the universal fit's `quality`.
+        """
+        from forcechains.scaling import quality
+
+        out = {}
+        for name in self.universal_sets:
+            f_c, a, _ = self.amplitude(name)
+            try:
+                out[name] = float(quality(self.ensemble.tables[name], self.phi, self.nu, f_c, x_max=self.x_max / a))
+            except ForceChainsError:
+                out[name] = math.nan
+        return out
+
+    def run_universal_fit(self, bootstrap=0, seed=0):
+        """The library's fit_universal on the selected tables (blocking: run it in a thread)."""
+        from forcechains.scaling import fit_universal
+
+        return fit_universal(self.universal_tables(), x_max=self.x_max, bootstrap=bootstrap,
+                             rng=np.random.default_rng(seed))
+
+    def apply_universal(self, fit):
+        with param.parameterized.batch_call_watchers(self):
+            self.universal_fit = fit
+            self.amplitudes = {n: {"f_c": float(fit.f_c[q]), "A": float(fit.amp_x[q]), "B": float(fit.amp_y[q])}
+                               for q, n in enumerate(fit.set_names)}
+            self.phi = float(fit.phi)
+            self.nu = float(fit.nu)

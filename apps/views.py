@@ -106,11 +106,19 @@ class PackingFigure:
         # The bonds with F > f are drawn on the overlay layer through an index filter: a threshold
         # step then sends the colour column and the kept indices and repaints only that layer, not
         # the disks and grey bonds of the primary layer (measured in apps/bench_redraw.py).
-        self.fig.segment("x0", "y0", "x1", "y1", source=self.bonds, view=CDSView(filter=self.kept), line_width="w",
-                         line_cap="round", line_color={"field": "c", "transform": cmap}, level="overlay")
+        self.cmap = cmap
+        self.coloured = self._coloured_renderer(self.bonds, self.kept)
 
-    def show(self, network, title=""):
-        """Refill every source for `network` (bond colours all 'below f' until set_colours)."""
+    def _coloured_renderer(self, source, kept):
+        return self.fig.segment("x0", "y0", "x1", "y1", source=source, view=CDSView(filter=kept), line_width="w",
+                                line_cap="round", line_color={"field": "c", "transform": self.cmap}, level="overlay")
+
+    def show(self, network, colours, title=""):
+        """Refill every source for `network`, with the bond colours (network order) already set.
+
+        The colours come with the data: a source whose colour column is uniform for a moment
+        (all 'below f') and then changes length trips BokehJS's uniform-vector shortcut.
+        """
         box = network.box if network.box is not None else np.ptp(network.positions, axis=0)
         lx, ly = float(box[0]), float(box[1])
         pad = 0.04 * max(lx, ly)
@@ -123,8 +131,16 @@ class PackingFigure:
         self.outline.data = {"left": [0.0], "right": [lx], "bottom": [0.0], "top": [ly]}
         cols = bond_columns(network, bond_width_scale(network, self.width))
         self.background.data = {k: cols[k] for k in ("x0", "y0", "x1", "y1", "w")}
-        self.kept.indices = []
-        self.bonds.data = cols
+        c = np.asarray(colours, np.int32)[cols["bond"]]
+        cols["c"] = c
+        # A new source, filter and renderer for a new network: BokehJS caches per-renderer
+        # visuals and filter masks at the old length, and refilling them in place can paint
+        # once with mismatched lengths (seen as console errors when switching files).
+        self.bonds = ColumnDataSource(cols, name="bonds")
+        self.kept = IndexFilter(indices=np.flatnonzero(c).astype(np.int32), name="kept_bonds")
+        old = self.coloured
+        self.coloured = self._coloured_renderer(self.bonds, self.kept)
+        self.fig.renderers = [r for r in self.fig.renderers if r is not old]
         self.fig.title.text = title
 
     def set_colours(self, colours):
@@ -218,9 +234,8 @@ def collapse_figure(sizes, width=620, height=430, backend="canvas"):
     fig.toolbar.logo = None
     window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
     fig.add_layout(window)
-    colours = [SIZE_COLOURS[q % len(SIZE_COLOURS)] for q in range(len(sizes))]
     points = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": [], "colour": []}, name="collapse_points")
-    lines = ColumnDataSource({"xs": [], "ys": [], "colour": colours}, name="collapse_lines")
+    lines = ColumnDataSource({"xs": [], "ys": [], "colour": []}, name="collapse_lines")
     fig.segment("x", "lo", "x", "hi", source=points, line_color="colour", line_alpha=0.5)
     line_r = fig.multi_line("xs", "ys", source=lines, line_color="colour", line_width=1.2)
     fig.scatter("x", "y", source=points, size=3.5, color="colour")
@@ -246,6 +261,35 @@ def collapse_data(x, y, dy, size_index, n_sizes):
     cat = (lambda v: np.concatenate(v) if v else np.empty(0))  # noqa: E731
     return ({"x": cat(xs), "y": cat(ys), "lo": cat(lo), "hi": cat(hi), "colour": colour},
             {"xs": xs, "ys": ys, "colour": [SIZE_COLOURS[q % len(SIZE_COLOURS)] for q in range(n_sizes)]})
+
+
+SET_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
+
+
+def universal_figure(names, width=620, height=430, backend="canvas"):
+    """B N^-phi m2 against A (f - f_c) N^(1/(2 nu)) for several tables (paper Fig. 3).
+
+    Per table one colour, a points source `universal_<q>` (x, y, lo, hi) and a lines source
+    `universal_lines_<q>` (one row per size). Returns (figure, [(points, lines)], window box).
+    """
+    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="universal",
+                 x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
+                 x_axis_label="A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", y_axis_label="B · N^(−φ) · m₂")
+    fig.toolbar.logo = None
+    window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
+    fig.add_layout(window)
+    sources, items = [], []
+    for q, name in enumerate(names):
+        c = SET_COLOURS[q % len(SET_COLOURS)]
+        points = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": []}, name=f"universal_{q}")
+        lines = ColumnDataSource({"xs": [], "ys": []}, name=f"universal_lines_{q}")
+        fig.segment("x", "lo", "x", "hi", source=points, line_color=c, line_alpha=0.35)
+        fig.multi_line("xs", "ys", source=lines, line_color=c, line_width=1.0, line_alpha=0.8)
+        r = fig.scatter("x", "y", source=points, size=3.5, color=c)
+        items.append(LegendItem(label=name, renderers=[r]))
+        sources.append((points, lines))
+    fig.add_layout(Legend(items=items, location="top_right", label_text_font_size="9pt", click_policy="hide"))
+    return fig, sources, window
 
 
 def collapse_view_range(points, x_max, factor=2.5):

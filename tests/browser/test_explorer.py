@@ -89,8 +89,9 @@ def test_subsystem_piece_selection(page, served, ensemble_file):
     page.locator(".level-select select").select_option("2")
     page.locator(".piece-select select").select_option("3")
     piece = _network(ensemble_file, level=2, piece=3)
-    page.wait_for_function("n => { const s = [...Bokeh.documents[0].all_models].find(m => m.name == 'bonds');"
-                           " return s && s.get_length() == n; }", arg=piece.n_contacts)
+    page.wait_for_function("n => [...Bokeh.documents[0].all_models].filter(m => m.renderers).flatMap(f => f.renderers)"
+                           ".some(r => r.data_source && r.data_source.name == 'bonds' && r.data_source.get_length() == n)",
+                           arg=piece.n_contacts)
     assert source_length(page, "disks") == piece.n_nodes
     expect(page.locator(".size-note")).to_contain_text(f"open piece, {piece.n_nodes} grains")
 
@@ -166,3 +167,29 @@ def test_csv_export(page, served, ensemble_file):
     table = _table(ensemble_file)
     assert text[1] == "N,f,x,y,dy"
     assert len(text) == 2 + table.m2.size
+
+
+def test_universal_fit_equals_cli(page, served, artifacts, console):
+    """Two parameter sets (the shipped default ensemble): the app's universal fit = `forcechains collapse`."""
+    from forcechains.data import SHIPPED
+
+    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(SHIPPED), "--json", "--bootstrap", "0"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert cli.returncode == 0, cli.stderr
+    want = json.loads(cli.stdout)
+    goto_app(page, served.url)
+    page.locator(".file-input input").fill(str(SHIPPED))
+    page.get_by_role("button", name="Open").click()
+    expect(page.locator(".size-note")).to_contain_text("2000 grains")
+    page.get_by_text("Universal collapse", exact=True).click()
+    expect(page.locator(".u-quality")).to_contain_text("live S per table")
+    page.locator(".ubootstrap-input input").fill("0")
+    page.locator(".ubootstrap-input input").press("Enter")
+    page.locator(".ufit-button button").click()
+    expect(page.locator(".ufit-done")).to_be_visible(timeout=600_000)
+    assert slider_value(page, "uphi-slider") == pytest.approx(want["phi"], rel=1e-9)
+    assert slider_value(page, "unu-slider") == pytest.approx(want["nu"], rel=1e-9)
+    expect(page.locator(".u-joint")).to_have_text(f"{want['quality']:.4g}")
+    page.wait_for_timeout(300)
+    page.screenshot(path=artifacts / "universal_view.png")
+    assert not js_errors(console), console
