@@ -73,8 +73,11 @@ def _pm(d, key):
 
 def _summary(d, n_sets):
     win = f"|x| <= {d['window']:g}" if d["window_kind"] == "x" else f"m2 >= {d['window']:g} * peak"
-    lines = [f"window {win}; statistical errors: {d['error_kind']} bootstrap ({d['n_bootstrap']} refits)",
-             f"phi = {_pm(d, 'phi')}", f"nu  = {_pm(d, 'nu')}"]
+    lines = [f"window {win}; statistical errors: {d['error_kind']} bootstrap ({d['n_bootstrap']} refits)"]
+    if "parametric" in d["error_kind"]:
+        lines.append("note: the parametric bootstrap (table without samples) treats thresholds as independent; on "
+                     "sweep tables its errors came out 2-4x too small: use the HDF5 table for honest errors")
+    lines += [f"phi = {_pm(d, 'phi')}", f"nu  = {_pm(d, 'nu')}"]
     if n_sets == 1:
         lines.append(f"f_c = {_pm(d, 'fc')}")
         lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points, sizes {d['sizes']}")
