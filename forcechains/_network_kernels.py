@@ -67,20 +67,27 @@ def _find_offset_kernel(node, k, x, out):
 
 
 @njit
-def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
+def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
                   smax_out, ncl_out):
     """Add bonds in decreasing force order, tied forces as one step, at every level at once.
 
+    Level 0 is one piece holding every grain; each piece of level k + 1 lies inside one piece of
+    level k (the caller checks it). Then a cluster of level k + 1 lies inside one cluster of
+    level k, and the level-k root of a grain is found from its level-(k+1) root: only the finest
+    find walks far, the coarser ones start next to it in memory (grain-major table). Cluster
+    sizes, sides and images are those of independent union-find per piece: the partition is the
+    same, only the trees differ.
+
     Parameters (plain arrays, bonds already in decreasing force order)
     si, sj : (m,) int64 grains; sf : (m,) float64 forces, non-increasing
-    scut : (m,) bool bonds excluded from the pieces of levels >= cut_from, or (0,)
-    simage : (m, 2) int64 bond images (a level in mode SPAN_WRAP), else any (1, 2)
-    piece : (L, n_nodes) int32 piece of each grain at each level (-1: none); a bond is in piece
-        p of level k when both its grains are and it is not cut; a SPAN_WRAP level is one piece
-        holding every grain (its row is ignored)
-    n_pieces : (L,) int64 pieces per level
+    scut : (m,) bool bonds excluded from every level >= 1 (they must include every bond with a
+        non-zero image), or (0,)
+    simage : (m, 2) int64 bond images (level 0 in mode SPAN_WRAP), else any (1, 2)
+    piece : (L, n_nodes) int32 piece of each grain at each level >= 1 (-1: none; row 0 ignored);
+        a bond is in piece p of level k when both its grains are and it is not cut
+    n_pieces : (L,) int64 pieces per level (n_pieces[0] = 1)
     boundary : (L, n_nodes) int64 side bit masks of the SPAN_OPEN levels
-    modes : (L,) int64 span mode of each level
+    modes : (L,) int64 span mode of each level (SPAN_WRAP at level 0 only)
     grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,)
     thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs, filled here:
         (R,) with R >= the total number of steps (at most m * L), or (0,) when G > 0. The caller
@@ -109,10 +116,10 @@ def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary,
     for x in range(n):
         for k in range(L):
             node[x, k, _PARENT] = x
-            if modes[k] != SPAN_WRAP:
+            if k > 0:
                 node[x, k, _PIECE] = piece[k, x]
-                if modes[k] == SPAN_OPEN:
-                    node[x, k, _MASK] = boundary[k, x]
+            if modes[k] == SPAN_OPEN:
+                node[x, k, _MASK] = boundary[k, x]
     s2 = np.zeros(P, np.int64)
     smax = np.zeros(P, np.int64)
     ncl = np.zeros(P, np.int64)
@@ -123,24 +130,26 @@ def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary,
     touched_list = np.empty(P, np.int64)
     ua = np.zeros(2, np.int64)
     uc = np.zeros(2, np.int64)
-    # first pass: bonds and mean force of each piece (summed in decreasing force order), so
-    # every step is written once, in final form, into its piece's block of the outputs
+    # first pass: the finest level of each bond (levels nest: a bond in a piece of level k is in
+    # the enclosing piece of every coarser level), and bonds and mean force of each piece (summed
+    # in decreasing force order), so every step is written once, in final form, into its
+    # piece's block of the outputs
+    depth = np.zeros(m, np.int8)
     n_bonds = np.zeros(P, np.int64)
     force_sum = np.zeros(P, np.float64)
     for t in range(m):
         a = si[t]
         c = sj[t]
-        cut_t = use_cut and scut[t]
-        for k in range(L):
-            if cut_t and k >= cut_from:
-                break
-            if modes[k] == SPAN_WRAP:
-                p = base[k]
-            else:
+        d = 0
+        if not (use_cut and scut[t]):
+            for k in range(1, L):
                 q = node[a, k, _PIECE]
                 if q < 0 or node[c, k, _PIECE] != q:
-                    continue
-                p = base[k] + q
+                    break
+                d = k
+        depth[t] = d
+        for k in range(d + 1):
+            p = base[k] + (node[a, k, _PIECE] if k > 0 else 0)
             n_bonds[p] += 1
             force_sum[p] += sf[t]
     mean = np.zeros(P, np.float64)
@@ -159,30 +168,27 @@ def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary,
     n_touched = 0
     for t in range(m):
         f = sf[t]
-        a = si[t]
-        c = sj[t]
-        cut_t = use_cut and scut[t]
-        for k in range(L):
-            if cut_t and k >= cut_from:
-                break
+        d = depth[t]
+        # roots level by level, finest first: the level-k root of a grain is the level-k root of
+        # its level-(k+1) root, so coarse finds start next to the data just touched
+        ra = si[t]
+        rc = sj[t]
+        for k in range(L - 1, -1, -1):
             mode = modes[k]
             if mode == SPAN_WRAP:
-                p = base[k]
+                # offsets are relative to the finer root: its cluster holds uncut bonds only
+                ra = _find_offset_kernel(node, k, ra, ua)
+                rc = _find_offset_kernel(node, k, rc, uc)
             else:
-                q = node[a, k, _PIECE]
-                if q < 0 or node[c, k, _PIECE] != q:
-                    continue
-                p = base[k] + q
+                ra = _find_node_kernel(node, k, ra)
+                rc = _find_node_kernel(node, k, rc)
+            if k > d:
+                continue
+            p = base[k] + (node[si[t], k, _PIECE] if k > 0 else 0)
             if not touched[p]:
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-            if mode == SPAN_WRAP:
-                ra = _find_offset_kernel(node, k, a, ua)
-                rc = _find_offset_kernel(node, k, c, uc)
-            else:
-                ra = _find_node_kernel(node, k, a)
-                rc = _find_node_kernel(node, k, c)
             if ra == rc:
                 s = np.int64(node[ra, k, _SIZE])
                 snew = s + 1
@@ -203,7 +209,8 @@ def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary,
                 snew = sa + sc + 1
                 s2[p] += snew * snew - sa * sa - sc * sc
                 ncl[p] += 1 - (1 if sa > 0 else 0) - (1 if sc > 0 else 0)
-                # union by size; the offset keeps c's image equal to a's image + the bond's
+                # union by size; the offset keeps c's image equal to a's image + the bond's.
+                # ra, rc stay the start points of the next coarser level (still valid there).
                 if sa >= sc:
                     root = ra
                     node[rc, k, _PARENT] = ra
@@ -264,12 +271,16 @@ def _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, n_pieces, boundary,
 def _pieces_kernel(u, box, diameter, levels):
     """Piece id of every grain at levels 1 .. levels-1 and its side masks (subsystems._level).
 
-    u : (n, 2) wrapped positions; returns piece (levels, n) int32 (row 0: every grain in piece 0)
-    and boundary (levels, n) int64 (row 0 zero), with the same float operations as _level.
+    u : (n, 2) wrapped positions; returns piece (levels, n) int32 (row 0: every grain in piece 0),
+    boundary (levels, n) int64 (row 0 zero), with the same float operations as _level, and
+    whether every grain's piece at level k lies inside its piece at level k - 1 (it does: the
+    widths are the box over powers of 2, so the cell indices scale exactly; _sweep_kernel
+    relies on it, so it is checked, not assumed).
     """
     n = u.shape[0]
     piece = np.zeros((levels, n), np.int32)
     boundary = np.zeros((levels, n), np.int64)
+    nested = True
     for k in range(1, levels):
         nx = 2 ** ((k + 1) // 2)
         ny = 2 ** (k // 2)
@@ -291,7 +302,14 @@ def _pieces_kernel(u, box, diameter, levels):
             if l1 > w1 - diameter:
                 mk += 8
             boundary[k, x] = mk
-    return piece, boundary
+            # the enclosing cell one level up: one of nx, ny halves at every level
+            px = 2 ** (k // 2)
+            py = 2 ** ((k - 1) // 2)
+            sx = nx // px
+            sy = ny // py
+            if (c1 // sy) * px + c0 // sx != piece[k - 1, x] and k > 1:
+                nested = False
+    return piece, boundary, nested
 
 
 @njit

@@ -69,6 +69,26 @@ class Sweep:
         return self.m2 if self.variant == VARIANTS[0] else self.m2_clusters
 
 
+@dataclass(frozen=True, slots=True)
+class GridSweep:
+    """m2 of several samples read straight onto a common threshold grid (no per-step records).
+
+    Row q of m2 equals m2_on_grid(sweep(sample q), f_grid) for the variant, bit for bit.
+
+    f_grid : (k,) float64 non-decreasing thresholds in units of each sample's own <F>
+    m2 : (n_samples, k) float64 the variant's m2 at each grid value (state with the bonds F > f)
+    n_bonds : (n_samples,) int64 N; f_span : (n_samples,) float64 (nan: never spans)
+    mean_force : (n_samples,) float64 <F> in the source's force units; variant : the m2 definition
+    """
+
+    f_grid: np.ndarray
+    m2: np.ndarray
+    n_bonds: np.ndarray
+    f_span: np.ndarray
+    mean_force: np.ndarray
+    variant: str = "sum_excl_largest_over_N"
+
+
 def _readonly(a):
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
@@ -100,14 +120,14 @@ def _sorted_bonds(network, forces, order=None):
     return order, network.i[order], network.j[order], forces[order], image
 
 
-def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, cut_from=1, grid=None):
+def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, grid=None):
     """Sweep every piece of every level in one pass over the sorted bonds (_sweep_kernel).
 
     sorted_bonds : from _sorted_bonds (one sort serves every level); piece : (L, n_nodes) int32
-    (-1: in no piece; ignored for a SPAN_WRAP level, one piece of every grain); n_pieces : (L,)
-    pieces per level; boundary : (L, n_nodes) side masks of the SPAN_OPEN levels; modes : (L,)
-    span modes; cut : (m,) bool in the network's bond order (bonds in no piece of levels >=
-    cut_from), or None; grid : (G,) non-decreasing thresholds for m2 on a grid instead of
+    (row 0 ignored: level 0 is one piece of every grain; -1: in no piece; pieces of level k + 1
+    nested in those of level k); n_pieces : (L,) pieces per level; boundary : (L, n_nodes) side
+    masks of the SPAN_OPEN levels; modes : (L,) span modes; cut : (m,) bool in the network's
+    bond order (bonds in no piece of levels >= 1), or None; grid : (G,) non-decreasing thresholds for m2 on a grid instead of
     per-step outputs, or None. Returns the kernel's arrays; raises for a piece with bonds but
     zero mean force.
     """
@@ -120,7 +140,7 @@ def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, cut_fr
     steps = np.empty((5, 0 if grid is not None else si.shape[0] * len(n_pieces)))
     grid = np.zeros(0) if grid is None else grid
     cols = (steps[0], steps[1], steps[2], steps[3].view(np.int64), steps[4].view(np.int64))
-    out = _sweep_kernel(si, sj, sf, scut, cut_from, simage, piece, np.asarray(n_pieces, np.int64), boundary,
+    out = _sweep_kernel(si, sj, sf, scut, simage, piece, np.asarray(n_pieces, np.int64), boundary,
                         np.asarray(modes, np.int64), grid, *cols)
     mean, nb = out[4], out[5]
     if np.any((nb > 0) & (mean <= 0.0)):
@@ -151,15 +171,59 @@ def _sweeps_from(out, n_pieces, variant):
     return levels
 
 
-def _sweep_one(network, sorted_bonds, variant):
-    """The Sweep of the whole network (level 0 alone)."""
+def _grids_from(out, n_pieces, f_grid, variant):
+    """Per level, the GridSweep of _run_levels' grid outputs."""
+    m2g, m2cg, mean, nb, span = out[7], out[8], out[9], out[10], out[11]
+    values = m2g if variant == VARIANTS[0] else m2cg
+    f_span = np.array([_f_span(span[p], mean[p], int(nb[p])) for p in range(nb.shape[0])])
+    f_grid = _readonly(f_grid)
+    levels, lo = [], 0
+    for count in n_pieces:
+        hi = lo + count
+        levels.append(GridSweep(f_grid=f_grid, m2=_readonly(values[lo:hi]), n_bonds=_readonly(nb[lo:hi]),
+                                f_span=_readonly(f_span[lo:hi]), mean_force=_readonly(mean[lo:hi]), variant=variant))
+        lo = hi
+    return levels
+
+
+def _grid_arg(f_grid):
+    f = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
+    if np.any(np.diff(f) < 0):
+        raise InvalidInputError(f"f_grid: expected non-decreasing thresholds, got {f.tolist()[:6]}")
+    return np.ascontiguousarray(f)
+
+
+def _one_level(network):
+    """piece, n_pieces, boundary, mode of the whole network as the single level 0."""
     n = network.n_nodes
     mode = _span_mode(network)
     boundary = np.zeros((1, n), np.int64)
     if mode == SPAN_OPEN:
         boundary[0] = network.boundary
-    out = _run_levels(sorted_bonds, np.zeros((1, n), np.int32), (1,), boundary, (mode,))
-    return _sweeps_from(out, (1,), variant)[0][0]
+    return np.zeros((1, n), np.int32), (1,), boundary, (mode,)
+
+
+def sweep_on_grid(network: ContactNetwork, f_grid=None, *, variant: str = "sum_excl_largest_over_N",
+                  force: str = "normal") -> GridSweep:
+    """m2_on_grid(sweep(network), f_grid) without the per-step records (one-row GridSweep).
+
+    f_grid : (k,) non-decreasing thresholds in units of <F>; default DEFAULT_F_GRID. The other
+    arguments are those of sweep; f_span and N come along.
+    """
+    if not isinstance(network, ContactNetwork):
+        raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
+    _check.choice("variant", variant, VARIANTS)
+    grid = _grid_arg(f_grid)
+    piece, n_pieces, boundary, modes = _one_level(network)
+    out = _run_levels(_sorted_bonds(network, _force_values(network, force)), piece, n_pieces, boundary, modes,
+                      grid=grid)
+    return _grids_from(out, n_pieces, grid, variant)[0]
+
+
+def _sweep_one(network, sorted_bonds, variant):
+    """The Sweep of the whole network (level 0 alone)."""
+    piece, n_pieces, boundary, modes = _one_level(network)
+    return _sweeps_from(_run_levels(sorted_bonds, piece, n_pieces, boundary, modes), n_pieces, variant)[0][0]
 
 
 def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", force: str = "normal") -> Sweep:

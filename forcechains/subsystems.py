@@ -121,7 +121,9 @@ def _level_arrays(network, levels):
     n_pieces = [1] + [2 ** ((k + 1) // 2) * 2 ** (k // 2) for k in range(1, levels)]
     if levels > 1:
         u, box, _, cut, diameter = _layout(network)
-        piece, boundary = _pieces_kernel(u, box, diameter, levels)
+        piece, boundary, nested = _pieces_kernel(u, box, diameter, levels)
+        if not nested:  # cannot happen with power-of-2 widths; the one-pass sweep needs it
+            raise RuntimeError("subsystems: pieces of consecutive levels are not nested")
     else:
         cut = None
         piece = np.zeros((1, network.n_nodes), np.int32)
@@ -148,3 +150,25 @@ def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "su
     piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
     modes = [mode0] + [SPAN_OPEN] * (levels - 1)
     return _sweeps_from(_run_levels(bonds, piece, n_pieces, boundary, modes, cut=cut), n_pieces, variant)
+
+
+def sweep_levels_on_grid(network: ContactNetwork, levels: int = 5, f_grid=None, *,
+                         variant: str = "sum_excl_largest_over_N", force: str = "normal"):
+    """m2 of every piece of every level on a common grid: what ensemble tables need, fast.
+
+    Returns a list (levels) of network.GridSweep, one row per piece in halve() order; row p of
+    level k equals m2_on_grid(sweep_levels(network, levels)[k][p], f_grid) bit for bit, but
+    no per-step arrays are written. f_grid : (k,) non-decreasing, in units of each piece's own
+    <F>; default network.DEFAULT_F_GRID.
+    """
+    from ._network_kernels import SPAN_OPEN
+    from .network import VARIANTS, _force_values, _grid_arg, _grids_from, _run_levels, _sorted_bonds
+
+    levels = _check_levels(network, levels)
+    _check.choice("variant", variant, VARIANTS)
+    grid = _grid_arg(f_grid)
+    bonds = _sorted_bonds(network, _force_values(network, force))
+    piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
+    modes = [mode0] + [SPAN_OPEN] * (levels - 1)
+    out = _run_levels(bonds, piece, n_pieces, boundary, modes, cut=cut, grid=grid)
+    return _grids_from(out, n_pieces, grid, variant)

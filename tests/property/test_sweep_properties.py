@@ -109,3 +109,67 @@ def test_label_index_agrees(g, u):
         assert sizes[0] == sizes.max()  # id 0 is the largest
         assert summ["m2"] == float(np.sum(np.sort(sizes)[:-1] ** 2)) / len(i)
     assert summ["m2"] == m2_on_grid(s, [f])[0]
+
+
+@st.composite
+def placed_graphs(draw, max_nodes=40, max_bonds=80):
+    """Random multigraphs on grains placed in a periodic box: bonds between any two grains (so
+    many cross piece borders), images in {-1, 0, 1}^2 (non-zero: cut from every piece), ties."""
+    n = draw(st.integers(1, max_nodes))
+    m = draw(st.integers(0, max_bonds))
+    ij = st.integers(0, n - 1)
+    i = np.array(draw(st.lists(ij, min_size=m, max_size=m)), np.int64)
+    j = np.array(draw(st.lists(ij, min_size=m, max_size=m)), np.int64)
+    force = np.array(draw(st.lists(st.integers(1, draw(st.integers(1, 8))), min_size=m, max_size=m)), float) * 0.37
+    xy = np.array(draw(st.lists(st.floats(0.0, 0.999), min_size=2 * n, max_size=2 * n))).reshape(n, 2) * [8.0, 5.0]
+    image = np.array(draw(st.lists(st.sampled_from([(0, 0)] * 4 + [(1, 0), (0, -1), (1, 1)]), min_size=m, max_size=m)),
+                     np.int64).reshape(m, 2)
+    periodic = draw(st.booleans())
+    return n, i, j, force, xy, image, periodic
+
+
+@settings(max_examples=120, deadline=None)
+@given(placed_graphs(), st.integers(1, 6))
+def test_one_pass_levels_equal_each_piece_swept_alone(g, levels):
+    """sweep_levels (one pass, nested union-find) and sweep_levels_on_grid against halve() +
+    sweep of every piece on its own, bit for bit."""
+    from forcechains.subsystems import halve, sweep_levels, sweep_levels_on_grid
+
+    n, i, j, force, xy, image, periodic = g
+    radii = np.full(n, 0.4)
+    if periodic:
+        net = ContactNetwork(n, i, j, force, image=image, periodic=True, positions=xy, radii=radii, box=np.array([8.0, 5.0]))
+    else:
+        boundary = ((xy[:, 0] < 1) * 1 + (xy[:, 0] > 7) * 2 + (xy[:, 1] < 1) * 4 + (xy[:, 1] > 4) * 8).astype(np.int64)
+        net = ContactNetwork(n, i, j, force, periodic=False, positions=xy, radii=radii, box=np.array([8.0, 5.0]),
+                             boundary=boundary)
+    pieces = halve(net, levels)
+    grid = np.linspace(0.0, 3.0, 31)
+    alone = [[sweep(p) for p in level] for level in pieces]
+    fast = sweep_levels(net, levels)
+    on_grid = sweep_levels_on_grid(net, levels, grid)
+    assert [len(a) for a in fast] == [len(a) for a in alone] == [g.m2.shape[0] for g in on_grid]
+    for a_level, b_level, g_level in zip(fast, alone, on_grid):
+        for q, (a, b) in enumerate(zip(a_level, b_level)):
+            for name in ("thresholds", "m2", "m2_clusters", "s_max", "n_clusters"):
+                assert getattr(a, name).dtype == getattr(b, name).dtype
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+            assert a.n_bonds == b.n_bonds == g_level.n_bonds[q] and a.mean_force == b.mean_force
+            np.testing.assert_array_equal([a.f_span, g_level.f_span[q]], [b.f_span, b.f_span])
+            np.testing.assert_array_equal(g_level.m2[q], m2_on_grid(b, grid))
+
+
+@settings(max_examples=100, deadline=None)
+@given(graphs(), st.sampled_from(["sum_excl_largest_over_N", "mean_s2_over_clusters"]))
+def test_sweep_on_grid_equals_m2_on_grid(g, variant):
+    from forcechains.network import sweep_on_grid
+
+    n, i, j, force, _, image = g
+    net = ContactNetwork(n, i, j, force, image=image, periodic=True)
+    grid = np.concatenate([[0.0], np.sort(force / (force.mean() if len(force) else 1.0)), [0.5, 5.0]])
+    grid.sort()
+    s = sweep(net, variant=variant)
+    fast = sweep_on_grid(net, grid, variant=variant)
+    np.testing.assert_array_equal(fast.m2[0], m2_on_grid(s, grid))
+    np.testing.assert_array_equal(fast.f_span, [s.f_span])
+    assert fast.n_bonds[0] == s.n_bonds and fast.mean_force[0] == s.mean_force

@@ -93,3 +93,36 @@ def test_needs_geometry():
         halve(net)
     with pytest.raises(InvalidInputError, match="levels"):
         halve(lattice_network("square", 4, 0), 0)
+
+
+def test_piece_kernel_matches_level_and_nests():
+    from forcechains._network_kernels import _pieces_kernel
+    from forcechains.subsystems import _layout, _level
+
+    net = lattice_network("triangular", 24, 1)
+    u, box, _, _, diameter = _layout(net)
+    piece, boundary, nested = _pieces_kernel(u, box, diameter, 9)
+    assert nested
+    for k in range(1, 9):
+        p, b, *_ = _level(u, box, k, diameter)
+        np.testing.assert_array_equal(piece[k], p)
+        np.testing.assert_array_equal(boundary[k], b)
+        # every piece of level k lies in one piece of level k - 1
+        pairs = np.unique(np.stack([piece[k], piece[k - 1]]), axis=1)
+        assert len(np.unique(pairs[0])) == pairs.shape[1]
+
+
+def test_sweep_levels_on_grid_rows_are_m2_on_grid():
+    from forcechains.network import m2_on_grid
+    from forcechains.subsystems import sweep_levels_on_grid
+
+    net = lattice_network("triangular", 16, 7)
+    grid = np.linspace(0.0, 2.0, 21)
+    for variant in ("sum_excl_largest_over_N", "mean_s2_over_clusters"):
+        fast = sweep_levels_on_grid(net, 4, grid, variant=variant)
+        for level, g in zip(sweep_levels(net, 4, variant=variant), fast):
+            assert g.m2.shape == (len(level), 21) and g.variant == variant
+            np.testing.assert_array_equal(g.m2, [m2_on_grid(s, grid) for s in level])
+            np.testing.assert_array_equal(g.n_bonds, [s.n_bonds for s in level])
+    with pytest.raises(InvalidInputError, match="f_grid: expected non-decreasing"):
+        sweep_levels_on_grid(net, 2, [1.0, 0.5])
