@@ -281,6 +281,21 @@ def test_a_second_job_on_the_same_output_is_refused(tmp_path):
     assert run_job(spec, out, None, "--no-warmup").returncode == 0
 
 
+def test_no_root_work_leaves_the_tasks_to_the_workers(tmp_path):
+    import json
+
+    spec = tmp_path / "job.toml"
+    spec.write_text(GOOD.replace("count = 1", "count = 3"))
+    out, summary = tmp_path / "job.h5", tmp_path / "summary.json"
+    proc = run_job(spec, out, 2, "--no-root-work", "--no-warmup", "--summary-json", summary)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(summary.read_text())
+    assert s["status"] == "complete" and s["done"] == 3 and s["failed"] == 0
+    assert s["per_rank"]["0"]["tasks"] == 0 and s["per_rank"]["1"]["tasks"] == 3
+    assert 0 < s["per_rank"]["1"]["busy_s"] <= s["compute_s"]
+    assert run_job(spec, tmp_path / "x.h5", 1, "--no-root-work").returncode == 2
+
+
 def test_max_tasks_runs_a_job_in_chunks(tmp_path):
     spec = tmp_path / "chunks.toml"
     spec.write_text(GOOD.replace("count = 1", "count = 3"))
