@@ -579,3 +579,9 @@ def _args():
 if pn.state.served:  # `panel serve apps/explorer.py --args FILE`: runs once per browser session
     _path, _backend = _args()
     create_app(_path, backend=_backend).servable(title="forcechains explorer")
+
+
+if __name__ == "__main__":  # `python apps/explorer.py [FILE]`: the same as `forcechains app [FILE]`
+    from forcechains.cli import main
+
+    sys.exit(main(["app", *sys.argv[1:]]))

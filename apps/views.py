@@ -25,6 +25,16 @@ SIZE_COLOURS = ["#440154", "#3b528b", "#21918c", "#5ec962", "#e5a000", "#d62728"
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
 
 
+def _figure(name, **kw):
+    """A Bokeh figure whose save tool writes `forcechains_<name>.png` without asking for a name."""
+    from bokeh.models import SaveTool
+
+    fig = figure(name=name, tools=TOOLS, **kw)
+    fig.select_one(SaveTool).filename = f"forcechains_{name}"
+    fig.toolbar.logo = None
+    return fig
+
+
 def cluster_colours(labels) -> np.ndarray:
     """Colour index per bond from the library's cluster labels (-1 = below the threshold).
 
@@ -83,10 +93,9 @@ class PackingFigure:
 
     def __init__(self, width=620, backend="canvas"):
         self.width = width
-        self.fig = figure(
-            width=width, height=width, output_backend=backend, tools=TOOLS, match_aspect=True,
+        self.fig = _figure(
+            "packing", width=width, height=width, output_backend=backend, match_aspect=True,
             x_range=Range1d(0, 1), y_range=Range1d(0, 1), x_axis_label="x / R̄", y_axis_label="y / R̄",
-            name="packing",
         )
         self.fig.grid.visible = False
         self.fig.toolbar.logo = None
@@ -167,7 +176,7 @@ def info_html(summary, f, n_bonds, kept, f_span=None) -> str:
 # ---------------------------------------------------------------------- m2(f) and P(F)
 def m2_figure(width=520, height=330, backend="canvas"):
     """m2(f): the sample's curve, the set's mean with its error band, a marker at f."""
-    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="m2",
+    fig = _figure("m2", width=width, height=height, output_backend=backend,
                  x_axis_label="f / ⟨F⟩", y_axis_label="m₂(f)  (largest cluster excluded, per bond)")
     fig.toolbar.logo = None
     src = {
@@ -190,8 +199,8 @@ def m2_figure(width=520, height=330, backend="canvas"):
 
 def hist_figure(width=520, height=260, backend="canvas"):
     """P(F/<F>) of the set, log scale, with the threshold marked."""
-    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, y_axis_type="log",
-                 name="pf", x_axis_label="F / ⟨F⟩", y_axis_label="P(F / ⟨F⟩)")
+    fig = _figure("pf", width=width, height=height, output_backend=backend, y_axis_type="log",
+                  x_axis_label="F / ⟨F⟩", y_axis_label="P(F / ⟨F⟩)")
     fig.toolbar.logo = None
     src = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_hist")
     fig.quad(left="left", right="right", top="top", bottom="bottom", source=src,
@@ -227,7 +236,7 @@ def collapse_figure(sizes, width=620, height=430, backend="canvas"):
     (x, y, lo, hi and a fixed colour per point, drawn as error bars and markers) and
     `collapse_lines` (one row per size). Returns (figure, points source, lines source, window box).
     """
-    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="collapse",
+    fig = _figure("collapse", width=width, height=height, output_backend=backend,
                  x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
                  x_axis_label="x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]",
                  y_axis_label="y = N^(−φ) · m₂")
@@ -272,7 +281,7 @@ def universal_figure(names, width=620, height=430, backend="canvas"):
     Per table one colour, a points source `universal_<q>` (x, y, lo, hi) and a lines source
     `universal_lines_<q>` (one row per size). Returns (figure, [(points, lines)], window box).
     """
-    fig = figure(width=width, height=height, output_backend=backend, tools=TOOLS, name="universal",
+    fig = _figure("universal", width=width, height=height, output_backend=backend,
                  x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
                  x_axis_label="A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", y_axis_label="B · N^(−φ) · m₂")
     fig.toolbar.logo = None

@@ -193,3 +193,16 @@ def test_universal_fit_equals_cli(page, served, artifacts, console):
     page.wait_for_timeout(300)
     page.screenshot(path=artifacts / "universal_view.png")
     assert not js_errors(console), console
+
+
+def test_png_export_of_collapse(page, served):
+    """The toolbar's save tool downloads the current collapse figure as a PNG."""
+    goto_app(page, served.url)
+    page.get_by_text("Collapse", exact=True).click()
+    expect(page.locator(".s-value")).to_contain_text("S = ")
+    with page.expect_download() as info:
+        page.locator(".collapse-pane .bk-tool-icon-save").click()
+    assert info.value.suggested_filename == "forcechains_collapse.png"
+    data = open(info.value.path(), "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    assert non_background_fraction(data) > 0.02

@@ -108,3 +108,20 @@ def test_selection_follows_file(small_ensemble):
     s.level = 0
     assert s.piece == 0 and s.network().periodic
     assert s.size_index() == len(s.table().sizes) - 1
+
+
+def test_app_cli_refuses_bad_port(capsys):
+    from forcechains.cli import main
+
+    assert main(["app", "--port", "70000", "--no-show"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["forcechains: error: --port: expected an integer <= 65535, got 70000"]
+
+
+def test_default_ensemble_is_readable():
+    from forcechains.data import default_ensemble
+
+    s = ExplorerState(default_ensemble(progress=False))
+    assert s.message == ""
+    assert len(s.ensemble.packing_sets) == 2 and set(s.ensemble.tables) == set(s.ensemble.packing_sets)
+    assert all(len(t.sizes) == 4 for t in s.ensemble.tables.values())
