@@ -25,6 +25,8 @@ def register(sub):
     p.add_argument("--no-show", action="store_true", help="do not open a browser tab")
     p.add_argument("--backend", default="canvas", choices=("canvas", "webgl"),
                    help="Bokeh output backend (webgl is faster with a real GPU)")
+    p.add_argument("--check", action="store_true",
+                   help="build the app once without serving, print what it shows and exit (0 if the file loaded)")
     p.set_defaults(run=run)
 
 
@@ -55,6 +57,8 @@ def run(args):
     else:
         path = os.path.abspath(path)
     explorer = _import_explorer()
+    if args.check:
+        return _check_app(explorer, path, args.backend)
     try:  # report a bad file on the terminal now; the page shows it too and the server stays up
         from apps.ensemble import load
 
@@ -73,4 +77,26 @@ def run(args):
 
     pn.serve({"explorer": session}, port=port, address=args.address, websocket_origin=origins,
              show=not args.no_show, title="forcechains explorer", liveness=True)
+    return 0
+
+
+def _check_app(explorer, path, backend):
+    """Build one session's views (no server) and print a summary: a smoke test for scripts and CI."""
+    app = explorer.Explorer(path, backend=backend)
+    s = app.state
+    if s.message:
+        return 2  # the message is already on stderr
+    print(f"forcechains app --check: {path}")
+    print(f"  sets: {', '.join(s.ensemble.set_names)}")
+    if s.has_packing:
+        net = s.network()
+        _, summary, kept = s.clusters_at()
+        print(f"  packing {s.set_name}/{s.sample}: {net.n_nodes} grains, {net.n_contacts} bonds; at f = {s.threshold:.2f} <F>: "
+              f"{summary['n_clusters']} clusters, largest {summary['s_max']} bonds, m2 = {summary['m2']:.4g}")
+    if s.table() is not None:
+        quality, why = s.quality()
+        print(f"  collapse of {s.set_name}: sizes N = {', '.join(f'{n:.0f}' for n in s.table().sizes)}; "
+              f"S = {quality:.4g} at phi = {s.phi:.3f}, nu = {s.nu:.3f}, f_c = {s.f_c:.3f}")
+    else:
+        print(f"  {s.ensemble.no_sweeps_message}")
     return 0

@@ -125,3 +125,13 @@ def test_default_ensemble_is_readable():
     assert s.message == ""
     assert len(s.ensemble.packing_sets) == 2 and set(s.ensemble.tables) == set(s.ensemble.packing_sets)
     assert all(len(t.sizes) == 4 for t in s.ensemble.tables.values())
+
+
+def test_app_check_mode(capsys, tmp_path):
+    from forcechains.cli import main
+
+    assert main(["app", "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "clusters" in out and "S = " in out
+    assert main(["app", str(tmp_path / "missing.h5"), "--check"]) == 2
+    assert "expected an existing file" in capsys.readouterr().err
