@@ -33,6 +33,14 @@ CONVENTIONS = {
 }
 
 
+def _unreadable(path, exc):
+    """The error for an h5py OSError: a lock held by another process, or not an HDF5 file."""
+    text = str(exc).lower()
+    if "lock" in text or getattr(exc, "errno", None) == 11:
+        return InvalidInputError(f"{path}: expected a file no other process is writing, got a locked file")
+    return SchemaError(f"{path}: expected a {SCHEMA_NAME} HDF5 file, got a file that is not HDF5")
+
+
 def _check_schema(f, path):
     name = f.attrs.get("schema")
     if isinstance(name, bytes):
@@ -61,8 +69,8 @@ def check_output(path) -> None:
         try:
             with h5py.File(path, "r") as f:
                 _check_schema(f, path)
-        except OSError:
-            raise SchemaError(f"{path}: expected a {SCHEMA_NAME} HDF5 file, got a file that is not HDF5") from None
+        except OSError as exc:
+            raise _unreadable(path, exc) from None
         return
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
@@ -82,8 +90,8 @@ def open_store(path, mode="r"):
             raise InvalidInputError(f"input: expected an existing file, got {path!r}")
         try:
             f = h5py.File(path, "r")
-        except OSError:
-            raise SchemaError(f"{path}: expected a {SCHEMA_NAME} HDF5 file, got a file h5py cannot open") from None
+        except OSError as exc:
+            raise _unreadable(path, exc) from None
         try:
             _check_schema(f, path)
         except BaseException:

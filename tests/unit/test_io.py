@@ -76,3 +76,24 @@ def test_existing_group_not_overwritten(tmp_path):
         io.write_packing(f, "s", 0, _packing())
         with pytest.raises(InvalidInputError, match="existing"):
             io.write_packing(f, "s", 0, _packing())
+
+
+def test_file_locked_by_a_writer_is_not_called_foreign(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "p.h5"
+    with io.open_store(path, "a") as f:
+        io.write_packing(f, "s", 0, _packing())
+    # Another process holding the file open for writing: HDF5's lock refuses us.
+    holder = subprocess.Popen(
+        [sys.executable, "-c", f"import h5py, sys, time; f = h5py.File({str(path)!r}, 'a'); print('ok', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "ok"
+        with pytest.raises(InvalidInputError, match="locked file"):
+            io.check_output(path)
+    finally:
+        holder.kill()
+        holder.wait()
