@@ -5,6 +5,7 @@ Cluster size = number of bonds. Every subsystem level of one packing is swept in
 one global force order: a grain belongs to exactly one piece per level, so one union-find table
 per level over the global grain ids serves all pieces of that level without interference.
 """
+
 import numpy as np
 
 from ._numba import njit
@@ -67,7 +68,7 @@ def _find_offset_kernel(node, k, x, out):
 
 
 @njit
-def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
+def _sweep_kernel(order, bi, bj, bf, bcut, bimage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
                   smax_out, ncl_out):
     """Add bonds in decreasing force order, tied forces as one step, at every level at once.
 
@@ -78,11 +79,12 @@ def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, gr
     sizes, sides and images are those of independent union-find per piece: the partition is the
     same, only the trees differ.
 
-    Parameters (plain arrays, bonds already in decreasing force order)
-    si, sj : (m,) int64 grains; sf : (m,) float64 forces, non-increasing
-    scut : (m,) bool bonds excluded from every level >= 1 (they must include every bond with a
+    Parameters (plain arrays in the network's bond order; gathered here, once)
+    order : (m,) int64 bond indices in order of non-increasing force
+    bi, bj : (m,) int64 grains; bf : (m,) float64 forces
+    bcut : (m,) bool bonds excluded from every level >= 1 (they must include every bond with a
         non-zero image), or (0,)
-    simage : (m, 2) int64 bond images (level 0 in mode SPAN_WRAP), else any (1, 2)
+    bimage : (m, 2) int64 bond images (level 0 in mode SPAN_WRAP), else any (1, 2)
     piece : (L, n_nodes) int32 piece of each grain at each level >= 1 (-1: none; row 0 ignored);
         a bond is in piece p of level k when both its grains are and it is not cut
     n_pieces : (L,) int64 pieces per level (n_pieces[0] = 1)
@@ -103,11 +105,12 @@ def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, gr
     gives the same bits; 0 for a piece without bonds); n_bonds : (P,) int64; span_force : (P,)
     float64 force of the first spanning step (nan if none).
     """
-    m = si.shape[0]
+    m = order.shape[0]
     n = piece.shape[1]
     L = piece.shape[0]
     G = grid.shape[0]
-    use_cut = scut.shape[0] > 0
+    use_cut = bcut.shape[0] > 0
+    wrap = modes[0] == SPAN_WRAP
     base = np.zeros(L + 1, np.int64)
     for k in range(L):
         base[k + 1] = base[k] + n_pieces[k]
@@ -135,13 +138,24 @@ def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, gr
     # in decreasing force order), so every step is written once, in final form, into its
     # piece's block of the outputs
     depth = np.zeros(m, np.int8)
+    si = np.empty(m, np.int32)
+    sj = np.empty(m, np.int32)
+    sf = np.empty(m, np.float64)
+    simage = np.zeros((m if wrap else 0, 2), np.int64)
     n_bonds = np.zeros(P, np.int64)
     force_sum = np.zeros(P, np.float64)
     for t in range(m):
-        a = si[t]
-        c = sj[t]
+        b = order[t]
+        a = bi[b]
+        c = bj[b]
+        si[t] = a
+        sj[t] = c
+        sf[t] = bf[b]
+        if wrap:
+            simage[t, 0] = bimage[b, 0]
+            simage[t, 1] = bimage[b, 1]
         d = 0
-        if not (use_cut and scut[t]):
+        if not (use_cut and bcut[b]):
             for k in range(1, L):
                 q = node[a, k, _PIECE]
                 if q < 0 or node[c, k, _PIECE] != q:
@@ -265,6 +279,27 @@ def _sweep_kernel(si, sj, sf, scut, simage, piece, n_pieces, boundary, modes, gr
             m2g[p, g] = last[p]
             m2cg[p, g] = lastc[p]
     return start, n_steps, m2g, m2cg, mean, n_bonds, span_force
+
+
+@njit
+def _wrap_kernel(positions, origin, box):
+    """np.mod(positions - origin, box) with results equal to box set to 0, bit for bit.
+
+    np.mod of floats is fmod (exact) moved by +box when its sign differs from box's; done
+    here in one pass instead of numpy's divmod loop (ten times slower). box > 0.
+    """
+    n = positions.shape[0]
+    u = np.empty((n, 2), np.float64)
+    for x in range(n):
+        for d in range(2):
+            b = box[d]
+            r = np.fmod(positions[x, d] - origin[d], b)
+            if r == 0.0:
+                r = 0.0  # numpy returns +0 for a positive box
+            elif r < 0.0:
+                r += b
+            u[x, d] = 0.0 if r >= b else r
+    return u
 
 
 @njit

@@ -112,18 +112,16 @@ def _span_mode(network):
     return SPAN_NONE
 
 
-def _sorted_bonds(network, forces, order=None):
-    """Bond arrays gathered once into decreasing force order: (order, i, j, force, image)."""
-    if order is None:
-        order = np.argsort(-forces)
-    image = np.take(network.image, order, axis=0) if network.image is not None else None
-    return order, network.i[order], network.j[order], forces[order], image
+def _force_order(forces):
+    """Bond indices in order of decreasing force (the one sort of a sweep, all levels)."""
+    return np.argsort(-forces)
 
 
-def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, grid=None):
+def _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=None, grid=None):
     """Sweep every piece of every level in one pass over the sorted bonds (_sweep_kernel).
 
-    sorted_bonds : from _sorted_bonds (one sort serves every level); piece : (L, n_nodes) int32
+    forces : (m,) the swept force of each bond; order : from _force_order (one sort serves
+    every level); piece : (L, n_nodes) int32
     (row 0 ignored: level 0 is one piece of every grain; -1: in no piece; pieces of level k + 1
     nested in those of level k); n_pieces : (L,) pieces per level; boundary : (L, n_nodes) side
     masks of the SPAN_OPEN levels; modes : (L,) span modes; cut : (m,) bool in the network's
@@ -131,16 +129,14 @@ def _run_levels(sorted_bonds, piece, n_pieces, boundary, modes, cut=None, grid=N
     per-step outputs, or None. Returns the kernel's arrays; raises for a piece with bonds but
     zero mean force.
     """
-    order, si, sj, sf, simage = sorted_bonds
-    if SPAN_WRAP not in modes or simage is None:
-        simage = np.zeros((1, 2), np.int64)
-    scut = np.zeros(0, np.bool_) if cut is None else cut[order]
+    image = network.image if SPAN_WRAP in modes and network.image is not None else np.zeros((1, 2), np.int64)
+    cut = np.zeros(0, np.bool_) if cut is None else cut
     # the step outputs in one block (rows: thresholds, m2, m2c, s_max, n_clusters), sized for
     # every bond in every level: one large allocation is faulted in far faster than five
-    steps = np.empty((5, 0 if grid is not None else si.shape[0] * len(n_pieces)))
+    steps = np.empty((5, 0 if grid is not None else order.shape[0] * len(n_pieces)))
     grid = np.zeros(0) if grid is None else grid
     cols = (steps[0], steps[1], steps[2], steps[3].view(np.int64), steps[4].view(np.int64))
-    out = _sweep_kernel(si, sj, sf, scut, simage, piece, np.asarray(n_pieces, np.int64), boundary,
+    out = _sweep_kernel(order, network.i, network.j, forces, cut, image, piece, np.asarray(n_pieces, np.int64), boundary,
                         np.asarray(modes, np.int64), grid, *cols)
     mean, nb = out[4], out[5]
     if np.any((nb > 0) & (mean <= 0.0)):
@@ -215,15 +211,16 @@ def sweep_on_grid(network: ContactNetwork, f_grid=None, *, variant: str = "sum_e
     _check.choice("variant", variant, VARIANTS)
     grid = _grid_arg(f_grid)
     piece, n_pieces, boundary, modes = _one_level(network)
-    out = _run_levels(_sorted_bonds(network, _force_values(network, force)), piece, n_pieces, boundary, modes,
-                      grid=grid)
+    forces = _force_values(network, force)
+    out = _run_levels(network, forces, _force_order(forces), piece, n_pieces, boundary, modes, grid=grid)
     return _grids_from(out, n_pieces, grid, variant)[0]
 
 
-def _sweep_one(network, sorted_bonds, variant):
+def _sweep_one(network, forces, order, variant):
     """The Sweep of the whole network (level 0 alone)."""
     piece, n_pieces, boundary, modes = _one_level(network)
-    return _sweeps_from(_run_levels(sorted_bonds, piece, n_pieces, boundary, modes), n_pieces, variant)[0][0]
+    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes)
+    return _sweeps_from(out, n_pieces, variant)[0][0]
 
 
 def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", force: str = "normal") -> Sweep:
@@ -253,7 +250,8 @@ def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", 
     if not isinstance(network, ContactNetwork):
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
     _check.choice("variant", variant, VARIANTS)
-    return _sweep_one(network, _sorted_bonds(network, _force_values(network, force)), variant)
+    forces = _force_values(network, force)
+    return _sweep_one(network, forces, _force_order(forces), variant)
 
 
 def m2_on_grid(sweep: Sweep, f_grid) -> np.ndarray:
@@ -399,9 +397,8 @@ class LabelIndex:
             raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
         self.network = network
         forces = _force_values(network, force)
-        bonds = _sorted_bonds(network, forces)
-        self._order = bonds[0]
-        self.sweep = _sweep_one(network, bonds, VARIANTS[0])
+        self._order = _force_order(forces)
+        self.sweep = _sweep_one(network, forces, self._order, VARIANTS[0])
         mean = self.sweep.mean_force
         # forces in units of <F>, decreasing along the order (the same division as the sweep)
         self._sorted_f = forces[self._order] / mean if network.n_contacts else np.empty(0)

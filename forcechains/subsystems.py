@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _check
+from ._network_kernels import _wrap_kernel
 from .errors import InvalidInputError
 from .records import ContactNetwork
 
@@ -31,9 +32,8 @@ def _layout(network):
     box = np.asarray(network.box, float)
     if np.any(box <= 0):
         raise InvalidInputError(f"box: expected positive side lengths, got {box.tolist()}")
-    origin = np.zeros(2) if network.origin is None else np.asarray(network.origin)
-    u = np.mod(network.positions - origin, box)
-    u = np.where(u >= box, 0.0, u)  # mod can round up to box itself
+    origin = np.zeros(2) if network.origin is None else np.asarray(network.origin, float)
+    u = _wrap_kernel(network.positions, origin, box)  # np.mod, and mod rounded up to box -> 0
     i, j = network.i, network.j
     if not network.periodic:
         cut = np.zeros(network.n_contacts, bool)
@@ -142,14 +142,16 @@ def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "su
     global grain ids). The result is bit-identical to sweeping each piece of halve() on its own.
     """
     from ._network_kernels import SPAN_OPEN
-    from .network import VARIANTS, _force_values, _run_levels, _sorted_bonds, _sweeps_from
+    from .network import VARIANTS, _force_order, _force_values, _run_levels, _sweeps_from
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
-    bonds = _sorted_bonds(network, _force_values(network, force))
+    forces = _force_values(network, force)
+    order = _force_order(forces)
     piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
     modes = [mode0] + [SPAN_OPEN] * (levels - 1)
-    return _sweeps_from(_run_levels(bonds, piece, n_pieces, boundary, modes, cut=cut), n_pieces, variant)
+    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=cut)
+    return _sweeps_from(out, n_pieces, variant)
 
 
 def sweep_levels_on_grid(network: ContactNetwork, levels: int = 5, f_grid=None, *,
@@ -162,13 +164,14 @@ def sweep_levels_on_grid(network: ContactNetwork, levels: int = 5, f_grid=None, 
     <F>; default network.DEFAULT_F_GRID.
     """
     from ._network_kernels import SPAN_OPEN
-    from .network import VARIANTS, _force_values, _grid_arg, _grids_from, _run_levels, _sorted_bonds
+    from .network import VARIANTS, _force_order, _force_values, _grid_arg, _grids_from, _run_levels
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
     grid = _grid_arg(f_grid)
-    bonds = _sorted_bonds(network, _force_values(network, force))
+    forces = _force_values(network, force)
+    order = _force_order(forces)
     piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
     modes = [mode0] + [SPAN_OPEN] * (levels - 1)
-    out = _run_levels(bonds, piece, n_pieces, boundary, modes, cut=cut, grid=grid)
+    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=cut, grid=grid)
     return _grids_from(out, n_pieces, grid, variant)

@@ -2,10 +2,15 @@
 
 Units: times in milliseconds; f in units of the sample's mean force; N in bonds.
 
-1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five subsystem levels (one sort, one
-   union-find pass per level: subsystems.sweep_levels), against np.argsort of its forces measured
-   in the same process (the goal is a ratio <= 3); also the sweep of the full cell alone, the
-   naive route (halve, then sweep every piece with its own sort) and one LabelIndex.labels call.
+1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five
+   subsystem levels (one sort, one nested union-find pass for every level: subsystems.sweep_levels,
+   per-step Sweep records; and subsystems.sweep_levels_on_grid, m2 straight onto the 401-point
+   grid), against np.argsort of its forces measured in the same process (the goal is a ratio
+   <= 3); also the sweep of the full cell alone, the naive route (halve, then sweep every piece
+   with its own sort) and one LabelIndex.labels call.
+   Then a profile of sweep_levels by phase: the sort, the layout (wrap, cut flags), the pieces,
+   and the kernel cut short after its first pass and after its union-find (copies of the
+   kernel's own source with the later stages removed), the full kernel, and the Sweep records.
    The network is a packing's (forcechains.contacts): the first of --packing FILE, else a new
    10,000-grain Hertz packing (p = 1e-2, d = 0.2; about 27,000 bonds); --lattice uses a periodic
    triangular lattice of L = 90 instead (24,300 bonds, i.i.d. forces).
@@ -64,10 +69,11 @@ def _cpu_median(fn, repeats):
 def speed(net, repeats=7):
     """Rows of median wall and CPU times (ms) and their ratios to one np.argsort of the forces."""
     from ..network import LabelIndex, sweep
-    from ..subsystems import halve, sweep_levels
+    from ..subsystems import halve, sweep_levels, sweep_levels_on_grid
 
     sweep(net)
     sweep_levels(net, 5)  # compile outside the timings
+    sweep_levels_on_grid(net, 5)
     li = LabelIndex(net)
     li.labels(1.0)
     pieces = halve(net, 5)
@@ -75,12 +81,17 @@ def speed(net, repeats=7):
         ("np.argsort(force) (baseline)", lambda: np.argsort(net.force), repeats),
         ("sweep, full cell", lambda: sweep(net), repeats),
         ("sweep_levels, 5 levels (31 samples)", lambda: sweep_levels(net, 5), repeats),
+        ("sweep_levels_on_grid, 5 levels, 401 f", lambda: sweep_levels_on_grid(net, 5), repeats),
         ("halve(5) (piece records)", lambda: halve(net, 5), max(3, repeats // 2)),
         ("sweep of every halve() piece, own sorts", lambda: [[sweep(p) for p in level] for level in pieces],
          max(3, repeats // 2)),
         ("LabelIndex.labels(f)", lambda: li.labels(1.3), repeats),
         ("LabelIndex.summary(f)", lambda: li.summary(1.3), repeats),
     ]
+    return _timed(cases)
+
+
+def _timed(cases):
     rows = []
     for what, fn, r in cases:
         wall, _ = median_time(fn, r)
@@ -89,6 +100,66 @@ def speed(net, repeats=7):
         row["x_argsort"] = row["ms"] / rows[0]["ms"]
         row["cpu_x_argsort"] = row["cpu_ms"] / rows[0]["cpu_ms"]
     return rows
+
+
+def _kernel_stage(name, cut_at, replacement):
+    """A copy of _sweep_kernel with one stage removed (profiling only; not cached)."""
+    import inspect
+
+    import numba
+
+    from .. import _network_kernels as kernels
+
+    src = inspect.getsource(kernels._sweep_kernel.py_func).replace("@njit\n", "", 1)
+    if src.count(cut_at) != 1:
+        raise RuntimeError(f"bench: kernel source changed, cannot cut it at {cut_at.strip()!r}")
+    src = src.replace(cut_at, replacement).replace("def _sweep_kernel(", f"def {name}(", 1)
+    scope = dict(kernels.__dict__)
+    exec(src, scope)
+    return numba.njit(nogil=True)(scope[name])
+
+
+def phases(net, repeats=7):
+    """Median times of the phases of sweep_levels(net, 5), against np.argsort of the forces."""
+    from .. import network as nw
+    from .. import subsystems as sub
+    from .._network_kernels import SPAN_OPEN, _pieces_kernel, _sweep_kernel
+
+    first = _kernel_stage("_first_pass_only", "    mean = np.zeros(P, np.float64)\n",
+                          "    return n_bonds\n    mean = np.zeros(P, np.float64)\n")
+    no_out = _kernel_stage("_union_find_only", "        if n_touched > 0 and (t + 1 == m or sf[t + 1] != f):",
+                           "        n_touched = 0\n        if False:")
+    forces = net.force
+    order = nw._force_order(forces)
+    u, box, _, cut, diameter = sub._layout(net)
+    piece, n_pieces, boundary, mode0, cut = sub._level_arrays(net, 5)
+    modes = np.array([mode0] + [SPAN_OPEN] * 4)
+    image = net.image if net.image is not None else np.zeros((1, 2), np.int64)
+    npc = np.array(n_pieces)
+    m = order.shape[0]
+    e = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+
+    def block():
+        b = np.empty((5, 5 * m))
+        return b[0], b[1], b[2], b[3].view(np.int64), b[4].view(np.int64)
+
+    args = (order, net.i, net.j, forces, cut, image, piece, npc, boundary, modes)
+    out = nw._run_levels(net, forces, order, piece, n_pieces, boundary, modes, cut=cut)
+    for fn in (first, no_out):
+        fn(*args, np.zeros(0), *e)
+    cases = [
+        ("np.argsort(force) (baseline)", lambda: np.argsort(forces), repeats),
+        ("sort: argsort(-F)", lambda: nw._force_order(forces), repeats),
+        ("layout: wrap, cut flags, 2R", lambda: sub._layout(net), repeats),
+        ("pieces + side masks, levels 1-4", lambda: _pieces_kernel(u, box, diameter, 5), repeats),
+        ("kernel: tables + first pass", lambda: first(*args, np.zeros(0), *e), repeats),
+        ("kernel: + union-find, 5 levels", lambda: no_out(*args, np.zeros(0), *e), repeats),
+        ("kernel: + per-step outputs (full)", lambda: _sweep_kernel(*args, np.zeros(0), *block()), repeats),
+        ("kernel: grid outputs instead", lambda: _sweep_kernel(*args, nw.DEFAULT_F_GRID, *e), repeats),
+        ("31 Sweep records", lambda: nw._sweeps_from(out, n_pieces, nw.VARIANTS[0]), repeats),
+        ("sweep_levels(net, 5), all phases", lambda: sub.sweep_levels(net, 5), repeats),
+    ]
+    return _timed(cases)
 
 
 def error_vs_samples(size=64, counts=(25, 100, 400, 1600), seed=0):
@@ -135,9 +206,13 @@ def run(args):
     print(f"# speed: {what}, {net.n_contacts} bonds, {net.n_nodes} grains")
     rows = speed(net, args.repeats)
     print_table(rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
+    print("# phases of sweep_levels(net, 5) (kernel rows are cumulative)")
+    phase_rows = phases(net, args.repeats)
+    print_table(phase_rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
     print(f"# error: m2 at f_c, triangular lattice L={args.error_size}")
     err = error_vs_samples(args.error_size, tuple(sorted(args.samples)))
     print_table(err, ["samples", "N", "m2(f_c)", "rel_err", "rel_spread", "1.6/sqrt(n)", "seconds"])
     if args.json:
-        write_json(args.json, {"network": what, "n_bonds": net.n_contacts, "speed": rows, "error": err})
+        write_json(args.json, {"network": what, "n_bonds": net.n_contacts, "speed": rows, "phases": phase_rows,
+                               "error": err})
     return 0

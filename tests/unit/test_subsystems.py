@@ -126,3 +126,17 @@ def test_sweep_levels_on_grid_rows_are_m2_on_grid():
             np.testing.assert_array_equal(g.n_bonds, [s.n_bonds for s in level])
     with pytest.raises(InvalidInputError, match="f_grid: expected non-decreasing"):
         sweep_levels_on_grid(net, 2, [1.0, 0.5])
+
+
+def test_wrap_kernel_is_np_mod_bit_for_bit():
+    from forcechains._network_kernels import _wrap_kernel
+
+    rng = np.random.default_rng(3)
+    box = np.array([97.3, 41.1])
+    pos = rng.normal(0.0, 300.0, (2000, 2))
+    pos[:8] = [[0.0, -0.0], [97.3, 41.1], [-97.3, -41.1], [-1e-18, -1e-300], [97.3 - 1e-14, 82.2 - 1e-15],
+               [5e-324, -5e-324], [194.6, -82.2], [1e300, -1e300]]
+    origin = np.array([0.3, -1.7])
+    ref = np.mod(pos - origin, box)
+    ref = np.where(ref >= box, 0.0, ref)
+    assert _wrap_kernel(pos, origin, box).tobytes() == ref.tobytes()
