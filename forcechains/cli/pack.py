@@ -51,13 +51,23 @@ class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaults
     pass
 
 
-def _existing(path, set_):
-    """(next index, largest stored seed or -1, stored seeds) of a set in an existing file."""
+def _existing(path, set_, wanted):
+    """(next index, largest stored seed or -1, stored seeds) of a set in an existing file.
+
+    Set names round the pressure (io.set_name): a stored packing whose parameters differ from
+    `wanted` (e.g. p = 2.4e-3 stored under the name of 2e-03) is refused rather than mixed in.
+    """
     if not os.path.exists(path):
         return 0, -1, set()
     indices, seeds = [], set()
     with io.open_store(path) as f:
         for _, idx, packing in io.read_packings(f, set_) if f"packings/{set_}" in f else ():
+            for key, value in wanted.items():
+                got = packing.params.get(key, packing.n_particles if key == "n_particles" else None)
+                if got is not None and got != value:
+                    raise InvalidInputError(
+                        f"{key}: expected the value stored in set {set_!r} ({got!r}), got {value!r} "
+                        "(use another --out)")
             indices.append(idx)
             seed = packing.params.get("seed")
             if seed is not None:
@@ -81,7 +91,8 @@ def run(args):
         raise InvalidInputError(f"friction: expected a finite number >= 0, got {args.friction}")
     io.check_output(args.out)
     set_ = io.set_name(law, pressure, d, n, args.friction if law == "hertz-mindlin" else None)
-    index, top_seed, stored = _existing(args.out, set_)
+    wanted = {"n_particles": n, "pressure": pressure, "polydispersity": d}
+    index, top_seed, stored = _existing(args.out, set_, wanted)
     if args.seed is None:
         seed0 = top_seed + 1
     else:

@@ -124,3 +124,13 @@ def test_help_and_subprocess_entry_point():
     assert res.returncode == 0 and "--pressure" in res.stdout and "seed" in res.stdout
     res = subprocess.run([sys.executable, "-m", "forcechains", "pack", "--n", "1"], capture_output=True, text=True)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_rounded_set_name_never_mixes_parameters(tmp_path, capsys):
+    # set names round the pressure to one digit: 2.4e-2 and 2e-2 share 'p2e-02'
+    out = tmp_path / "p.h5"
+    argv = ["pack", "--n", "40", "--quiet", "--count", "1", "--out", str(out)]
+    assert main([*argv, "--pressure", "2e-2"]) == 0
+    before = out.read_bytes()
+    _fails_cleanly(capsys, [*argv, "--pressure", "2.4e-2"], "pressure")
+    assert out.read_bytes() == before
