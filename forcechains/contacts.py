@@ -169,13 +169,17 @@ def find_contacts(packing: Packing) -> ContactNetwork:
     ContactNetwork with periodic=True, source='packing', bonds i < j (i == j only for a grain
     touching its own image) between non-rattlers, force = normal force magnitude, branch =
     x_j + image * L - x_i, image = periodic image of j seen from i, rattler flags, positions,
-    radii, box = (L, L), and for frictional packings tangential = |F_t| (0 where no spring).
+    radii, box = (L, L), and for frictional packings tangential = |F_t| (0 where no spring) and
+    sliding = contacts at the Coulomb cap mu F_n (mu from packing.params['friction']).
     """
     a = _analyse(packing)
     b = a["bond"]
-    tangential = None
+    tangential = sliding = None
     if a["tangential"] is not None:
         tangential = np.hypot(a["tangential"][b, 0], a["tangential"][b, 1])
+        mu = float(packing.params.get("friction") or 0.0)
+        # At the Coulomb cap to round-off: the DEM caps |F_t| at exactly mu F_n.
+        sliding = (tangential >= mu * a["force"][b] * (1.0 - 1e-9)) & (mu * a["force"][b] > 0)
     box = float(packing.box_length)
     return ContactNetwork(
         n_nodes=packing.n_particles,
@@ -183,6 +187,7 @@ def find_contacts(packing: Packing) -> ContactNetwork:
         j=a["j"][b],
         force=a["force"][b],
         tangential=tangential,
+        sliding=sliding,
         branch=a["branch"][b],
         image=a["image"][b],
         positions=packing.positions,

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from forcechains.contacts import find_contacts, packing_stats, rattlers
+from forcechains.packing import make_packing
 from forcechains.errors import InvalidInputError
 from forcechains.packing.potentials import normal_force
 from forcechains.records import Packing
@@ -99,3 +100,20 @@ def test_normal_force_law():
 def test_bad_input():
     with pytest.raises(InvalidInputError, match="packing"):
         find_contacts("not a packing")
+
+
+def test_sliding_flags_contacts_at_the_coulomb_cap():
+    import dataclasses
+
+    from forcechains.packing.dem import make_frictional_packing
+
+    packing = make_frictional_packing(64, 1e-3, 0.2, seed=0, friction=0.5)
+    mu = packing.params["friction"]
+    net = find_contacts(packing)
+    assert net.sliding is not None and not net.sliding.any()  # at rest no contact sits at the cap
+    ratio = net.tangential / (mu * net.force)
+    # Scale every spring so the most mobilised contact lands exactly on the cap.
+    capped = dataclasses.replace(packing, spring_forces=packing.spring_forces / ratio.max())
+    flagged = find_contacts(capped).sliding
+    assert flagged.sum() == 1 and flagged[np.argmax(ratio)]
+    assert find_contacts(make_packing(16, 1e-2, 0.2, seed=0)).sliding is None
