@@ -5,7 +5,8 @@ Tables, against the number of rows n:
 - tau_int of m2 near its peak (the finite-size f_c), in sweeps, from one chain recorded every
   sweep (Sokal window), and the largest tau_int within +-0.3 <F> of the peak;
 - effective independent samples/s = 1 / (2 tau_int t_sweep) (sampling only) and
-  1 / (2 tau_int t_sweep + t_sweep_analysis) (including the cluster sweep of each sample);
+  1 / (2 tau_int t_sweep + t_sweep_analysis) (including the cluster sweep of each sample), and
+  the latter with the window's largest tau_int (the conservative figure);
 - the error of the mean of m2 at the peak against run length (spread of block means, against
   the prediction sigma sqrt(2 tau_int / L)) and the wall time of such a run.
 Baseline measured in the same process: the general dense hit-and-run sampler (flat.py) on a
@@ -104,10 +105,11 @@ def run(args):
             "ms/analysis": 1e3 * t_an, "f_peak": ac["f_peak"], "m2_peak": ac["m2_peak"],
             "rel_spread": float(x.std() / x.mean()), "tau_peak": ac["tau_peak"], "tau_max": ac["tau_max"],
             "eff/s": 1.0 / (2 * ac["tau_peak"] * t_sweep), "eff/s+an": 1.0 / (2 * ac["tau_peak"] * t_sweep + t_an),
+            "eff/s(tau_max)": 1.0 / (2 * ac["tau_max"] * t_sweep + t_an),
         })
         errors[n] = _error_vs_length(x, ac["tau_peak"], t_sweep + t_an)
     columns = ["n", "bonds", "wheels", "Mmoves/s", "ms/sweep", "ms/analysis", "f_peak", "m2_peak", "rel_spread",
-               "tau_peak", "tau_max", "eff/s", "eff/s+an"]
+               "tau_peak", "tau_max", "eff/s", "eff/s+an", "eff/s(tau_max)"]
     print("snooker wheel sampler (tau in sweeps; eff/s = 1/(2 tau t_sweep); +an includes the cluster sweep)")
     print_table(rows, columns)
     for n, table in errors.items():

@@ -71,7 +71,7 @@ def _unit_branches(network):
         raise InvalidInputError("network.branch: expected branch vectors (m, 2), got None")
     length = np.linalg.norm(network.branch, axis=1)
     if network.n_contacts and length.min() <= 0:
-        raise InvalidInputError(f"network.branch: expected non-zero branch vectors, got length {length.min()!r}")
+        raise InvalidInputError(f"network.branch: expected non-zero branch vectors, got length {float(length.min())!r}")
     return network.branch / length[:, None], length
 
 
@@ -177,7 +177,7 @@ class FlatSampler:
         if start == "network":
             f = np.array(network.force)
             if network.n_contacts and f.min() <= 0:
-                raise InvalidInputError(f"start: expected strictly positive network forces, got {f.min()!r}")
+                raise InvalidInputError(f"start: expected strictly positive network forces, got {float(f.min())!r}")
         else:
             f, _ = interior_point(self.a, self.b)
         self.forces = self._project(f)

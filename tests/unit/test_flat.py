@@ -103,3 +103,12 @@ def test_bad_input():
         flat.FlatSampler(net, seed=0, external=np.zeros((3, 2)))
     with pytest.raises(InvalidInputError, match="burn_in: expected an integer >= 0, got -1"):
         flat.run_flat_chain(net, 1, 1, -1, 0)
+
+
+def test_start_from_the_network_forces():
+    net = triangular_torus(4, 4)
+    s = flat.FlatSampler(net, seed=0, start="network")
+    np.testing.assert_allclose(s.forces, 1.0, rtol=1e-13)
+    zero = ContactNetwork(net.n_nodes, net.i, net.j, np.r_[0.0, net.force[1:]], branch=net.branch, periodic=True)
+    with pytest.raises(InvalidInputError, match="start: expected strictly positive network forces, got 0.0"):
+        flat.FlatSampler(zero, seed=0, start="network")

@@ -192,3 +192,10 @@ def test_cli_bad_input(argv, message, capsys):
     assert main(["snooker", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"forcechains: error: {message}"
+
+
+def test_pilot_thinning_from_a_measured_tau():
+    thin, ac = sk.pilot_thin(8, burn_in=50, seed=1, sweeps=400)
+    assert thin == max(1, int(np.ceil(2 * ac["tau_max"])))
+    assert 1.0 <= ac["tau_peak"] <= ac["tau_max"] < 50
+    assert 1.0 < ac["f_peak"] < 2.5 and ac["m2_peak"] > 0
