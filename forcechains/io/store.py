@@ -149,6 +149,8 @@ def write_group(f, path, arrays: dict, attrs: dict | None = None, replace=False)
     parent = path.rsplit("/", 1)[0] or "/"
     f.require_group(parent)
     f.move(tmp, path)
+    if not len(f[_INCOMPLETE]):
+        del f[_INCOMPLETE]
     f.flush()
 
 

@@ -22,6 +22,7 @@ def test_round_trip_and_stamp(tmp_path):
         assert f.attrs["schema_version"] == io.SCHEMA_VERSION
         assert "m2" in f.attrs["conventions"]
     with io.open_store(path) as f:
+        assert "_incomplete" not in f  # nothing left behind by a complete write
         (s, idx, p), = list(io.read_packings(f))
     q = _packing()
     assert (s, idx) == ("s", 3)
