@@ -337,12 +337,12 @@ def _pieces_kernel(u, box, diameter, levels):
             if l1 > w1 - diameter:
                 mk += 8
             boundary[k, x] = mk
-            # the enclosing cell one level up: one of nx, ny halves at every level
-            px = 2 ** (k // 2)
-            py = 2 ** ((k - 1) // 2)
-            sx = nx // px
-            sy = ny // py
-            if (c1 // sy) * px + c0 // sx != piece[k - 1, x] and k > 1:
+            # the enclosing cell one level up: level k halved the columns (k odd) or the rows
+            if k % 2 == 1:
+                up = c1 * (nx >> 1) + (c0 >> 1)
+            else:
+                up = (c1 >> 1) * nx + c0
+            if up != piece[k - 1, x]:
                 nested = False
     return piece, boundary, nested
 
