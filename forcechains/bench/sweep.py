@@ -1,6 +1,6 @@
 """`forcechains bench sweep`: speed of the sweep against one sort, and m2 error against samples.
 
-Units: times in milliseconds; f in units of the sample's mean force; N in bonds.
+Units: times in milliseconds (wall, and CPU time of the thread: median and minimum); f in units of the sample's mean force; N in bonds.
 
 1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five
    subsystem levels (one sort, one nested union-find pass for every level: subsystems.sweep_levels,
@@ -54,8 +54,9 @@ def _network(path, set_name, lattice=False):
     raise InvalidInputError(f"packing: expected a file with packings, got none in {path!r}")
 
 
-def _cpu_median(fn, repeats):
-    """Median CPU time of this thread (less sensitive than wall time to other processes)."""
+def _cpu_times(fn, repeats):
+    """Median and minimum CPU time of this thread (less sensitive than wall time to other
+    processes; the minimum shows how much of the median is contention on a shared machine)."""
     import time
 
     times = []
@@ -63,7 +64,8 @@ def _cpu_median(fn, repeats):
         t0 = time.thread_time()
         fn()
         times.append(time.thread_time() - t0)
-    return sorted(times)[len(times) // 2]
+    times.sort()
+    return times[len(times) // 2], times[0]
 
 
 def speed(net, repeats=7):
@@ -95,10 +97,12 @@ def _timed(cases):
     rows = []
     for what, fn, r in cases:
         wall, _ = median_time(fn, r)
-        rows.append({"what": what, "ms": 1e3 * wall, "cpu_ms": 1e3 * _cpu_median(fn, r)})
+        cpu, cpu_min = _cpu_times(fn, r)
+        rows.append({"what": what, "ms": 1e3 * wall, "cpu_ms": 1e3 * cpu, "cpu_min_ms": 1e3 * cpu_min})
     for row in rows:
         row["x_argsort"] = row["ms"] / rows[0]["ms"]
         row["cpu_x_argsort"] = row["cpu_ms"] / rows[0]["cpu_ms"]
+        row["cpu_min_x_argsort"] = row["cpu_min_ms"] / rows[0]["cpu_min_ms"]
     return rows
 
 
@@ -205,10 +209,11 @@ def run(args):
     net, what = _network(args.packing, args.set, args.lattice)
     print(f"# speed: {what}, {net.n_contacts} bonds, {net.n_nodes} grains")
     rows = speed(net, args.repeats)
-    print_table(rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
+    columns = ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort", "cpu_min_ms", "cpu_min_x_argsort"]
+    print_table(rows, columns)
     print("# phases of sweep_levels(net, 5) (kernel rows are cumulative)")
     phase_rows = phases(net, args.repeats)
-    print_table(phase_rows, ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort"])
+    print_table(phase_rows, columns)
     print(f"# error: m2 at f_c, triangular lattice L={args.error_size}")
     err = error_vs_samples(args.error_size, tuple(sorted(args.samples)))
     print_table(err, ["samples", "N", "m2(f_c)", "rel_err", "rel_spread", "1.6/sqrt(n)", "seconds"])
