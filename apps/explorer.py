@@ -55,18 +55,18 @@ class Explorer:
         s = self.state
         self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
                                    sizing_mode="stretch_width")
-        self.file_input = pn.widgets.TextInput(name="Ensemble file (HDF5)", value=str(path or ""), width=280,
+        self.file_input = pn.widgets.TextInput(label="Ensemble file (HDF5)", value=str(path or ""), width=280,
                                                css_classes=["file-input"])
-        self.open_button = pn.widgets.Button(name="Open", button_type="primary", width=80)
+        self.open_button = pn.widgets.Button(label="Open", button_type="primary", width=80)
         self.open_button.on_click(self._on_open)
 
-        self.set_select = pn.widgets.Select.from_param(s.param.set_name, name="Parameter set", width=280)
-        self.sample_select = pn.widgets.Select.from_param(s.param.sample, name="Sample (packing)", width=280)
-        self.level_select = pn.widgets.Select.from_param(s.param.level, name="Subsystem level (2^level open pieces)",
+        self.set_select = pn.widgets.Select.from_param(s.param.set_name, label="Parameter set", width=280)
+        self.sample_select = pn.widgets.Select.from_param(s.param.sample, label="Sample (packing)", width=280)
+        self.level_select = pn.widgets.Select.from_param(s.param.level, label="Subsystem level (2^level open pieces)",
                                                          width=280, css_classes=["level-select"])
-        self.piece_select = pn.widgets.Select.from_param(s.param.piece, name="Piece", width=280,
+        self.piece_select = pn.widgets.Select.from_param(s.param.piece, label="Piece", width=280,
                                                          css_classes=["piece-select"])
-        self.f_slider = pn.widgets.FloatSlider.from_param(s.param.threshold, name="f / ⟨F⟩ (keep F > f)",
+        self.f_slider = pn.widgets.FloatSlider.from_param(s.param.threshold, label="f / ⟨F⟩ (keep F > f)",
                                                           start=0.0, end=4.0, step=0.01, width=280,
                                                           css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
@@ -81,19 +81,19 @@ class Explorer:
         self.m2_pane = pn.pane.Bokeh(self.m2_fig)
         self.pf_pane = pn.pane.Bokeh(self.pf_fig)
 
-        self.phi_slider = pn.widgets.FloatSlider.from_param(s.param.phi, name="φ", start=0.0, end=2.0, step=0.005,
+        self.phi_slider = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ", start=0.0, end=2.0, step=0.005,
                                                             width=240, css_classes=["phi-slider"])
-        self.nu_slider = pn.widgets.FloatSlider.from_param(s.param.nu, name="ν", start=0.3, end=5.0, step=0.01,
+        self.nu_slider = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν", start=0.3, end=5.0, step=0.01,
                                                            width=240, css_classes=["nu-slider"])
-        self.fc_slider = pn.widgets.FloatSlider.from_param(s.param.f_c, name="f_c / ⟨F⟩", start=0.0, end=4.0,
+        self.fc_slider = pn.widgets.FloatSlider.from_param(s.param.f_c, label="f_c / ⟨F⟩", start=0.0, end=4.0,
                                                            step=0.005, width=240, css_classes=["fc-slider"])
-        self.xmax_slider = pn.widgets.FloatSlider.from_param(s.param.x_max, name="window |x| ≤ x_max", start=0.1,
+        self.xmax_slider = pn.widgets.FloatSlider.from_param(s.param.x_max, label="window |x| ≤ x_max", start=0.1,
                                                              end=max(10.0, s.x_max), step=0.05, width=240,
                                                              css_classes=["xmax-slider"])
         self.quality_pane = pn.pane.HTML("", css_classes=["quality"], width=620)
-        self.fit_button = pn.widgets.Button(name="Auto-fit (library fit + bootstrap)", button_type="success",
+        self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
-        self.bootstrap = pn.widgets.IntInput(name="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+        self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
                                              width=140, css_classes=["bootstrap-input"])
         self.fit_button.on_click(self._start_fit)
         self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
@@ -344,23 +344,23 @@ class Explorer:
     # ------------------------------------------------------------------ the universal collapse
     def _build_universal_widgets(self):
         s = self.state
-        self.u_sets = pn.widgets.MultiChoice.from_param(s.param.universal_sets, name="Tables in the universal collapse",
+        self.u_sets = pn.widgets.MultiChoice.from_param(s.param.universal_sets, label="Tables in the universal collapse",
                                                         width=600, css_classes=["u-sets"])
-        self.u_phi = pn.widgets.FloatSlider.from_param(s.param.phi, name="φ (common)", start=0.0, end=2.0, step=0.005,
+        self.u_phi = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ (common)", start=0.0, end=2.0, step=0.005,
                                                        width=240, css_classes=["uphi-slider"])
-        self.u_nu = pn.widgets.FloatSlider.from_param(s.param.nu, name="ν (common)", start=0.3, end=5.0, step=0.01,
+        self.u_nu = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν (common)", start=0.3, end=5.0, step=0.01,
                                                       width=240, css_classes=["unu-slider"])
-        self.u_adjust = pn.widgets.Select(name="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
-        self.u_fc = pn.widgets.FloatSlider(name="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
+        self.u_adjust = pn.widgets.Select(label="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
+        self.u_fc = pn.widgets.FloatSlider(label="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
                                            css_classes=["ufc-slider"])
-        self.u_a = pn.widgets.FloatSlider(name="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+        self.u_a = pn.widgets.FloatSlider(label="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
                                           css_classes=["ua-slider"])
-        self.u_b = pn.widgets.FloatSlider(name="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+        self.u_b = pn.widgets.FloatSlider(label="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
                                           css_classes=["ub-slider"])
-        self.u_fit_button = pn.widgets.Button(name="Universal fit (library, background)", button_type="success",
+        self.u_fit_button = pn.widgets.Button(label="Universal fit (library, background)", button_type="success",
                                               width=280, css_classes=["ufit-button"])
         self.u_fit_button.on_click(self._start_universal_fit)
-        self.u_bootstrap = pn.widgets.IntInput(name="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+        self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
                                                width=140, css_classes=["ubootstrap-input"])
         self.u_quality = pn.pane.HTML("", width=620, css_classes=["u-quality"])
         self.u_fit_pane = pn.pane.HTML("", width=620, css_classes=["ufit-result"])
