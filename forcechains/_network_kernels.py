@@ -189,13 +189,20 @@ def _sweep_kernel(order, bi, bj, bf, bcut, bimage, piece, n_pieces, boundary, mo
         rc = sj[t]
         for k in range(L - 1, -1, -1):
             mode = modes[k]
+            # grains already in one cluster of a finer level are in one cluster here: one find
+            same = ra == rc
             if mode == SPAN_WRAP:
                 # offsets are relative to the finer root: its cluster holds uncut bonds only
                 ra = _find_offset_kernel(node, k, ra, ua)
-                rc = _find_offset_kernel(node, k, rc, uc)
+                if same:
+                    rc = ra
+                    uc[0] = ua[0]
+                    uc[1] = ua[1]
+                else:
+                    rc = _find_offset_kernel(node, k, rc, uc)
             else:
                 ra = _find_node_kernel(node, k, ra)
-                rc = _find_node_kernel(node, k, rc)
+                rc = ra if same else _find_node_kernel(node, k, rc)
             if k > d:
                 continue
             p = base[k] + (node[si[t], k, _PIECE] if k > 0 else 0)
