@@ -38,7 +38,7 @@ MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "m2_magnitude", 
 _KIND_FUNCTIONS = {
     "packings": ("forcechains.packing", "make_packing"),
     "percolation": ("forcechains.sources.percolation", "lattice_network"),
-    "snooker": ("forcechains.sources.snooker", "run_snooker_chain"),
+    "snooker": ("forcechains.sources.snooker", "iter_snooker_chain"),  # streamed: constant memory
     "qmodel": ("forcechains.sources.qmodel", "run_qmodel"),
 }
 _PACKING_STAGES = (("forcechains.contacts", "find_contacts"), ("forcechains.subsystems", "halve"))
