@@ -133,6 +133,10 @@ def phases(net, repeats=7):
                           "    return n_bonds\n    mean = np.zeros(P, np.float64)\n")
     no_out = _kernel_stage("_union_find_only", "        if n_touched > 0 and (t + 1 == m or sf[t + 1] != f):",
                            "        n_touched = 0\n        if False:")
+    stores = ("                    row = start[p] + n_steps[p]\n                    thresholds[row] = thr\n"
+              "                    m2[row] = v\n                    m2c[row] = vc\n"
+              "                    smax_out[row] = smax[p]\n                    ncl_out[row] = ncl[p]\n")
+    no_store = _kernel_stage("_steps_without_stores", stores, "                    span_force[0] += thr + v + vc\n")
     forces = net.force
     order = nw._force_order(forces)
     u, box, _, cut, diameter = sub._layout(net)
@@ -149,7 +153,7 @@ def phases(net, repeats=7):
 
     args = (order, net.i, net.j, forces, cut, image, piece, npc, boundary, modes)
     out = nw._run_levels(net, forces, order, piece, n_pieces, boundary, modes, cut=cut)
-    for fn in (first, no_out):
+    for fn in (first, no_out, no_store):
         fn(*args, np.zeros(0), *e)
     cases = [
         ("np.argsort(force) (baseline)", lambda: np.argsort(forces), repeats),
@@ -158,6 +162,7 @@ def phases(net, repeats=7):
         ("pieces + side masks, levels 1-4", lambda: _pieces_kernel(u, box, diameter, 5), repeats),
         ("kernel: tables + first pass", lambda: first(*args, np.zeros(0), *e), repeats),
         ("kernel: + union-find, 5 levels", lambda: no_out(*args, np.zeros(0), *e), repeats),
+        ("kernel: + step bookkeeping, no stores", lambda: no_store(*args, np.zeros(0), *e), repeats),
         ("kernel: + per-step outputs (full)", lambda: _sweep_kernel(*args, np.zeros(0), *block()), repeats),
         ("kernel: grid outputs instead", lambda: _sweep_kernel(*args, nw.DEFAULT_F_GRID, *e), repeats),
         ("31 Sweep records", lambda: nw._sweeps_from(out, n_pieces, nw.VARIANTS[0]), repeats),
