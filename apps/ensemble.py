@@ -78,6 +78,7 @@ class Ensemble:
         self._order = []
         self._label_index = {}
         self._hist = {}
+        self._hist_networks = {}
 
     # ------------------------------------------------------------------ what the file holds
     @property
@@ -151,19 +152,27 @@ class Ensemble:
             self._label_index[key] = li
         return li
 
-    def force_histogram(self, set_name, bins):
-        """P(F/<F>) of a set over at most HIST_PACKINGS packings: (edges, density, n_packings)."""
-        key = (set_name, tuple(np.asarray(bins, float).tolist()))
+    def force_histogram(self, set_name, bins, component="normal"):
+        """P(F/<F>) of a set over at most HIST_PACKINGS packings: (edges, density, n_packings).
+
+        component 'tangential' gives P(|F_t|/<F_n>) for frictional sets (None when the set has none).
+        """
+        key = (set_name, component, tuple(np.asarray(bins, float).tolist()))
         if key in self._hist:
             return self._hist[key]
         from forcechains.contacts import find_contacts
         from forcechains.network import force_histogram
 
         indices = self.packing_sets.get(set_name, [])[:HIST_PACKINGS]
-        networks = [find_contacts(self.packing(set_name, k)) for k in indices]
+        if set_name not in self._hist_networks:
+            self._hist_networks[set_name] = [find_contacts(self.packing(set_name, k)) for k in indices]
+        networks = self._hist_networks[set_name]
         if not networks:
             raise InvalidInputError(f"set: expected a set with packings, got {set_name!r}")
-        result = force_histogram(networks, np.asarray(bins, float))
+        if component != "normal" and any(n.tangential is None for n in networks):
+            self._hist[key] = None
+            return None
+        result = force_histogram(networks, np.asarray(bins, float), component=component)
         edges, density = result[0], result[1]
         out = (np.asarray(edges, float), np.asarray(density, float), len(networks))
         self._hist[key] = out

@@ -239,11 +239,16 @@ class Explorer:
             notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
         self.m2_fig.title.text = f"m₂(f) · {s.set_name}"
         if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
-            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, np.linspace(0.0, 6.0, 61))
-            self.pf_src.data = views.hist_columns(edges, density)
+            bins = np.linspace(0.0, 6.0, 61)
+            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, bins)
+            self.pf_src["normal"].data = views.hist_columns(edges, density)
+            tangential = s.ensemble.force_histogram(s.set_name, bins, component="tangential")
+            self.pf_src["tangential"].data = (views.hist_columns(tangential[0], tangential[1]) if tangential is not None
+                                              else {"left": [], "right": [], "top": [], "bottom": []})
             self.pf_fig.title.text = f"P(F/⟨F⟩) · {s.set_name} · {n_pack} packings"
         else:
-            self.pf_src.data = {"left": [], "right": [], "top": [], "bottom": []}
+            for src in self.pf_src.values():
+                src.data = {"left": [], "right": [], "top": [], "bottom": []}
         self.m2_note.object = "<br>".join(notes)
 
     # ------------------------------------------------------------------ the collapse

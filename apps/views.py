@@ -198,17 +198,22 @@ def m2_figure(width=520, height=330, backend="canvas"):
 
 
 def hist_figure(width=520, height=260, backend="canvas"):
-    """P(F/<F>) of the set, log scale, with the threshold marked."""
+    """P(F/<F>) of the set (and P(|F_t|/<F>) for frictional sets), log scale, the threshold marked."""
     fig = _figure("pf", width=width, height=height, output_backend=backend, y_axis_type="log",
                   x_axis_label="F / ⟨F⟩", y_axis_label="P(F / ⟨F⟩)")
     fig.toolbar.logo = None
     src = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_hist")
+    tan = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_tangential")
     fig.quad(left="left", right="right", top="top", bottom="bottom", source=src,
-             fill_color="#21918c", fill_alpha=0.6, line_color="#21918c")
+             fill_color="#21918c", fill_alpha=0.6, line_color="#21918c", legend_label="normal F / ⟨F⟩")
+    fig.quad(left="left", right="right", top="top", bottom="bottom", source=tan,
+             fill_color="#e5a000", fill_alpha=0.45, line_color="#e5a000", legend_label="tangential |F_t| / ⟨F⟩")
+    fig.legend.location = "top_right"
+    fig.legend.label_text_font_size = "9pt"
     marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5,
                   level="overlay")  # moving it repaints only the overlay layer
     fig.add_layout(marker)
-    return fig, src, marker
+    return fig, {"normal": src, "tangential": tan}, marker
 
 
 def hist_columns(edges, density) -> dict:

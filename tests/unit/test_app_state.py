@@ -135,3 +135,14 @@ def test_app_check_mode(capsys, tmp_path):
     assert "clusters" in out and "S = " in out
     assert main(["app", str(tmp_path / "missing.h5"), "--check"]) == 2
     assert "expected an existing file" in capsys.readouterr().err
+
+
+def test_force_histograms_of_a_set():
+    import numpy as np
+
+    from forcechains.data import default_ensemble
+
+    s = ExplorerState(default_ensemble(progress=False))
+    edges, density, n = s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61))
+    assert n == 12 and np.sum(density * np.diff(edges)) == pytest.approx(1.0, abs=1e-3)  # F/<F> < 6 for all bonds
+    assert s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61), component="tangential") is None  # frictionless
