@@ -343,9 +343,11 @@ def _fc_range(table, drop_smallest):
     centre = peaks[-1]
     spread = np.max(np.abs(peaks - centre))
     if table.f_span is not None:
-        span = np.concatenate([s for s in table.f_span[drop_smallest:] if s.size])
+        # A sample that never spans has f_span NaN: only finite thresholds locate f_c.
+        finite = [s[np.isfinite(s)] for s in table.f_span[drop_smallest:]]
+        span = np.concatenate(finite)
         if span.size:
-            med = np.median(table.f_span[-1]) if table.f_span[-1].size else np.median(span)
+            med = np.median(finite[-1]) if finite[-1].size else np.median(span)
             spread = max(spread, abs(med - centre))
             centre = 0.5 * (centre + med)
     step = np.median(np.diff(f))
@@ -702,7 +704,10 @@ def fit_universal(tables, *, x_max: float = DEFAULT_X_MAX, height: float | None 
 
     B N^{-phi} m2 = M(A (f - f_c) N^{1/(2 nu)}) for every set (paper Fig. 3), A = B = 1 for
     tables[reference]. Starts from each set's own collapse; the window (|x| <= x_max in the
-    common variable, or the height window) and the bootstrap are as in fit_collapse.
+    common variable, or the height window) and the bootstrap resampling are as in fit_collapse,
+    but each replica is polished straight from the central fit (no local grid restart, which
+    would cost a grid per replica in 3n - 1 dimensions): on the rough S surface the replicas stay
+    near their start, so the bootstrap errors here are a lower bound.
 
     Parameters
     ----------

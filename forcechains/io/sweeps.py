@@ -5,7 +5,8 @@ Units: f in units of each sample's own mean normal force; N = number of bonds (m
 HDF5 layout: /tables/<set>/ holds f (k,), sizes (s,), m2 and m2_err (s, k), and per size q the
 per-sample arrays samples_<q> (n_q, k), groups_<q> (n_q,), f_span_<q> (n_q,) when present;
 attributes set_name, variant, n_sizes, provenance (JSON).
-CSV tables: header `N,f,m2,m2_err` (+ `set` when several sets), one row per size and threshold.
+CSV tables: header `N,f,m2,m2_err` (+ `set` when several sets, + `variant` naming the m2
+definition when it is not the default 'sum_excl_largest_over_N'), one row per size and threshold.
 Bond lists: header with at least `i,j,force` (grain indices from 0; other columns ignored).
 """
 from __future__ import annotations
@@ -22,6 +23,9 @@ from .store import group_names, read_group, write_group
 TABLE_COLUMNS = ("N", "f", "m2", "m2_err")
 BOND_COLUMNS = ("i", "j", "force")
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+
+DEFAULT_VARIANT = "sum_excl_largest_over_N"
+VARIANTS = (DEFAULT_VARIANT, "mean_s2_over_clusters")
 
 
 def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool = False) -> str:
@@ -98,19 +102,25 @@ def write_m2_tables(path, tables, provenance: dict | None = None, replace: bool 
 
 
 def write_tables_csv(path, tables) -> None:
-    """CSV with header N,f,m2,m2_err (+ set for several tables); full float precision."""
+    """CSV with header N,f,m2,m2_err (+ set for several tables, + variant if any is not the default).
+
+    Full float precision. The `variant` column keeps the m2 definition through the CSV round trip;
+    a default-only table keeps the plain four (or five) columns.
+    """
     if isinstance(tables, M2Table):
         tables = [tables]
     multi = len(tables) > 1
+    tagged = any(t.variant != DEFAULT_VARIANT for t in tables)
     tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(list(TABLE_COLUMNS) + (["set"] if multi else []))
+        w.writerow(list(TABLE_COLUMNS) + (["set"] if multi else []) + (["variant"] if tagged else []))
         for t in tables:
+            extra = ([t.set_name] if multi else []) + ([t.variant] if tagged else [])
             for q, n in enumerate(t.sizes):
                 for k, fv in enumerate(t.f):
                     row = [repr(float(n)), repr(float(fv)), repr(float(t.m2[q, k])), repr(float(t.m2_err[q, k]))]
-                    w.writerow(row + ([t.set_name] if multi else []))
+                    w.writerow(row + extra)
     os.replace(tmp, path)
 
 
@@ -183,9 +193,11 @@ def read_bonds_csv(path, n_nodes: int | None = None) -> ContactNetwork:
 
 
 def read_tables_csv(path) -> list[M2Table]:
-    """M2Tables from a CSV with header N,f,m2,m2_err (+ optional set), one per set.
+    """M2Tables from a CSV with header N,f,m2,m2_err (+ optional set, variant), one per set.
 
     Every size of a set must list the same thresholds. The tables carry means and errors only.
+    Without a `variant` column m2 is the default definition; an unknown or, within one set,
+    mixed variant is refused with a one-line error.
     """
     path, header, rows = _rows(path, TABLE_COLUMNS)
     if not rows:
@@ -204,6 +216,15 @@ def read_tables_csv(path) -> list[M2Table]:
         sets = np.array([row[c].strip() if c < len(row) else "" for _, row in rows])
     else:
         sets = np.array([os.path.splitext(os.path.basename(path))[0]] * len(rows))
+    if "variant" in header:
+        c = header.index("variant")
+        variants = np.array([row[c].strip() if c < len(row) else "" for _, row in rows])
+        bad = np.flatnonzero(~np.isin(variants, VARIANTS))
+        if bad.size:
+            raise InvalidInputError(f"{path} line {rows[bad[0]][0]}: variant: expected one of "
+                                    f"{', '.join(repr(v) for v in VARIANTS)}, got {str(variants[bad[0]])!r}")
+    else:
+        variants = np.full(len(rows), DEFAULT_VARIANT)
     tables = []
     for name in dict.fromkeys(sets.tolist()):
         sel = sets == name
@@ -220,5 +241,8 @@ def read_tables_csv(path) -> list[M2Table]:
         E[q, k] = err
         if np.isnan(M).any():
             raise InvalidInputError(f"{path}: set {name!r}: expected every size on the same f grid once, got missing or repeated (N, f) pairs")
-        tables.append(M2Table(f=grid, sizes=sizes, m2=M, m2_err=E, set_name=name))
+        kinds = np.unique(variants[sel])
+        if kinds.size > 1:
+            raise InvalidInputError(f"{path}: set {name!r}: expected one variant per set, got {', '.join(kinds.tolist())}")
+        tables.append(M2Table(f=grid, sizes=sizes, m2=M, m2_err=E, set_name=name, variant=str(kinds[0])))
     return tables

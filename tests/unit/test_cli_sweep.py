@@ -18,6 +18,7 @@ from forcechains.io.sweeps import (
     write_tables_csv,
 )
 from forcechains.network import ensemble_table, m2_on_grid, sweep
+from forcechains.records import M2Table
 from forcechains.sources.percolation import lattice_network, percolation_table
 
 
@@ -89,6 +90,26 @@ def test_tables_round_trip_hdf5_and_csv(tmp_path):
     np.testing.assert_array_equal(a.m2_err, t.m2_err)
     np.testing.assert_array_equal(b.sizes, other.sizes)
     assert [x.set_name for x in read_m2_tables(tmp_path / "t.h5")] == [t.set_name]
+
+
+def test_table_csv_keeps_the_m2_variant(tmp_path):
+    f = np.linspace(0, 3, 31)
+    t = percolation_table("square", [4, 6], 5, seed=1, f_grid=f)
+    s2 = M2Table(f=t.f, sizes=t.sizes, m2=t.m2, m2_err=t.m2_err, variant="mean_s2_over_clusters", set_name="s2")
+    write_tables_csv(tmp_path / "v.csv", [t, s2])
+    assert (tmp_path / "v.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set,variant"
+    a, b = read_tables_csv(tmp_path / "v.csv")
+    assert (a.variant, b.variant) == ("sum_excl_largest_over_N", "mean_s2_over_clusters")
+    np.testing.assert_array_equal(b.m2, t.m2)
+    write_tables_csv(tmp_path / "one.csv", s2)
+    assert read_tables_csv(tmp_path / "one.csv")[0].variant == "mean_s2_over_clusters"
+    p = tmp_path / "bad.csv"
+    p.write_text("N,f,m2,m2_err,variant\n10,0,1,0.1,sum_excl_largest_over_N\n10,0.5,1,0.1,s2\n")
+    with pytest.raises(InvalidInputError, match="line 3: variant: expected one of .*, got 's2'$"):
+        read_tables_csv(p)
+    p.write_text("N,f,m2,m2_err,variant\n10,0,1,0.1,sum_excl_largest_over_N\n10,0.5,1,0.1,mean_s2_over_clusters\n")
+    with pytest.raises(InvalidInputError, match="expected one variant per set"):
+        read_tables_csv(p)
 
 
 def test_table_csv_errors(tmp_path):

@@ -236,3 +236,14 @@ def test_correction_to_scaling_recovers_amplitude(exact):
     assert fit.correction == pytest.approx(3.0, rel=0.1) and fit.omega == 0.8
     with pytest.raises(InvalidInputError, match="omega: expected a finite number in \\(0"):
         scaling.fit_collapse(corrected, omega=-1.0)
+
+
+def test_fc_range_ignores_samples_that_never_span(exact):
+    # one sample of the largest size never spans (NaN): the f_c search must stay local, not the whole grid
+    spans = tuple(np.array([1.29, 1.31, 1.30]) for _ in exact.sizes)
+    clean = M2Table(f=exact.f, sizes=exact.sizes, m2=exact.m2, m2_err=exact.m2_err, f_span=spans)
+    holed = M2Table(f=exact.f, sizes=exact.sizes, m2=exact.m2, m2_err=exact.m2_err,
+                    f_span=spans[:-1] + (np.array([1.29, np.nan, 1.31, 1.30]),))
+    lo, hi, _ = scaling._fc_range(holed, 0)
+    assert (lo, hi) == scaling._fc_range(clean, 0)[:2]
+    assert exact.f[0] < lo < 1.3 < hi < exact.f[-1]
