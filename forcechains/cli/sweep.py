@@ -14,8 +14,8 @@ import time
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io.sweeps import HDF5_MAGIC
 
-HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 SIZE_GAP = 1.25
 
 
@@ -128,14 +128,14 @@ def _tables_from_packings(path, args, f_grid):
                 for r in range(args.repeat):
                     net = _control(network, args, index, r)
                     for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
-                        if args.square_only and k % 2:
-                            continue
+                        if args.square_only and (k == 0 or k % 2):
+                            continue  # open square pieces only: not the periodic cell, not the 2:1 halves
                         for s in level:
                             grids[k].append(m2_on_grid(s, f_grid))
                             nbonds[k].append(s.n_bonds)
                             spans[k].append(s.f_span)
                             groups[k].append(index)  # force draws on one geometry are not independent units
-            if not grids[0]:
+            if not any(grids):
                 continue
             name = set_ if args.control == "none" else f"{set_}_{args.control}"
             keep = [k for k in range(levels) if grids[k]]
@@ -151,6 +151,8 @@ def _tables_from_csv(paths, args, f_grid):
 
     if args.levels not in (None, 1) or args.square_only:
         raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
+    if args.force != "normal":
+        raise InvalidInputError(f"force: expected 'normal' for bond-list CSV input (one force per bond), got {args.force!r}")
     samples = []
     for q, path in enumerate(paths):
         network = read_bonds_csv(path)
@@ -202,7 +204,8 @@ def register(sub):
     p.add_argument("--levels", type=int, default=None,
                    help="subsystem sizes by halving (packings; default 5 = 1, 2, 4, 8, 16 pieces)")
     p.add_argument("--square-only", action="store_true",
-                   help="keep only the levels with square pieces (0, 2, 4, ...: aspect ratio 1:1)")
+                   help="keep only the open square pieces (levels 2, 4, ...: aspect ratio 1:1; the periodic "
+                        "full cell, level 0, is left out too)")
     p.add_argument("--set", default=None, help="only this parameter set (packings) / the table's set name (CSV)")
     p.add_argument("--force", default="normal", choices=("normal", "magnitude"),
                    help="normal force (default) or |F| with the tangential part (frictional packings)")

@@ -158,6 +158,7 @@ def test_sweep_cli_on_csv_files(tmp_path):
         (["percolation", "--sizes", "8", "8"], "sizes: expected distinct sizes"),
         (["percolation", "--sizes", "8", "--grid", "2", "1", "10"], "grid: expected FMIN < FMAX"),
         (["sweep", "BADCSV", "--levels", "3"], "levels: expected 1 for bond-list CSV input"),
+        (["sweep", "BADCSV", "--force", "magnitude"], "force: expected 'normal' for bond-list CSV input"),
         (["sweep", "BADCSV"], "line 2: force: expected a number, got 'x'"),
         (["sweep", "MISSING"], "expected a readable file"),
         (["sweep", "BADCSV", "--repeat", "3"], "repeat: expected 1, or >= 1 with --control"),
@@ -207,5 +208,6 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     assert main(["sweep", str(tmp_path / "p.h5"), "--levels", "3", "--square-only", "--csv", str(tmp_path / "q.csv"),
                  "--grid", "0", "4", "81"]) == 0
     (square,) = read_tables_csv(tmp_path / "q.csv")
-    np.testing.assert_array_equal(square.sizes, real.sizes[[0, 2]])  # levels 0 and 2 only
-    np.testing.assert_array_equal(square.m2, real.m2[[0, 2]])
+    # open square pieces only: level 2 (the smallest size); neither the periodic cell nor the 2:1 halves
+    np.testing.assert_array_equal(square.sizes, real.sizes[[0]])
+    np.testing.assert_array_equal(square.m2, real.m2[[0]])
