@@ -31,6 +31,12 @@ def _wheel_moves_kernel(forces, tau, wheels, rng, n_moves):
             if r < lo:
                 lo = r
         t = (lo + hi) * rng.random() - lo
+        # uniform on [-lo, hi); the rounding of the line above can step just past hi (a force
+        # ~ -1e-16). Clamped, s - t >= 0 and r + t >= 0 hold exactly in floating point.
+        if t > hi:
+            t = hi
+        elif t < -lo:
+            t = -lo
         for a in range(6):
             forces[wheels[w, a]] -= t
             forces[wheels[w, 6 + a]] += t

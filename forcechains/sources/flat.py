@@ -59,10 +59,13 @@ def _hit_and_run_kernel(forces, basis, rng, n_moves):
                 if t < hi:
                     hi = t
         t = lo + (hi - lo) * rng.random()
+        if t > hi:  # round-off of the line above
+            t = hi
         for b in range(m):
             v = basis[k, b]
             if v != 0.0:
-                forces[b] += t * v
+                # at the chord's end t * v equals -forces[b] only to round-off: never go below 0
+                forces[b] = max(forces[b] + t * v, 0.0)
     return n_moves
 
 
@@ -225,7 +228,7 @@ class FlatSampler:
         """The current forces on the template's geometry."""
         t = self.template
         return ContactNetwork(
-            n_nodes=t.n_nodes, i=t.i, j=t.j, force=np.maximum(self.forces, 0.0), branch=t.branch, image=t.image,
+            n_nodes=t.n_nodes, i=t.i, j=t.j, force=self.forces.copy(), branch=t.branch, image=t.image,
             positions=t.positions, radii=t.radii, box=t.box, origin=t.origin, periodic=t.periodic,
             boundary=t.boundary, rattler=t.rattler, source="flat",
         )
