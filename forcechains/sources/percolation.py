@@ -105,7 +105,7 @@ def lattice_network(lattice: str, size: int, rng) -> ContactNetwork:
 def iid_forces(network: ContactNetwork, rng, distribution: str = "uniform") -> ContactNetwork:
     """The same network with i.i.d. forces: 'uniform' U(0,1) or 'exponential' (mean 1).
 
-    Tangential forces are dropped (they belong to the replaced normal forces).
+    Tangential forces and sliding flags are dropped (they belong to the replaced normal forces).
     """
     if not isinstance(network, ContactNetwork):
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
@@ -119,19 +119,20 @@ def iid_forces(network: ContactNetwork, rng, distribution: str = "uniform") -> C
 def shuffled_forces(network: ContactNetwork, rng) -> ContactNetwork:
     """The same network with its forces randomly permuted among the bonds.
 
-    P(F) is kept exactly, every spatial correlation is destroyed; a bond's tangential force
-    moves with its normal force.
+    P(F) is kept exactly, every spatial correlation is destroyed; a bond's tangential force and
+    sliding flag move with its normal force.
     """
     if not isinstance(network, ContactNetwork):
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
     perm = _rng(rng).permutation(network.n_contacts)
     tang = None if network.tangential is None else network.tangential[perm]
-    return _replace_forces(network, network.force[perm], tang, "shuffled")
+    slide = None if network.sliding is None else network.sliding[perm]
+    return _replace_forces(network, network.force[perm], tang, "shuffled", slide)
 
 
-def _replace_forces(net, force, tangential, tag):
+def _replace_forces(net, force, tangential, tag, sliding=None):
     return ContactNetwork(
-        n_nodes=net.n_nodes, i=net.i, j=net.j, force=force, tangential=tangential, branch=net.branch,
+        n_nodes=net.n_nodes, i=net.i, j=net.j, force=force, tangential=tangential, sliding=sliding, branch=net.branch,
         image=net.image, positions=net.positions, radii=net.radii, box=net.box, origin=net.origin,
         periodic=net.periodic, boundary=net.boundary, rattler=net.rattler, source=f"{net.source}+{tag}",
     )

@@ -93,6 +93,13 @@ def test_shuffled_and_iid_forces():
     tang = ContactNetwork(3, [0, 1], [1, 2], [1.0, 2.0], tangential=[0.1, 0.2])
     sh = shuffled_forces(tang, 0)
     np.testing.assert_array_equal(sh.tangential / sh.force, [0.1, 0.1])  # pairs move together
+    m = 40
+    fric = ContactNetwork(m + 1, np.arange(m), np.arange(1, m + 1), np.arange(1.0, m + 1),
+                          tangential=0.5 * np.arange(1.0, m + 1), sliding=np.arange(m) % 3 == 0)
+    sh = shuffled_forces(fric, 2)
+    assert not np.array_equal(sh.force, fric.force)
+    np.testing.assert_array_equal(sh.sliding, (sh.force - 1).astype(int) % 3 == 0)  # flags move with their bond
+    assert iid_forces(fric, 2).sliding is None and iid_forces(fric, 2).tangential is None
     with pytest.raises(InvalidInputError, match="distribution"):
         iid_forces(net, 0, distribution="gauss")
     with pytest.raises(InvalidInputError, match="rng"):

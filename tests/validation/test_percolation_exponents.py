@@ -15,13 +15,11 @@ import math
 
 import pytest
 
-from forcechains.cli import COMMANDS, main
+from forcechains.cli import main
 
 PHI = 43 / 48
 NU = 4 / 3
 P_C = 2 * math.sin(math.pi / 18)
-
-pytestmark = pytest.mark.skipif("percolation" not in COMMANDS, reason="needs the percolation command")
 
 
 def _control(tmp_path, capsys, sizes, samples, extra=()):
