@@ -15,8 +15,8 @@ array-of-tables per task kind::
     count = 100
     levels = 5               # sizes: the full cell and 2, 4, 8, 16 open pieces
 
-Every key is checked: unknown keys, wrong types, negative counts, unknown force laws and
-duplicate parameter sets raise `InvalidInputError` with one line naming the bad value. The
+Every key is checked: unknown keys, wrong types, negative counts, unknown force laws,
+duplicate parameter sets and two sets of one m2 table (`table_key`) with the same system size raise `InvalidInputError` with one line naming the bad value. The
 canonical form (`JobSpec.to_dict`) fills in every default, so two specs that mean the same job
 compare equal, and `differences` says in words what changed between two of them.
 Units: pressures as in forcechains.records (E' for Hertz, k for harmonic); forces in units of the
@@ -26,7 +26,11 @@ from __future__ import annotations
 
 import json
 import os
-import tomllib
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as the tomli package
+    import tomli as tomllib
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,8 +72,10 @@ KIND_FIELDS = {
         "name": (_STR, None, None),
         "rows": (_INT, _REQUIRED, ("int", 4)),
         "samples": (_INT, _REQUIRED, ("int", 1)),
-        "thin": (_INT, 1, ("int", 1)),
-        "burn_in": (_INT, 0, ("int", 0)),
+        # defaults well past the measured autocorrelation (tau_int of m2 near its peak is 1.5-20
+        # sweeps for n = 26-103, docs/sources.md): samples start far from the all-equal start
+        "thin": (_INT, 10, ("int", 1)),
+        "burn_in": (_INT, 1000, ("int", 0)),
         "count": (_INT, _REQUIRED, ("int", 0)),
     },
     "qmodel": {
@@ -196,6 +202,45 @@ def _check_set(where, kind, p):
             )
 
 
+def table_key(kind: str, params: dict) -> str:
+    """The name of the M2Table a parameter set's samples belong to (also /tables/<name>).
+
+    A packing set is one table on its own, named like the set (its sizes are the subsystem
+    levels); the sets of another kind form one table with one size per set, split by what
+    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>' (samples per
+    task, thinning and burn-in may differ between sizes).
+    """
+    if kind == "packings":
+        return params["name"]
+    if kind == "percolation":
+        return f"percolation_{params['lattice']}"
+    if kind == "qmodel":
+        return f"qmodel_{params['variant']}"
+    return kind
+
+
+def _size_key(kind, p):
+    """What fixes a set's system size within its table (None: a packing set's sizes are levels)."""
+    return {"packings": None, "percolation": p.get("size"), "snooker": p.get("rows")}.get(kind, (p.get("width"), p.get("height")))
+
+
+def _check_tables(placed):
+    """Sizes within one table must differ (they are told apart by mean N), and tables of
+    different kinds must have different names; `placed` is a list of (where, ParameterSet)."""
+    kinds, sizes = {}, {}
+    for where, s in placed:
+        key, size = table_key(s.kind, s.params), _size_key(s.kind, s.params)
+        other = kinds.setdefault(key, (s.kind, where))
+        if other[0] != s.kind:
+            raise InvalidInputError(f"{where}: expected a table name not used by {other[1]}, got table {key!r} again")
+        if size is not None:
+            other = sizes.setdefault((key, size), where)
+            if other != where:
+                raise InvalidInputError(
+                    f"{where}: expected a size other than that of {other} in table {key!r}, got the same size {size!r}"
+                )
+
+
 def parse_spec(data: dict) -> JobSpec:
     """Validate a spec given as a dict (parsed TOML) and return its canonical JobSpec."""
     if not isinstance(data, dict):
@@ -210,7 +255,7 @@ def parse_spec(data: dict) -> JobSpec:
     if not isinstance(description, str):
         raise InvalidInputError(f"description: expected a string, got {description!r}")
     grid = _table("grid", data.get("grid", {}), GRID_FIELDS)
-    sets, seen = [], {}
+    sets, seen, placed = [], {}, []
     for kind in KIND_FIELDS:
         if kind not in data:
             continue
@@ -231,6 +276,8 @@ def parse_spec(data: dict) -> JobSpec:
             seen[(kind, name)] = where
             params["name"] = name
             sets.append(ParameterSet(kind, name, params))
+            placed.append((where, sets[-1]))
+    _check_tables(placed)
     if not sets:
         raise InvalidInputError(f"spec: expected at least one parameter set ([[{']], [['.join(KIND_FIELDS)}]]), got none")
     return JobSpec(seed=seed, f_max=grid["f_max"], n_f=grid["n_f"], sets=tuple(sets), description=description)

@@ -26,7 +26,7 @@ import numpy as np
 from . import _check
 from .errors import InvalidInputError
 from .records import M2Table
-from .spec import JobSpec
+from .spec import JobSpec, table_key  # noqa: F401  (table_key: part of this module's API)
 
 #: Row arrays every task result carries (one row per sample). Frictional packings add
 #: MAGNITUDE_ARRAYS: the same with thresholds on |F| = sqrt(F_n^2 + F_t^2), in units of mean |F|.
@@ -268,48 +268,15 @@ def run_task(task: TaskSpec) -> TaskResult:
                       wall_s=time.perf_counter() - t0, cpu_s=time.thread_time() - c0)
 
 
-def table_key(kind: str, params: dict) -> str:
-    """The name of the M2Table a parameter set's samples belong to (also /tables/<name>).
-
-    A packing set is one table on its own, named like the set (its sizes are the subsystem
-    levels); the sets of another kind form one table with one size per set, split only by what
-    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>' (samples per
-    task, thinning and burn-in may differ between sizes).
-    """
-    if kind == "packings":
-        return params["name"]
-    if kind == "percolation":
-        return f"percolation_{params['lattice']}"
-    if kind == "qmodel":
-        return f"qmodel_{params['variant']}"
-    return kind
-
-
 def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N") -> M2Table:
-    """An M2Table from per-sample rows grouped into sizes.
+    """An M2Table from per-sample rows grouped into sizes, by forcechains.network.table_from_grids.
 
     rows : list (one per size) of (m2 (n, k), n_bonds (n,), groups (n,), f_span (n,)); the error
-        is the standard error of the mean over independent units (groups), as in
-        forcechains.network.ensemble_table.
+        is the standard error of the mean over independent units (groups). Two sizes with the
+        same mean N raise InvalidInputError (forcechains.spec rejects such specs up front).
     """
-    out = []
-    for m2, n_bonds, groups, f_span in rows:
-        units, inverse = np.unique(groups, return_inverse=True)
-        unit_means = np.zeros((units.shape[0], m2.shape[1]))
-        np.add.at(unit_means, inverse, m2)
-        unit_means /= np.bincount(inverse)[:, None]
-        err = unit_means.std(axis=0, ddof=1) / np.sqrt(units.shape[0]) if units.shape[0] > 1 else np.zeros(m2.shape[1])
-        out.append((float(np.mean(n_bonds)), m2.mean(axis=0), err, m2, groups, f_span))
-    out.sort(key=lambda r: r[0])
-    k = len(f_grid)
-    return M2Table(
-        f=f_grid,
-        sizes=np.array([r[0] for r in out]),
-        m2=np.array([r[1] for r in out]).reshape(len(out), k),
-        m2_err=np.array([r[2] for r in out]).reshape(len(out), k),
-        samples=tuple(r[3] for r in out),
-        groups=tuple(np.asarray(r[4], np.int64) for r in out),
-        f_span=tuple(r[5] for r in out),
-        set_name=set_name,
-        variant=variant,
-    )
+    from .network import table_from_grids
+
+    return table_from_grids([r[0] for r in rows], [np.asarray(r[1], np.float64) for r in rows], f_grid,
+                            groups=[np.asarray(r[2], np.int64) for r in rows], f_span=[r[3] for r in rows],
+                            set_name=set_name, variant=variant)

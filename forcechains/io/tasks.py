@@ -126,8 +126,9 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     """The M2Tables of the tasks in an open job file: {table name: M2Table}.
 
     Names from forcechains.tasks.table_key: a packing set gives one table whose sizes are its
-    subsystem levels (groups = packing index); sets of other kinds that differ only in system
-    size form one table (groups = task index). Failed tasks are left out. force='magnitude'
+    subsystem levels (groups = packing index, shared by the pieces of one packing); sets of
+    other kinds that differ only in system size form one table (groups = task index plus an
+    offset per set, so no two sizes share a group). Failed tasks are left out. force='magnitude'
     gives the |F| threshold tables of the frictional sets only.
     """
     column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
@@ -140,6 +141,7 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
         raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
     f_grid = f["job/f_grid"][()]
     sizes = {}  # table name -> {(set, level) -> list of (m2, n_bonds, group, f_span)}
+    kinds = {}  # table name -> task kind
     for kind in group_names(f, "tasks"):
         for set_ in group_names(f, f"tasks/{kind}"):
             for index in group_names(f, f"tasks/{kind}/{set_}"):
@@ -147,6 +149,7 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
                 if not attrs["ok"] or column + suffix not in arrays:
                     continue
                 key = table_key(kind, attrs["task"]["params"])
+                kinds[key] = kind
                 levels = arrays["level"]
                 for level in np.unique(levels):
                     rows = levels == level
@@ -157,6 +160,13 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     tables = {}
     for key, per_size in sorted(sizes.items()):
         rows = [tuple(np.concatenate([part[c] for part in parts]) for c in range(4)) for parts in per_size.values()]
+        if kinds[key] != "packings":
+            # one size per set, and its tasks are independent of every other set's: unique
+            # group ids (set offset + task index), so a bootstrap never couples two sizes
+            offset = 0
+            for q, (m2, n_bonds, groups, f_span) in enumerate(rows):
+                rows[q] = (m2, n_bonds, groups + offset, f_span)
+                offset += int(groups.max()) + 1
         tables[key] = m2_table(f_grid, rows, key, variant)
     return tables
 

@@ -1,6 +1,8 @@
 """Job specs: every bad value is one InvalidInputError line naming it; canonical forms compare."""
 import copy
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -20,7 +22,8 @@ def test_defaults_are_filled_in_and_the_canonical_form_round_trips():
     d = s.to_dict()
     assert d["grid"] == {"f_max": 4.0, "n_f": 401}
     assert d["packings"][0]["polydispersity"] == 0.2 and d["packings"][0]["residual_tol"] is None
-    assert d["snooker"][0] == {"name": "snooker_n10", "rows": 10, "samples": 4, "thin": 1, "burn_in": 0, "count": 2}
+    # samples far from the all-equal start, spaced beyond the measured tau_int (docs/sources.md)
+    assert d["snooker"][0] == {"name": "snooker_n10", "rows": 10, "samples": 4, "thin": 10, "burn_in": 1000, "count": 2}
     assert spec_from_dict(json.loads(s.to_json())) == s
     assert s.f_grid[0] == 0.0 and s.f_grid[-1] == 4.0 and s.f_grid.shape == (401,)
 
@@ -51,6 +54,14 @@ BAD = [
     (spec(packings=[dict(PACKING, name="a/b")]), "packings[0].name: expected a name without '/'"),
     (spec(snooker=[{"rows": 3, "samples": 1, "count": 1}]), "snooker[0].rows: expected an integer >= 4, got 3"),
     (spec(qmodel=[{"width": 8, "height": 8, "samples": 1, "count": 1, "variant": "heavy"}]), "qmodel[0].variant: expected one of"),
+    (spec(snooker=[{"rows": 8, "samples": 1, "count": 1}, {"rows": 8, "samples": 5, "thin": 3, "count": 1, "name": "b"}]),
+     "snooker[1]: expected a size other than that of snooker[0] in table 'snooker', got the same size 8"),
+    (spec(percolation=[{"size": 8, "samples": 1, "count": 1}, {"size": 8, "samples": 2, "count": 1, "name": "b"}]),
+     "percolation[1]: expected a size other than that of percolation[0] in table 'percolation_triangular'"),
+    (spec(qmodel=[{"width": 8, "height": 8, "samples": 1, "count": 1}, {"width": 8, "height": 8, "samples": 2, "count": 1, "name": "b"}]),
+     "qmodel[1]: expected a size other than that of qmodel[0] in table 'qmodel_weightless', got the same size (8, 8)"),
+    (spec(packings=[dict(PACKING, name="snooker")], snooker=[{"rows": 8, "samples": 1, "count": 1}]),
+     "snooker[0]: expected a table name not used by packings[0], got table 'snooker' again"),
     ({"seed": -1, "packings": [PACKING]}, "seed: expected an integer >= 0, got -1"),
     ({"packings": [PACKING]}, "seed: expected an integer >= 0, got nothing"),
     ({"seed": 1, "sed": 2, "packings": [PACKING]}, "sed: expected one of the top-level keys"),
@@ -96,3 +107,20 @@ def test_differences_say_what_changed_and_counts_may_only_grow():
     extra = parse_spec(spec(packings=[PACKING, dict(PACKING, pressure=1e-2)])).to_dict()
     assert "packings: recorded '1 entries', got '2 entries'" in differences(a, extra)
     assert not only_counts_grew(a, extra)
+
+
+def test_spec_reads_toml_with_tomli_where_tomllib_is_missing(tmp_path):
+    # Python 3.10 has no tomllib; the same parser is the tomli package (here: tomllib standing in)
+    good = tmp_path / "good.toml"
+    good.write_text('seed = 3\n[[snooker]]\nrows = 8\nsamples = 2\ncount = 1\n')
+    code = (
+        "import sys, tomllib\n"
+        "sys.modules['tomli'] = tomllib\n"
+        "sys.modules['tomllib'] = None\n"
+        "import forcechains.spec as s\n"
+        "assert s.tomllib.__name__ == 'tomllib' and sys.modules['tomllib'] is None\n"
+        f"print(s.load_spec({str(good)!r}).sets[0].name)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "snooker_n8"

@@ -9,7 +9,7 @@ from forcechains.network import ensemble_table, sweep
 from forcechains.spec import parse_spec
 from forcechains.tasks import ROW_ARRAYS, TaskSpec, check_kinds_available, expand_tasks, run_task, task_seed
 
-SNOOKER = {"rows": 8, "samples": 3, "thin": 2, "count": 2}
+SNOOKER = {"rows": 8, "samples": 3, "thin": 2, "burn_in": 20, "count": 2}
 PERCOLATION = {"size": 8, "samples": 3, "count": 2}
 
 
@@ -81,17 +81,44 @@ def test_tables_from_rows_match_the_sweep_ensemble_table(tmp_path):
         level, g = [], []
         for t in tasks:
             if t.params["rows"] == rows:
-                level += [sweep(n) for n in run_snooker_chain(rows, 3, 2, 0, t.seed)]
+                level += [sweep(n) for n in run_snooker_chain(rows, 3, 2, 20, t.seed)]
                 g += [t.index] * 3
         per_size.append(level)
         groups.append(np.array(g))
     reference = ensemble_table(per_size, spec.f_grid, groups=groups, set_name="snooker")
-    assert np.array_equal(table.sizes, reference.sizes)
-    assert np.allclose(table.m2, reference.m2, rtol=1e-14, atol=0)
-    assert np.allclose(table.m2_err, reference.m2_err, rtol=1e-12, atol=1e-300)
+    # the same numbers bit for bit: the job file's tables go through network.table_from_grids
+    for name in ("sizes", "m2", "m2_err"):
+        assert np.array_equal(getattr(table, name), getattr(reference, name)), name
+    for a, b in zip(table.groups, reference.groups):  # one group per chain
+        assert np.array_equal(np.unique(a, return_inverse=True)[1], np.unique(b, return_inverse=True)[1])
+    assert not set(table.groups[0]) & set(table.groups[1])  # no group shared by two sizes
     recorded = read_job(out)
     assert recorded["spec"] == spec.to_dict() and all(recorded["done"].values()) and len(recorded["done"]) == 6
     assert recorded["runs"] == [{"status": "test"}]
+
+
+def test_sets_of_one_table_have_group_ids_unique_per_set(tmp_path):
+    sets = [{"width": w, "height": w, "samples": 2, "count": 2} for w in (4, 6)]
+    spec = job(qmodel=sets, percolation=[PERCOLATION, dict(PERCOLATION, size=10)])
+    out = tmp_path / "job.h5"
+    with open_store(out, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        for t in expand_tasks(spec):
+            write_task(f, run_task(t), rank=0)
+    tables = read_tables(out)
+    assert sorted(tables) == ["percolation_triangular", "qmodel_weightless"]
+    for table in tables.values():
+        g = table.groups
+        assert table.sizes.shape == (2,) and len(set(g[0])) == 2 and len(set(g[1])) == 2 and not set(g[0]) & set(g[1])
+
+
+def test_m2_table_refuses_two_sizes_with_the_same_mean_n():
+    from forcechains.tasks import m2_table
+
+    f = np.linspace(0.0, 4.0, 5)
+    row = (np.ones((2, 5)), np.array([10, 10]), np.array([0, 1]), np.array([1.0, 1.5]))
+    with pytest.raises(InvalidInputError, match="sizes: expected distinct mean N per size"):
+        m2_table(f, [row, row], "x")
 
 
 def test_job_file_refuses_other_forcechains_content(tmp_path):
