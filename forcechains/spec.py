@@ -207,15 +207,16 @@ def table_key(kind: str, params: dict) -> str:
 
     A packing set is one table on its own, named like the set (its sizes are the subsystem
     levels); the sets of another kind form one table with one size per set, split by what
-    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>' (samples per
-    task, thinning and burn-in may differ between sizes).
+    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>_aspect<h/w>'
+    (a finite-size family needs a fixed aspect ratio, SCIENCE.md section 6; samples per task,
+    thinning and burn-in may differ between sizes).
     """
     if kind == "packings":
         return params["name"]
     if kind == "percolation":
         return f"percolation_{params['lattice']}"
     if kind == "qmodel":
-        return f"qmodel_{params['variant']}"
+        return f"qmodel_{params['variant']}_aspect{params['height'] / params['width']:g}"
     return kind
 
 

@@ -40,7 +40,7 @@ def test_one_and_two_ranks_and_plain_python_give_identical_arrays(tiny_spec, tmp
     assert_same_arrays(outs[1], outs[None])
     tables = read_tables(outs[2])
     assert tables["snooker"].samples[0].shape == (3 * 6, 81)
-    assert tables["qmodel_weightless"].samples[0].shape == (2 * 2, 81)
+    assert tables["qmodel_weightless_aspect1"].samples[0].shape == (2 * 2, 81)
     assert tables["percolation_triangular"].samples[0].shape == (3 * 4, 81)
 
 

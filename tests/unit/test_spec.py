@@ -59,7 +59,7 @@ BAD = [
     (spec(percolation=[{"size": 8, "samples": 1, "count": 1}, {"size": 8, "samples": 2, "count": 1, "name": "b"}]),
      "percolation[1]: expected a size other than that of percolation[0] in table 'percolation_triangular'"),
     (spec(qmodel=[{"width": 8, "height": 8, "samples": 1, "count": 1}, {"width": 8, "height": 8, "samples": 2, "count": 1, "name": "b"}]),
-     "qmodel[1]: expected a size other than that of qmodel[0] in table 'qmodel_weightless', got the same size (8, 8)"),
+     "qmodel[1]: expected a size other than that of qmodel[0] in table 'qmodel_weightless_aspect1', got the same size (8, 8)"),
     (spec(packings=[dict(PACKING, name="snooker")], snooker=[{"rows": 8, "samples": 1, "count": 1}]),
      "snooker[0]: expected a table name not used by packings[0], got table 'snooker' again"),
     ({"seed": -1, "packings": [PACKING]}, "seed: expected an integer >= 0, got -1"),
@@ -107,6 +107,13 @@ def test_differences_say_what_changed_and_counts_may_only_grow():
     extra = parse_spec(spec(packings=[PACKING, dict(PACKING, pressure=1e-2)])).to_dict()
     assert "packings: recorded '1 entries', got '2 entries'" in differences(a, extra)
     assert not only_counts_grew(a, extra)
+
+
+def test_sets_of_one_table_may_differ_in_size_and_other_aspect_ratios_are_other_tables():
+    from forcechains.spec import table_key
+
+    s = parse_spec(spec(qmodel=[{"width": w, "height": h, "samples": 1, "count": 1} for w, h in ((8, 8), (16, 16), (8, 16), (16, 32))]))
+    assert [table_key(x.kind, x.params) for x in s.sets] == ["qmodel_weightless_aspect1"] * 2 + ["qmodel_weightless_aspect2"] * 2
 
 
 def test_spec_reads_toml_with_tomli_where_tomllib_is_missing(tmp_path):

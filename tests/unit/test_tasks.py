@@ -98,7 +98,7 @@ def test_tables_from_rows_match_the_sweep_ensemble_table(tmp_path):
 
 
 def test_sets_of_one_table_have_group_ids_unique_per_set(tmp_path):
-    sets = [{"width": w, "height": w, "samples": 2, "count": 2} for w in (4, 6)]
+    sets = [{"width": w, "height": h, "samples": 2, "count": 2} for w, h in ((4, 4), (6, 6), (4, 8))]
     spec = job(qmodel=sets, percolation=[PERCOLATION, dict(PERCOLATION, size=10)])
     out = tmp_path / "job.h5"
     with open_store(out, "a") as f:
@@ -106,7 +106,9 @@ def test_sets_of_one_table_have_group_ids_unique_per_set(tmp_path):
         for t in expand_tasks(spec):
             write_task(f, run_task(t), rank=0)
     tables = read_tables(out)
-    assert sorted(tables) == ["percolation_triangular", "qmodel_weightless"]
+    # q-model sets of another aspect ratio are another table (SCIENCE.md section 6)
+    assert sorted(tables) == ["percolation_triangular", "qmodel_weightless_aspect1", "qmodel_weightless_aspect2"]
+    assert tables.pop("qmodel_weightless_aspect2").sizes.shape == (1,)
     for table in tables.values():
         g = table.groups
         assert table.sizes.shape == (2,) and len(set(g[0])) == 2 and len(set(g[1])) == 2 and not set(g[0]) & set(g[1])
