@@ -149,7 +149,9 @@ def _analyse(packing: Packing):
         raise InvalidInputError(f"packing: expected a Packing, got {type(packing).__name__}")
     i, j, image, branch, length, overlap, force, tangential = _all_contacts(packing)
     n = packing.n_particles
-    frictional = packing.law == "hertz-mindlin"
+    # Frictional disks can be stable on 2 contacts, frictionless ones need 3 (the DEM's rule too).
+    mu = packing.params.get("friction")  # absent: a hand-made frictional packing, taken as mu > 0
+    frictional = packing.law == "hertz-mindlin" and (mu is None or float(mu) > 0.0)
     min_contacts = 2 if frictional else 3
     rattler = _rattlers_kernel(n, i, j, min_contacts)
     bond = ~(rattler[i] | rattler[j])

@@ -117,3 +117,14 @@ def test_sliding_flags_contacts_at_the_coulomb_cap():
     flagged = find_contacts(capped).sliding
     assert flagged.sum() == 1 and flagged[np.argmax(ratio)]
     assert find_contacts(make_packing(16, 1e-2, 0.2, seed=0)).sliding is None
+
+
+def test_rattler_rule_follows_the_friction_coefficient():
+    from forcechains.packing.dem import frictional_rattlers, make_frictional_packing
+
+    packing = make_frictional_packing(64, 1e-3, 0.2, seed=2, friction=0.0)
+    net = find_contacts(packing)
+    i, j = packing.spring_pairs[:, 0], packing.spring_pairs[:, 1]
+    # mu = 0 is frictionless: fewer than 3 contacts make a rattler, as in the DEM's own count
+    np.testing.assert_array_equal(net.rattler, frictional_rattlers(64, i, j, 3))
+    assert packing_stats(packing)["n_rattlers"] == int(frictional_rattlers(64, i, j, 3).sum())
