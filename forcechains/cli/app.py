@@ -1,7 +1,7 @@
 """`forcechains app [FILE]`: serve the Panel explorer (apps/explorer.py) on localhost.
 
-With no FILE the default ensemble is opened (generated once into the user cache directory, with
-a progress bar, then reused). A FILE that cannot be read is reported here on the terminal and in
+With no FILE the default ensemble shipped with the package is opened (if it is missing, one is
+built once into the user cache directory, with a progress bar, and reused). A FILE that cannot be read is reported here on the terminal and in
 the page, and the server keeps serving: another file can be opened from the page.
 """
 from __future__ import annotations
