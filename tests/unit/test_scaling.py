@@ -247,3 +247,32 @@ def test_fc_range_ignores_samples_that_never_span(exact):
     lo, hi, _ = scaling._fc_range(holed, 0)
     assert (lo, hi) == scaling._fc_range(clean, 0)[:2]
     assert exact.f[0] < lo < 1.3 < hi < exact.f[-1]
+
+
+def test_universal_bootstrap_replicas_restart_from_a_local_grid(noisy):
+    f2 = np.linspace(0.7, 2.3, 161)
+    other = synthetic_table(samples=80, sizes=(1000, 4000, 16000), f=f2, f_c=1.5, amp_x=1.7, amp_y=0.6, rng=4,
+                            set_name="two")
+    u = scaling.fit_universal([noisy, other], bootstrap=4, rng=1)
+    assert u.bootstrap.shape[0] == 4 and np.isfinite(u.nu_err) and u.nu_err > 0
+    # the restart point is never worse than the central fit on the replica, and it moves for some replica
+    tables = [noisy, other]
+    data = scaling._Curves(tables, 0, scaling.ERR_FLOOR)
+    phi, a = u.phi, 0.5 / u.nu
+    p = np.concatenate([[phi, a], u.f_c, np.log(u.amp_x[1:]), np.log(u.amp_y[1:])])
+    steps = np.concatenate([[0.05, 0.03], [0.02, 0.02], np.full(2, 0.1)])
+    gens = [scaling._replicas(t, 0, 6, np.random.default_rng(7))[0] for t in tables]
+    owner = data.owner
+    moved = 0
+    for parts in zip(*gens):
+        m2 = np.concatenate(parts)
+        start = scaling._joint_local_start(data, m2, 2, 0, scaling.DEFAULT_X_MAX, None, p, steps)
+        _, _, fc, ax, by = scaling._unpack(p, 2, 0)
+        mask = np.abs(data.x(a, fc[owner], ax[owner])) <= scaling.DEFAULT_X_MAX
+
+        def s(q):
+            t, c = data.sum_quality(m2, q[0], q[1], fc[owner], ax[owner], by[owner], scaling.DEFAULT_X_MAX, mask)
+            return t / c
+        assert s(start) <= s(p)
+        moved += not np.array_equal(start, p)
+    assert moved > 0
