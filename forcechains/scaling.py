@@ -41,6 +41,9 @@ ERR_FLOOR = 1e-3
 #: the global search box of the exponents.
 PHI_BOX = (0.0, 1.5)
 NU_BOX = (0.5, 5.0)
+# The polish stays in the boxes the global grid searches: outside them, small or noisy tables
+# have degenerate valleys (nu -> 10+, f_c in the tail where m2 ~ 0 collapses trivially).
+_A_BOX = (0.5 / NU_BOX[1], 0.5 / NU_BOX[0])
 #: x_max multipliers of the window scan that gives the systematic error over windows.
 WINDOW_FACTORS = (0.5, 0.75, 1.5, 2.0)
 #: a window of the scan enters the systematic error only if its S <= SYS_MAX_QUALITY * max(S, 1)
@@ -275,13 +278,13 @@ def collapsed(table: M2Table, phi: float, nu: float, f_c: float):
 # ---------------------------------------------------------------- single-set fit internals
 
 
-def _objective_single(data, m2, x_max, mask, min_count, omega=None):
+def _objective_single(data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf)):
     ones = np.ones(data.logn.shape[0])
     decay = None if omega is None else np.exp(-0.5 * omega * data.logn)
 
     def fn(p):
         phi, a, fc = p[:3]
-        if not (0.02 < a < 2.0):
+        if not (_A_BOX[0] <= a <= _A_BOX[1] and PHI_BOX[0] <= phi <= PHI_BOX[1] and fc_box[0] <= fc <= fc_box[1]):
             return np.inf
         by = ones
         if decay is not None:
@@ -412,12 +415,14 @@ def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, 
     fixed = None if height is None else data.height_mask(height, m2)
 
     def objective(mask, min_count):
-        return _objective_single(data, m2, x_max, mask, min_count, omega)
+        return _objective_single(data, m2, x_max, mask, min_count, omega, fc_box)
 
     def window(p):
         return _window_single(data, p, x_max) if fixed is None else fixed
 
     starts, steps = _grid_start(data, m2, table, drop_smallest, x_max, start)
+    lo, hi, _ = _fc_range(table, drop_smallest)
+    fc_box = (lo, hi) if start is None else (lo - (hi - lo), hi + (hi - lo))  # replicas may move further
     if omega is not None:
         c0 = float(start[3]) if start is not None and len(start) > 3 else 0.0
         starts = [np.append(q, c0) for q in starts]
@@ -676,7 +681,7 @@ def _fit_joint(data, m2, n, ref, x_max, height, p0, steps):
     def objective(mask, min_count):
         def fn(p):
             phi, a, fc, ax, by = _unpack(p, n, ref)
-            if not (0.02 < a < 2.0):
+            if not (_A_BOX[0] <= a <= _A_BOX[1] and PHI_BOX[0] <= phi <= PHI_BOX[1]):
                 return np.inf
             total, count = data.sum_quality(m2, phi, a, fc[owner], ax[owner], by[owner], x_max, mask)
             return total / count if count >= min_count and count > 0 else np.inf

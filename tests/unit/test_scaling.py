@@ -276,3 +276,18 @@ def test_universal_bootstrap_replicas_restart_from_a_local_grid(noisy):
         assert s(start) <= s(p)
         moved += not np.array_equal(start, p)
     assert moved > 0
+
+
+def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble():
+    # The shipped default ensemble (12 packings of 2000 grains, 4 sizes) once sent the polish to
+    # nu = 12.6 and f_c = 2.6, in the tail where m2 ~ 0 collapses trivially.
+    from forcechains import io
+    from forcechains.data import default_ensemble
+    from forcechains.scaling import NU_BOX, PHI_BOX, _fc_range
+
+    with io.open_store(default_ensemble()) as f:
+        table = io.read_tables(f)["hertz_p1e-02_d0.20_n2000"]
+    fit = fit_collapse(table, bootstrap=0, systematics=False)
+    lo, hi, _ = _fc_range(table, 0)
+    assert NU_BOX[0] <= fit.nu <= NU_BOX[1] and PHI_BOX[0] <= fit.phi <= PHI_BOX[1]
+    assert lo <= fit.f_c <= hi
