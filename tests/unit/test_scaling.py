@@ -287,7 +287,7 @@ def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble():
 
     with io.open_store(default_ensemble()) as f:
         table = io.read_tables(f)["hertz_p1e-02_d0.20_n2000"]
-    fit = fit_collapse(table, bootstrap=0, systematics=False)
+    fit = scaling.fit_collapse(table, bootstrap=0, systematics=False)
     lo, hi, _ = _fc_range(table, 0)
     assert NU_BOX[0] <= fit.nu <= NU_BOX[1] and PHI_BOX[0] <= fit.phi <= PHI_BOX[1]
     assert lo <= fit.f_c <= hi
