@@ -221,7 +221,7 @@ class Explorer:
         self._sweep = None
         if s.has_packing:
             self._sweep = s.sample_sweep()
-            self.m2_src["sample"].data = views.step_columns(self._sweep.thresholds, self._sweep.m2)
+            self.m2_src["sample"].data = views.step_columns(self._sweep.thresholds, self._sweep.observable())
         else:
             self.m2_src["sample"].data = {"f": [], "m2": []}
         table = s.table()

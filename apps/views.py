@@ -227,10 +227,19 @@ def hist_columns(edges, density) -> dict:
 
 
 def step_columns(thresholds, m2) -> dict:
-    """A sweep's m2 at its distinct thresholds as an increasing-f step curve."""
+    """A sweep's m2 at its (decreasing) thresholds as an increasing-f curve for step mode "after".
+
+    Point i holds from f[i] to f[i+1]. Between two thresholds the kept bonds (F > f) are those of
+    the upper threshold's step, so each value moves one point left of its threshold; below the
+    weakest bond the last step holds from f = 0, and at or above the strongest bond m2 = 0
+    (as forcechains.network.m2_on_grid).
+    """
     t = np.asarray(thresholds, float)[::-1]
     v = np.asarray(m2, float)[::-1]
-    return {"f": t, "m2": v}
+    if t.size == 0:
+        return {"f": t, "m2": v}
+    f = np.concatenate(([min(0.0, t[0])], t))
+    return {"f": f, "m2": np.concatenate((v, [0.0]))}
 
 
 # ---------------------------------------------------------------------- the collapse

@@ -66,8 +66,8 @@ def test_bond_columns_width_proportional_to_force_and_branch_used():
 
 def test_step_and_collapse_columns():
     c = step_columns([3.0, 2.0, 1.0], [0.0, 0.5, 0.2])
-    np.testing.assert_array_equal(c["f"], [1.0, 2.0, 3.0])
-    np.testing.assert_array_equal(c["m2"], [0.2, 0.5, 0.0])
+    np.testing.assert_array_equal(c["f"], [0.0, 1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(c["m2"], [0.2, 0.5, 0.0, 0.0])
     x = np.array([0.3, 0.1, -1.0, 2.0])
     y = np.array([1.0, 2.0, 3.0, 4.0])
     points, lines = collapse_data(x, y, 0.1 * y, np.array([0, 0, 1, 1]), 2)
@@ -108,6 +108,24 @@ def test_selection_follows_file(small_ensemble):
     s.level = 0
     assert s.piece == 0 and s.network().periodic
     assert s.size_index() == len(s.table().sizes) - 1
+
+
+def _after_step(f_points, values, f):
+    """The value Bokeh's step(mode="after") draws at f: point i holds on [f_i, f_(i+1))."""
+    return np.asarray(values)[np.searchsorted(f_points, f, side="right") - 1]
+
+
+def test_drawn_sample_step_equals_m2_on_grid(small_ensemble):
+    from forcechains.network import m2_on_grid
+
+    s = ExplorerState(str(small_ensemble))
+    sw = s.sample_sweep()
+    c = step_columns(sw.thresholds, sw.observable())
+    t = np.sort(sw.thresholds)
+    between = np.concatenate(([0.5 * t[0]], 0.5 * (t[:-1] + t[1:]), [t[-1] + 1.0]))
+    expected = m2_on_grid(sw, between)
+    assert np.count_nonzero(np.diff(expected)) > 3  # the curve really steps
+    np.testing.assert_array_equal(_after_step(c["f"], c["m2"], between), expected)
 
 
 def test_app_cli_refuses_bad_port(capsys):
