@@ -132,11 +132,12 @@ class Explorer:
         try:
             ok = self.state.load(path)
         except ForceChainsError as exc:  # e.g. a piece of the file that cannot be read
-            self.state.message = str(exc)
+            self.state.clear(str(exc))
             ok = False
-        if ok:
-            with pn.io.hold():
-                self._rebuild_all()
+        with pn.io.hold():  # on failure this empties the views: nothing of the previous file stays
+            self._rebuild_all()
+        if not ok:
+            self.state.message = self.state.message or "input: the file could not be opened"
         _timing("open", t0)
 
     def _on_message(self, *events):
@@ -176,7 +177,8 @@ class Explorer:
         if not s.has_packing:
             self.packing_pane.visible = False
             self.size_note.object = ""
-            self.info.object = "<i>no packings for this set in the file (m2 tables only): see the other views</i>"
+            self.info.object = ("<i>no file open</i>" if s.ensemble is None else
+                                "<i>no packings for this set in the file (m2 tables only): see the other views</i>")
             self.bonds = None
             return
         network = s.network()
@@ -194,7 +196,7 @@ class Explorer:
 
     def _on_threshold(self, *events):
         s = self.state
-        if self.bonds is None:
+        if self.bonds is None or not s.has_packing:
             return
         t0 = time.perf_counter()
         try:
@@ -228,7 +230,7 @@ class Explorer:
         if table is None:
             self.m2_src["mean"].data = {"f": [], "m2": []}
             self.m2_src["band"].data = {"f": [], "lo": [], "hi": []}
-            notes.append(s.ensemble.no_sweeps_message)
+            notes.append(s.ensemble.no_sweeps_message if s.ensemble is not None else "")
         else:
             q = s.size_index()
             q = len(table.sizes) - 1 if q is None else q
@@ -237,7 +239,7 @@ class Explorer:
             self.m2_src["band"].data = {"f": table.f, "lo": m - e, "hi": m + e}
             n_samples = "?" if table.samples is None else table.samples[q].shape[0]
             notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
-        self.m2_fig.title.text = f"m₂(f) · {s.set_name}"
+        self.m2_fig.title.text = f"m₂(f) · {s.set_name or ''}"
         if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
             bins = np.linspace(0.0, 6.0, 61)
             edges, density, n_pack = s.ensemble.force_histogram(s.set_name, bins)

@@ -61,11 +61,7 @@ class ExplorerState(param.Parameterized):
         try:
             ens = _ensemble.load(path)
         except ForceChainsError as exc:
-            self.ensemble = None
-            self.message = str(exc)
-            self.param.set_name.objects = []
-            self.param.sample.objects = []
-            self.param.update(set_name=None, sample=None)
+            self.clear(str(exc))
             return False
         self.ensemble = ens
         self.message = ""
@@ -82,6 +78,16 @@ class ExplorerState(param.Parameterized):
         else:
             self.set_name = first
         return True
+
+    def clear(self, message):
+        """Forget the open file (nothing selected, no tables) and show `message`."""
+        self.ensemble = None
+        self.param.set_name.objects = []
+        self.param.sample.objects = []
+        self.param.universal_sets.objects = []
+        self.param.update(set_name=None, sample=None, universal_sets=[], amplitudes={},
+                          fit=None, universal_fit=None, fit_status="")
+        self.message = message
 
     @param.depends("set_name", watch=True)
     def _on_set(self):

@@ -164,3 +164,19 @@ def test_force_histograms_of_a_set():
     edges, density, n = s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61))
     assert n == 12 and np.sum(density * np.diff(edges)) == pytest.approx(1.0, abs=1e-3)  # F/<F> < 6 for all bonds
     assert s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61), component="tangential") is None  # frictionless
+
+
+def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
+    from apps.explorer import Explorer
+
+    app = Explorer(str(small_ensemble))
+    assert app.bonds is not None and app.packing_pane.visible
+    missing = str(tmp_path / "missing.h5")
+    app.open(missing)
+    assert app.state.ensemble is None and app.bonds is None and not app.packing_pane.visible
+    assert app.alert.visible and app.alert.object == f"input: expected an existing file, got {missing!r}"
+    assert len(app.m2_src["sample"].data["f"]) == 0 and app.collapse_pane.object is None
+    app.state.threshold = 1.1  # must not touch the forgotten file
+    assert app.alert.object == f"input: expected an existing file, got {missing!r}"
+    app.open(str(small_ensemble))  # and a good file opens again
+    assert app.bonds is not None and not app.alert.visible
