@@ -74,6 +74,7 @@ class Explorer:
         self.packing = views.PackingFigure(backend=backend)
         self.packing_pane = pn.pane.Bokeh(self.packing.fig, css_classes=["packing-pane"], visible=False)
         self.bonds = None
+        self._bonds_of = None
 
         self.m2_fig, self.m2_src, self.m2_marker = views.m2_figure(backend=backend)
         self.pf_fig, self.pf_src, self.pf_marker = views.hist_figure(backend=backend)
@@ -113,6 +114,7 @@ class Explorer:
         s.param.watch(self._on_threshold, ["threshold"])
         s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
         s.param.watch(self._on_message, ["message"])
+        s.param.watch(self._on_fit_reset, ["fit"])
         if path:
             self.open(path)
 
@@ -185,6 +187,7 @@ class Explorer:
         colours, _, _ = s.clusters_at()
         self.packing.show(network, colours, f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}")
         self.bonds = self.packing.bonds
+        self._bonds_of = self._selection_key()
         mean = float(network.force.mean()) if network.n_contacts else 1.0
         top = float(network.force.max() / mean) if network.n_contacts else 1.0
         self.f_slider.end = round(max(1.0, min(top, 8.0)), 2)
@@ -194,10 +197,14 @@ class Explorer:
         self.packing_pane.visible = True
         self._on_threshold()
 
+    def _selection_key(self):
+        s = self.state
+        return (s.path, s.set_name, s.sample, s.level, s.piece)
+
     def _on_threshold(self, *events):
         s = self.state
-        if self.bonds is None or not s.has_packing:
-            return
+        if self.bonds is None or not s.has_packing or self._bonds_of != self._selection_key():
+            return  # nothing drawn, or drawn for another piece whose redraw is on its way
         t0 = time.perf_counter()
         try:
             colours, summary, kept = s.clusters_at()
@@ -318,28 +325,18 @@ class Explorer:
         k = int(self.bootstrap.value or 0)
         self.fit_button.disabled = True
         self.fit_pane.object = f"<i class='fit-running'>fitting φ, ν, f_c with {k} bootstrap resamples…</i>"
+        request = s.fit_request()  # the file, set and table of this click, whatever is selected later
 
         def work():
             t0 = time.perf_counter()
             try:
-                fit, err = s.run_fit(bootstrap=k), None
+                fit, err = s.run_fit(bootstrap=k, request=request), None
             except ForceChainsError as exc:
                 fit, err = None, str(exc)
             wall = time.perf_counter() - t0
 
             def done():
-                self.fit_button.disabled = False
-                if err:
-                    self.fit_pane.object = f"fit failed: {err}"
-                    _log_error(err)
-                    return
-                for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.f_c)):
-                    if value > slider.end:  # keep the result on the slider's track
-                        slider.end = float(np.ceil(value * 1.25 * 10) / 10)
-                    if value < slider.start:
-                        slider.start = float(np.floor(value * 10) / 10)
-                s.apply_fit(fit)
-                self.fit_pane.object = _fit_html(fit, k, wall)
+                self._finish_fit(request, fit, err, k, wall)
 
             if doc is not None:
                 doc.add_next_tick_callback(done)
@@ -347,6 +344,29 @@ class Explorer:
                 done()
 
         threading.Thread(target=work, daemon=True, name="forcechains-fit").start()
+
+    def _finish_fit(self, request, fit, err, bootstrap, wall):
+        """Show a finished fit, unless the file or set changed while it ran (then drop it)."""
+        s = self.state
+        self.fit_button.disabled = False
+        if not s.is_current(request):
+            self.fit_pane.object = (f"<i>auto-fit of set {request[1]} dropped: the file or set changed while it ran</i>")
+            return
+        if err:
+            self.fit_pane.object = f"fit failed: {err}"
+            _log_error(err)
+            return
+        for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.f_c)):
+            if value > slider.end:  # keep the result on the slider's track
+                slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+            if value < slider.start:
+                slider.start = float(np.floor(value * 10) / 10)
+        s.apply_fit(fit)
+        self.fit_pane.object = _fit_html(fit, bootstrap, wall)
+
+    def _on_fit_reset(self, *events):
+        if self.state.fit is None and "fit-running" not in str(self.fit_pane.object):
+            self.fit_pane.object = ""
 
     # ------------------------------------------------------------------ the universal collapse
     def _build_universal_widgets(self):
@@ -464,17 +484,21 @@ class Explorer:
         k = int(self.u_bootstrap.value or 0)
         self.u_fit_button.disabled = True
         self.u_fit_pane.object = f"<i class='ufit-running'>fitting common φ, ν and per-table f_c, A, B ({k} bootstrap)…</i>"
+        request = s.universal_request()
 
         def work():
             t0 = time.perf_counter()
             try:
-                fit, err = s.run_universal_fit(bootstrap=k), None
+                fit, err = s.run_universal_fit(bootstrap=k, request=request), None
             except ForceChainsError as exc:
                 fit, err = None, str(exc)
             wall = time.perf_counter() - t0
 
             def done():
                 self.u_fit_button.disabled = False
+                if not s.is_current_universal(request):
+                    self.u_fit_pane.object = "<i>universal fit dropped: the file or tables changed while it ran</i>"
+                    return
                 if err:
                     self.u_fit_pane.object = f"fit failed: {err}"
                     _log_error(err)

@@ -65,6 +65,7 @@ class ExplorerState(param.Parameterized):
             return False
         self.ensemble = ens
         self.message = ""
+        self.fit = None  # a fit of the previous file says nothing about this one
         names = ens.set_names
         self.param.set_name.objects = names
         tables = list(ens.tables)
@@ -97,7 +98,8 @@ class ExplorerState(param.Parameterized):
         indices = ens.packing_sets.get(self.set_name, [])
         self.param.sample.objects = indices
         table = ens.tables.get(self.set_name)
-        if table is not None and self.fit is None:
+        self.fit = None  # the last fit was of another set
+        if table is not None:
             self._seed_collapse(table)
         with param.parameterized.batch_call_watchers(self):
             self.sample = indices[0] if indices else None
@@ -192,11 +194,21 @@ class ExplorerState(param.Parameterized):
         except ForceChainsError as exc:
             return math.nan, str(exc)
 
-    def run_fit(self, bootstrap=0, seed=0):
-        """The library's fit_collapse on the set's table (blocking: the app runs it in a thread)."""
+    def fit_request(self):
+        """What a fit started now is of: (path, set name, table, x_max), captured at click time."""
+        return (self.path, self.set_name, self.table(), self.x_max)
+
+    def is_current(self, request):
+        """Whether the file and set of a fit request are still the ones shown (the same table object)."""
+        path, set_name, table, _ = request
+        return self.path == path and self.set_name == set_name and self.table() is table
+
+    def run_fit(self, bootstrap=0, seed=0, request=None):
+        """The library's fit_collapse on a request's table (blocking: the app runs it in a thread)."""
         from forcechains.scaling import fit_collapse
 
-        return fit_collapse(self.table(), x_max=self.x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
+        _, _, table, x_max = self.fit_request() if request is None else request
+        return fit_collapse(table, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
 
     def apply_fit(self, fit):
         """Move phi, nu, f_c to a fit's result."""
@@ -248,12 +260,22 @@ class ExplorerState(param.Parameterized):
                 out[name] = math.nan
         return out
 
-    def run_universal_fit(self, bootstrap=0, seed=0):
-        """The library's fit_universal on the selected tables (blocking: run it in a thread)."""
+    def universal_request(self):
+        """What a universal fit started now is of: (path, table names, tables, x_max)."""
+        return (self.path, tuple(self.universal_sets), self.universal_tables() if self.ensemble else [], self.x_max)
+
+    def is_current_universal(self, request):
+        """Whether the file and the tables of a universal-fit request are still the selected ones."""
+        path, names, tables, _ = request
+        return (self.path == path and self.ensemble is not None and tuple(self.universal_sets) == names
+                and all(a is b for a, b in zip(self.universal_tables(), tables)))
+
+    def run_universal_fit(self, bootstrap=0, seed=0, request=None):
+        """The library's fit_universal on a request's tables (blocking: run it in a thread)."""
         from forcechains.scaling import fit_universal
 
-        return fit_universal(self.universal_tables(), x_max=self.x_max, bootstrap=bootstrap,
-                             rng=np.random.default_rng(seed))
+        _, _, tables, x_max = self.universal_request() if request is None else request
+        return fit_universal(tables, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
 
     def apply_universal(self, fit):
         with param.parameterized.batch_call_watchers(self):

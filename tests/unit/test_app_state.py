@@ -180,3 +180,29 @@ def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
     assert app.alert.object == f"input: expected an existing file, got {missing!r}"
     app.open(str(small_ensemble))  # and a good file opens again
     assert app.bonds is not None and not app.alert.visible
+
+
+def test_fit_is_forgotten_on_load_and_a_stale_result_dropped(small_ensemble):
+    from apps.explorer import Explorer
+    from forcechains.data import default_ensemble
+
+    app = Explorer(str(default_ensemble(progress=False)))
+    s = app.state
+    request = s.fit_request()
+    fit = s.run_fit(request=request)
+    app._finish_fit(request, fit, None, 0, 0.1)
+    assert s.fit is fit and s.phi == pytest.approx(float(fit.phi)) and "auto-fit" in app.fit_pane.object
+    other = next(n for n in s.param.set_name.objects if n != s.set_name)
+    s.set_name = other  # another set: the fit of the first one is forgotten
+    assert s.fit is None and app.fit_pane.object == ""
+    phi = s.phi
+    app._finish_fit(request, fit, None, 0, 0.1)  # a fit started on the first set finishes now
+    assert s.fit is None and s.phi == phi and "dropped" in app.fit_pane.object
+    assert not app.fit_button.disabled
+    request = s.fit_request()
+    app._finish_fit(request, s.run_fit(request=request), None, 0, 0.1)
+    assert s.fit is not None
+    app.open(str(small_ensemble))  # another file: forgotten, and a late result is dropped
+    assert s.fit is None and app.fit_pane.object == ""
+    app._finish_fit(request, fit, None, 0, 0.1)
+    assert s.fit is None and "dropped" in app.fit_pane.object
