@@ -18,6 +18,7 @@ import os
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -326,24 +327,8 @@ class Explorer:
         self.fit_button.disabled = True
         self.fit_pane.object = f"<i class='fit-running'>fitting φ, ν, f_c with {k} bootstrap resamples…</i>"
         request = s.fit_request()  # the file, set and table of this click, whatever is selected later
-
-        def work():
-            t0 = time.perf_counter()
-            try:
-                fit, err = s.run_fit(bootstrap=k, request=request), None
-            except ForceChainsError as exc:
-                fit, err = None, str(exc)
-            wall = time.perf_counter() - t0
-
-            def done():
-                self._finish_fit(request, fit, err, k, wall)
-
-            if doc is not None:
-                doc.add_next_tick_callback(done)
-            else:
-                done()
-
-        threading.Thread(target=work, daemon=True, name="forcechains-fit").start()
+        _in_background("forcechains-fit", doc, lambda: s.run_fit(bootstrap=k, request=request),
+                       lambda fit, err, wall: self._finish_fit(request, fit, err, k, wall))
 
     def _finish_fit(self, request, fit, err, bootstrap, wall):
         """Show a finished fit, unless the file or set changed while it ran (then drop it)."""
@@ -486,42 +471,30 @@ class Explorer:
         self.u_fit_pane.object = f"<i class='ufit-running'>fitting common φ, ν and per-table f_c, A, B ({k} bootstrap)…</i>"
         request = s.universal_request()
 
-        def work():
-            t0 = time.perf_counter()
-            try:
-                fit, err = s.run_universal_fit(bootstrap=k, request=request), None
-            except ForceChainsError as exc:
-                fit, err = None, str(exc)
-            wall = time.perf_counter() - t0
+        def done(fit, err, wall):
+            self.u_fit_button.disabled = False
+            if not s.is_current_universal(request):
+                self.u_fit_pane.object = "<i>universal fit dropped: the file or tables changed while it ran</i>"
+                return
+            if err:
+                self.u_fit_pane.object = f"fit failed: {err}"
+                _log_error(err)
+                return
+            for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
+                if value > slider.end:
+                    slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+            s.apply_universal(fit)
+            self._sync_amplitude_sliders()
+            rows = "".join(
+                f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td></tr>"
+                for q, n in enumerate(fit.set_names))
+            self.u_fit_pane.object = (
+                f"<span class='ufit-done'>universal fit ({k} bootstrap, {wall:.1f} s):</span> "
+                f"φ = <b>{fit.phi:.4f}</b>, ν = <b>{fit.nu:.4f}</b>, joint S = {fit.quality:.3g}"
+                f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th></tr>{rows}</table>")
 
-            def done():
-                self.u_fit_button.disabled = False
-                if not s.is_current_universal(request):
-                    self.u_fit_pane.object = "<i>universal fit dropped: the file or tables changed while it ran</i>"
-                    return
-                if err:
-                    self.u_fit_pane.object = f"fit failed: {err}"
-                    _log_error(err)
-                    return
-                for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
-                    if value > slider.end:
-                        slider.end = float(np.ceil(value * 1.25 * 10) / 10)
-                s.apply_universal(fit)
-                self._sync_amplitude_sliders()
-                rows = "".join(
-                    f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td></tr>"
-                    for q, n in enumerate(fit.set_names))
-                self.u_fit_pane.object = (
-                    f"<span class='ufit-done'>universal fit ({k} bootstrap, {wall:.1f} s):</span> "
-                    f"φ = <b>{fit.phi:.4f}</b>, ν = <b>{fit.nu:.4f}</b>, joint S = {fit.quality:.3g}"
-                    f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th></tr>{rows}</table>")
-
-            if doc is not None:
-                doc.add_next_tick_callback(done)
-            else:
-                done()
-
-        threading.Thread(target=work, daemon=True, name="forcechains-universal-fit").start()
+        _in_background("forcechains-universal-fit", doc, lambda: s.run_universal_fit(bootstrap=k, request=request),
+                       done)
 
     def _collapsed_csv(self):
         s = self.state
@@ -565,6 +538,34 @@ class Explorer:
         )
         tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False)
         return pn.Column(self.alert, pn.Row(controls, tabs))
+
+
+def _in_background(name, doc, run, finish):
+    """Run `run()` in a daemon thread, then `finish(result, error message or None, wall seconds)`.
+
+    Any exception becomes a one-line message (an unexpected one is logged with its traceback to
+    the terminal); `finish` is always scheduled on the session's document (which holds the Bokeh
+    lock), or called directly without one. A session closed meanwhile is only logged.
+    """
+    def work():
+        t0 = time.perf_counter()
+        try:
+            result, err = run(), None
+        except ForceChainsError as exc:
+            result, err = None, str(exc)
+        except Exception as exc:  # a bug must not leave the button disabled and the page silent
+            traceback.print_exc(file=sys.stderr)
+            result, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+        wall = time.perf_counter() - t0
+        try:
+            if doc is None:
+                finish(result, err, wall)
+            else:
+                doc.add_next_tick_callback(lambda: finish(result, err, wall))
+        except Exception as exc:
+            _log_error(f"{name}: result not shown ({type(exc).__name__}: {exc})")
+
+    threading.Thread(target=work, daemon=True, name=name).start()
 
 
 def _fit_html(fit, bootstrap, wall):

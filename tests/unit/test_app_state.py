@@ -206,3 +206,24 @@ def test_fit_is_forgotten_on_load_and_a_stale_result_dropped(small_ensemble):
     assert s.fit is None and app.fit_pane.object == ""
     app._finish_fit(request, fit, None, 0, 0.1)
     assert s.fit is None and "dropped" in app.fit_pane.object
+
+
+def test_unexpected_error_in_a_fit_thread_is_shown(small_ensemble, capsys):
+    import threading
+
+    from apps.explorer import Explorer
+
+    app = Explorer(str(small_ensemble))
+    finished = threading.Event()
+    app._finish_fit = lambda *a, _f=app._finish_fit: (_f(*a), finished.set())
+
+    def broken(**kwargs):
+        raise ZeroDivisionError("division by zero\nsecond line")
+
+    app.state.run_fit = broken  # an unexpected failure inside the library call
+    app._start_fit(None)
+    assert finished.wait(30)
+    assert app.fit_pane.object == "fit failed: ZeroDivisionError: division by zero"
+    assert not app.fit_button.disabled
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "forcechains app: error: ZeroDivisionError: division by zero" in err
