@@ -117,10 +117,7 @@ class Server:
 @pytest.fixture(scope="session")
 def ensemble_file(tmp_path_factory):
     """A tiny ensemble built by the library: packings, halved pieces, m2 tables."""
-    for module in ("forcechains.packing", "forcechains.contacts", "forcechains.subsystems", "forcechains.network",
-                   "forcechains.io.sweeps", "forcechains.scaling"):
-        pytest.importorskip(module, reason=f"{module} has not landed yet")
-    from forcechains.data import build_ensemble
+    from forcechains.data import build_ensemble  # an ImportError fails the tests, it does not skip them
 
     path = tmp_path_factory.mktemp("ensemble") / "test_ensemble.h5"
     build_ensemble(path, sets=TEST_SET, **TEST_RECIPE)

@@ -79,8 +79,6 @@ def test_step_and_collapse_columns():
 
 @pytest.fixture(scope="module")
 def small_ensemble(tmp_path_factory):
-    for module in ("forcechains.contacts", "forcechains.subsystems", "forcechains.io.sweeps"):
-        pytest.importorskip(module, reason=f"{module} has not landed yet")
     from forcechains.data import build_ensemble
 
     path = tmp_path_factory.mktemp("state") / "e.h5"
