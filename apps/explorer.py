@@ -1,7 +1,8 @@
 """The forcechains explorer: Panel layout and wiring over apps.state and apps.views.
 
 Serve it with `forcechains app [FILE]` or `panel serve apps/explorer.py --args FILE`; with no
-FILE it opens the default ensemble (forcechains.data, generated once and cached). Query
+FILE it opens the default ensemble shipped in forcechains/data/default_ensemble.h5 (rebuilt
+once into the user cache only if that file is missing). Query
 arguments: `?backend=webgl` draws with WebGL instead of the canvas (faster on a real GPU,
 slower on a headless box).
 
