@@ -97,12 +97,17 @@ def test_subsystem_piece_selection(page, served, ensemble_file):
 
 
 def test_m2_view(page, served, ensemble_file, artifacts, console):
-    from forcechains.network import sweep
+    from forcechains.network import m2_on_grid, sweep
 
     goto_app(page, served.url)
     page.get_by_text("m2(f) and P(F)", exact=True).click()
     sample = sweep(_network(ensemble_file))
-    np.testing.assert_allclose(column(page, "m2_sample", "m2"), sample.m2[::-1])
+    # the drawn step (mode "after": point i holds on [f_i, f_(i+1))) between thresholds = m2_on_grid
+    f_drawn, m2_drawn = np.asarray(column(page, "m2_sample", "f")), np.asarray(column(page, "m2_sample", "m2"))
+    t = np.sort(sample.thresholds)
+    between = np.concatenate(([0.5 * t[0]], 0.5 * (t[:-1] + t[1:]), [t[-1] + 1.0]))
+    drawn = m2_drawn[np.searchsorted(f_drawn, between, side="right") - 1]
+    np.testing.assert_allclose(drawn, m2_on_grid(sample, between))
     table = _table(ensemble_file)
     np.testing.assert_allclose(column(page, "m2_mean", "m2"), table.m2[-1])
     assert source_length(page, "pf_hist") > 5
