@@ -34,6 +34,7 @@ from .. import _check
 from .._numba import njit
 from ..errors import InfeasibleForcesError, InvalidInputError
 from ..records import ContactNetwork
+from ._chains import iter_chain_samples
 
 #: Components below this fraction of a basis vector's largest are dropped from its chord (they
 #: are SVD round-off, and would only shorten chords by rounding noise).
@@ -245,13 +246,4 @@ def run_flat_chain(network, n_samples, thin, burn_in, seed, external=None, stres
     burn_in = _check.integer("burn_in", burn_in, minimum=0)
     reproject_every = _check.integer("reproject_every", reproject_every, minimum=0)
     chain = FlatSampler(network, seed, external=external, stress=stress)
-    chain.sweep(burn_in)
-    out, since = [], 0
-    for _ in range(n_samples):
-        chain.sweep(thin)
-        since += thin
-        if reproject_every and since >= reproject_every:
-            chain.reproject()
-            since = 0
-        out.append(chain.network())
-    return out
+    return list(iter_chain_samples(chain, n_samples, thin, burn_in, reproject_every))

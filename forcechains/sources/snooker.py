@@ -29,6 +29,7 @@ import scipy.sparse
 from .. import _check
 from ..errors import InvalidInputError
 from ..records import ContactNetwork
+from ._chains import iter_chain_samples
 from ._snooker_kernels import _rebuild_kernel, _wheel_moves_kernel
 
 WALL_FORCE = float(np.sqrt(3.0))
@@ -264,19 +265,7 @@ def iter_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every=0
     burn_in = _check.integer("burn_in", burn_in, minimum=0)
     reproject_every = _check.integer("reproject_every", reproject_every, minimum=0)
     chain = SnookerChain(n_rows, seed)
-
-    def samples():
-        chain.sweep(burn_in)
-        since = 0
-        for _ in range(n_samples):
-            chain.sweep(thin)
-            since += thin
-            if reproject_every and since >= reproject_every:
-                chain.reproject()
-                since = 0
-            yield chain.network()
-
-    return samples()
+    return iter_chain_samples(chain, n_samples, thin, burn_in, reproject_every)
 
 
 def run_snooker_chain(n_rows, n_samples, thin, burn_in, seed, reproject_every=0) -> list[ContactNetwork]:
