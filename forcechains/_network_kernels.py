@@ -16,10 +16,11 @@ SPAN_OPEN = 1  # boundary bit masks: 1 left, 2 right, 4 bottom, 8 top
 SPAN_WRAP = 2  # periodic images of the bonds: a cycle with non-zero winding wraps the torus
 
 
-# Fields of the per-grain, per-level state node[x, level, :]: parent, bonds of the cluster (at the
-# root; 0 = grain in no cluster), then the image offset to the parent (SPAN_WRAP levels) or the
-# sides touched (at the root, SPAN_OPEN) and the grain's piece.
-_PARENT, _SIZE, _MASK, _PIECE, _OX, _OY = 0, 1, 2, 3, 2, 3
+# Pieces are numbered hierarchically inside the kernels: piece q of level k has global index
+# 2^k - 1 + q, and its two halves at level k + 1 are 2q and 2q + 1; q = hid >> (levels-1-k), where
+# hid is a grain's finest piece. Packed side masks hold 4 bits per level (bit 4k: left, +1 right,
+# +2 bottom, +3 top of the grain's level-k piece).
+_NIBBLE_ONES = 0x111111111111  # bit 4k for k < 12
 
 
 @njit
@@ -32,35 +33,35 @@ def _find_kernel(parent, x):
 
 
 @njit
-def _find_node_kernel(node, k, x):
-    """Root of x at level k of the grain-state table, with path halving (no offsets)."""
-    while node[x, k, 0] != x:
-        node[x, k, 0] = node[node[x, k, 0], k, 0]
-        x = node[x, k, 0]
+def _group_find_kernel(gp, k, x):
+    """Root of group node x at level k (gp[:, k] parents), with path halving."""
+    while gp[x, k] != x:
+        gp[x, k] = gp[gp[x, k], k]
+        x = gp[x, k]
     return x
 
 
 @njit
-def _find_offset_kernel(node, k, x, out):
-    """Root of x at level k; out[:] = image of x relative to its root. Full path compression."""
+def _group_find_offset_kernel(gp, off, x, out):
+    """Root of group node x at level 0; out[:] = image of x relative to its root. Full path
+    compression, offsets (off[x] relative to gp[x, 0]) kept consistent."""
     r = x
     ox = 0
     oy = 0
-    while node[r, k, 0] != r:
-        ox += node[r, k, _OX]
-        oy += node[r, k, _OY]
-        r = node[r, k, 0]
+    while gp[r, 0] != r:
+        ox += off[r, 0]
+        oy += off[r, 1]
+        r = gp[r, 0]
     out[0] = ox
     out[1] = oy
-    # second pass: point every grain on the path at the root with its total offset
     y = x
-    while y != r and node[y, k, 0] != r:
-        nxt = node[y, k, 0]
-        sx = node[y, k, _OX]
-        sy = node[y, k, _OY]
-        node[y, k, _OX] = ox
-        node[y, k, _OY] = oy
-        node[y, k, 0] = r
+    while y != r and gp[y, 0] != r:
+        nxt = gp[y, 0]
+        sx = off[y, 0]
+        sy = off[y, 1]
+        off[y, 0] = ox
+        off[y, 1] = oy
+        gp[y, 0] = r
         ox -= sx
         oy -= sy
         y = nxt
@@ -68,104 +69,181 @@ def _find_offset_kernel(node, k, x, out):
 
 
 @njit
-def _sweep_kernel(order, bi, bj, bf, bcut, bimage, piece, n_pieces, boundary, modes, grid, thresholds, m2, m2c,
+def _wrap1(r, b):
+    """np.mod(r, b) for b > 0, with a result equal to b set to 0 (as _wrap_kernel)."""
+    if not (r >= 0.0 and r < b):  # already in the cell: fmod would return r itself
+        r = np.fmod(r, b)
+        if r < 0.0:
+            r += b
+    if r == 0.0:
+        r = 0.0  # np.mod returns +0
+    return 0.0 if r >= b else r
+
+
+@njit
+def _prepare_kernel(positions, origin, box, diameter, levels, bi, bj, image, cut):
+    """Finest piece (hierarchical id), packed side masks of levels >= 1, and the finest level of
+    every bond, in one pass (subsystems._level gives the same pieces and masks, level by level).
+
+    positions (n, 2), origin (2,), box (2,) > 0; image (m, 2) bond images or (0, 2); cut (m,)
+    bool bonds crossing the periodic boundary when image is (0, 2), else (0,).
+    Returns hid (n,) int64, masks (n,) int64 (nibble 0 zero), depth (m,) int64: the finest
+    level whose piece holds both grains (0 for a bond across the boundary).
+
+    The cell of a grain at level k is its finest cell shifted right: the widths are the box over
+    powers of 2, so u / w scales exactly and floor(2^s y) >> s = floor(y); the side masks use
+    the float operations of _level at every level.
+    """
+    n = positions.shape[0]
+    m = bi.shape[0]
+    top = levels - 1
+    xbf = levels // 2  # column bits at the finest level: level k has 2^ceil(k/2) columns
+    ybf = top // 2
+    nxf = 1 << xbf
+    nyf = 1 << ybf
+    wf0 = box[0] / np.float64(nxf)
+    wf1 = box[1] / np.float64(nyf)
+    w0 = np.empty(levels)
+    w1 = np.empty(levels)
+    for k in range(levels):
+        w0[k] = box[0] / np.float64(1 << ((k + 1) // 2))
+        w1[k] = box[1] / np.float64(1 << (k // 2))
+    hid = np.zeros(n, np.int64)
+    masks = np.zeros(n, np.int64)
+    for x in range(n):
+        u0 = _wrap1(positions[x, 0] - origin[0], box[0])
+        u1 = _wrap1(positions[x, 1] - origin[1], box[1])
+        c0 = min(np.int64(np.floor(u0 / wf0)), nxf - 1)
+        c1 = min(np.int64(np.floor(u1 / wf1)), nyf - 1)
+        h = 0
+        mk = 0
+        for k in range(1, levels):
+            xb = (k + 1) // 2
+            yb = k // 2
+            col = c0 >> (xbf - xb)
+            row = c1 >> (ybf - yb)
+            h = 2 * h + ((col & 1) if k % 2 == 1 else (row & 1))
+            l0 = u0 - np.float64(col) * w0[k]
+            l1 = u1 - np.float64(row) * w1[k]
+            side = 0
+            if l0 < diameter:
+                side += 1
+            if l0 > w0[k] - diameter:
+                side += 2
+            if l1 < diameter:
+                side += 4
+            if l1 > w1[k] - diameter:
+                side += 8
+            mk |= side << (4 * k)
+        hid[x] = h
+        masks[x] = mk
+    depth = np.zeros(m, np.int64)
+    use_image = image.shape[0] > 0
+    for b in range(m):
+        if use_image:
+            if image[b, 0] != 0 or image[b, 1] != 0:
+                continue
+        elif cut[b]:
+            continue
+        z = hid[bi[b]] ^ hid[bj[b]]
+        d = top
+        while z != 0:
+            z >>= 1
+            d -= 1
+        depth[b] = d
+    return hid, masks, depth
+
+
+@njit
+def _piece_state(k, q, top, p, s2f, nclf, smaxf, corr, ncorr, gmax):
+    """sum of s^2, number of clusters and largest cluster of piece q of level k (global p)."""
+    s2 = corr[p]
+    ncl = ncorr[p]
+    smax = gmax[p]
+    for fq in range(q << (top - k), (q + 1) << (top - k)):
+        s2 += s2f[fq]
+        ncl += nclf[fq]
+        if smaxf[fq] > smax:
+            smax = smaxf[fq]
+    return s2, ncl, smax
+
+
+@njit
+def _grid_cut(grid, g, mean):
+    """A raw force above which f / mean > grid[g] surely holds (inf: always test exactly)."""
+    if g < 0:
+        return -1.0
+    if grid[g] == 0.0:
+        return 0.0 if mean <= 1.0 else np.inf
+    c = grid[g] * mean * (1.0 + 1e-14)
+    return c if (grid[g] > 1e-290 and c > 1e-290 and c < 1e300) else np.inf
+
+
+@njit
+def _span(p, k, q, top, f, span_force, known):
+    """Record that piece q of level k (global p) spans at force f (first time only)."""
+    lo = q << (top - k)
+    if (known[lo] >> (4 * k)) & 1:
+        return
+    span_force[p] = f
+    for fq in range(lo, (q + 1) << (top - k)):
+        known[fq] |= np.int64(1) << (4 * k)
+
+
+@njit
+def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, grid, thresholds, m2, m2c,
                   smax_out, ncl_out):
-    """Add bonds in decreasing force order, tied forces as one step, at every level at once.
+    """Add bonds in decreasing force order, tied forces as one step, for every piece of every
+    level at once.
 
-    Level 0 is one piece holding every grain; each piece of level k + 1 lies inside one piece of
-    level k (the caller checks it). Then a cluster of level k + 1 lies inside one cluster of
-    level k, and the level-k root of a grain is found from its level-(k+1) root: only the finest
-    find walks far, the coarser ones start next to it in memory (grain-major table). Cluster
-    sizes, sides and images are those of independent union-find per piece: the partition is the
-    same, only the trees differ.
+    One union-find over grains ("base") takes the bonds inside a finest piece; its clusters are
+    the clusters of every coarser level too, except where bonds cut at the finest level (and,
+    at level 0, bonds with a periodic image) join them: such a bond of finest level d joins, at
+    each level k <= d, the groups holding its two base clusters (a small union-find per level
+    over base roots; a base root belongs to groups at levels 0..gdep, a prefix, since a bond of
+    level d lies in every coarser level). A level's sum of s^2 and cluster count are the sums
+    over its finest pieces plus a per-piece correction kept by the group events; its largest
+    cluster is the largest base cluster or group. Base bonds in clusters no cut bond touches
+    (most of them, above f_c) so cost one union-find step for all levels.
 
-    Parameters (plain arrays in the network's bond order; gathered here, once)
-    order : (m,) int64 bond indices in order of non-increasing force
-    bi, bj : (m,) int64 grains; bf : (m,) float64 forces
-    bcut : (m,) bool bonds excluded from every level >= 1 (they must include every bond with a
-        non-zero image), or (0,)
-    bimage : (m, 2) int64 bond images (level 0 in mode SPAN_WRAP), else any (1, 2)
-    piece : (L, n_nodes) int32 piece of each grain at each level >= 1 (-1: none; row 0 ignored);
-        a bond is in piece p of level k when both its grains are and it is not cut
-    n_pieces : (L,) int64 pieces per level (n_pieces[0] = 1)
-    boundary : (L, n_nodes) int64 side bit masks of the SPAN_OPEN levels
-    modes : (L,) int64 span mode of each level (SPAN_WRAP at level 0 only)
-    grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,)
-    thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs, filled here:
-        (R,) with R >= the total number of steps (at most m * L), or (0,) when G > 0. The caller
-        allocates them (one block of memory: fewer page faults than five fresh arrays).
+    Parameters (plain arrays in the network's bond order)
+    order : (m,) bond indices in order of non-increasing force; bi, bj : (m,) grains;
+    bf : (m,) forces; bimage : (m, 2) bond images (level 0 wraps) or (0, 2);
+    depth : (m,) finest level of each bond (_prepare_kernel; 0 across the boundary);
+    hid : (n,) finest piece of each grain; masks : (n,) packed side masks (nibble 0: level 0's
+    own, zero unless level 0 is open); levels : number of levels; wrap0 : level 0 spans by
+    wrapping (images tracked) instead of by masks;
+    grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,);
+    thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs: (R,) with R >=
+        m * levels, or (0,) when G > 0.
 
-    Pieces are numbered globally, level by level. Fills the step arrays (rows [start, start +
-    n_steps) of each piece) with thresholds (step force / the piece's mean force), m2 (sum over
-    clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2
-    clusters), s_max and n_clusters, and returns
-    start, n_steps : (P,) int64; m2g, m2cg : (P, G) m2 and m2c
-    on the grid (the state of the last step with threshold > grid value; (P, 0) when G = 0);
-    mean : (P,) float64 mean force (summed in decreasing force order, so a piece swept alone
-    gives the same bits; 0 for a piece without bonds); n_bonds : (P,) int64; span_force : (P,)
-    float64 force of the first spanning step (nan if none).
+    Returns, per piece in hierarchical order, start, n_steps (rows of the step outputs),
+    m2g, m2cg (P, G) (the state of the last step with threshold > grid value), mean force
+    (summed in decreasing force order), n_bonds and span_force (force of the first spanning
+    step, nan if none). The step outputs hold thresholds (step force / the piece's mean), m2
+    (sum over clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below
+    2 clusters), s_max and n_clusters.
     """
     m = order.shape[0]
-    n = piece.shape[1]
-    L = piece.shape[0]
+    n = hid.shape[0]
+    L = levels
+    top = L - 1
+    F = 1 << top
+    P = (1 << L) - 1
     G = grid.shape[0]
-    use_cut = bcut.shape[0] > 0
-    wrap = modes[0] == SPAN_WRAP
-    base = np.zeros(L + 1, np.int64)
-    for k in range(L):
-        base[k + 1] = base[k] + n_pieces[k]
-    P = base[L]
-    node = np.zeros((n, L, 4), np.int32)
-    for x in range(n):
-        for k in range(L):
-            node[x, k, _PARENT] = x
-            if k > 0:
-                node[x, k, _PIECE] = piece[k, x]
-            if modes[k] == SPAN_OPEN:
-                node[x, k, _MASK] = boundary[k, x]
-    s2 = np.zeros(P, np.int64)
-    smax = np.zeros(P, np.int64)
-    ncl = np.zeros(P, np.int64)
-    n_steps = np.zeros(P, np.int64)
-    spanned = np.zeros(P, np.bool_)
-    span_force = np.full(P, np.nan)
-    touched = np.zeros(P, np.bool_)
-    touched_list = np.empty(P, np.int64)
-    ua = np.zeros(2, np.int64)
-    uc = np.zeros(2, np.int64)
-    # first pass: the finest level of each bond (levels nest: a bond in a piece of level k is in
-    # the enclosing piece of every coarser level), and bonds and mean force of each piece (summed
-    # in decreasing force order), so every step is written once, in final form, into its
-    # piece's block of the outputs
-    depth = np.zeros(m, np.int8)
-    si = np.empty(m, np.int32)
-    sj = np.empty(m, np.int32)
-    sf = np.empty(m, np.float64)
-    simage = np.zeros((m if wrap else 0, 2), np.int64)
+    use_image = bimage.shape[0] > 0
+    # bonds and mean force of every piece, summed in the network's bond order (a piece of
+    # halve() keeps that order, so a piece swept alone gives the same bits)
     n_bonds = np.zeros(P, np.int64)
     force_sum = np.zeros(P, np.float64)
-    for t in range(m):
-        b = order[t]
-        a = bi[b]
-        c = bj[b]
-        si[t] = a
-        sj[t] = c
-        sf[t] = bf[b]
-        if wrap:
-            simage[t, 0] = bimage[b, 0]
-            simage[t, 1] = bimage[b, 1]
-        d = 0
-        if not (use_cut and bcut[b]):
-            for k in range(1, L):
-                q = node[a, k, _PIECE]
-                if q < 0 or node[c, k, _PIECE] != q:
-                    break
-                d = k
-        depth[t] = d
+    for b in range(m):
+        d = depth[b]
+        h = hid[bi[b]]
+        f = bf[b]
         for k in range(d + 1):
-            p = base[k] + (node[a, k, _PIECE] if k > 0 else 0)
+            p = (1 << k) - 1 + (h >> (top - k))
             n_bonds[p] += 1
-            force_sum[p] += sf[t]
+            force_sum[p] += f
     mean = np.zeros(P, np.float64)
     start = np.zeros(P, np.int64)
     acc = 0
@@ -174,117 +252,278 @@ def _sweep_kernel(order, bi, bj, bf, bcut, bimage, piece, n_pieces, boundary, mo
         acc += n_bonds[p]
         if n_bonds[p] > 0:
             mean[p] = force_sum[p] / np.float64(n_bonds[p])
+    # state: base union-find over grains, groups per level over base roots, piece sums
+    bpar = np.arange(n)
+    bsize = np.zeros(n, np.int64)
+    bmask = masks.copy()
+    gdep = np.full(n, -1, np.int64)  # base root: in groups at levels 0..gdep
+    gp = np.empty((n, L), np.int64)
+    gs = np.empty((n, L), np.int64)
+    gm = np.empty((n, L), np.int64)
+    goff = np.zeros((n if wrap0 else 0, 2), np.int64)
+    s2f = np.zeros(F, np.int64)
+    nclf = np.zeros(F, np.int64)
+    smaxf = np.zeros(F, np.int64)
+    known = np.zeros(F, np.int64)  # bit 4k: the level-k piece holding this finest piece spans
+    corr = np.zeros(P, np.int64)
+    ncorr = np.zeros(P, np.int64)
+    gmax = np.zeros(P, np.int64)
+    span_force = np.full(P, np.nan)
+    n_steps = np.zeros(P, np.int64)
     m2g = np.empty((P, G), np.float64)
     m2cg = np.empty((P, G), np.float64)
     gpos = np.full(P, G - 1, np.int64)  # next grid point to fill, from the top
-    last = np.zeros(P, np.float64)  # m2 and m2c of the last step (grid mode)
-    lastc = np.zeros(P, np.float64)
+    cutoff = np.empty(P, np.float64)
+    for p in range(P):
+        cutoff[p] = _grid_cut(grid, G - 1, mean[p])
+    touched = np.zeros(P, np.bool_)
+    touched_list = np.empty(P, np.int64)
     n_touched = 0
+    ua = np.zeros(2, np.int64)
+    uc = np.zeros(2, np.int64)
     for t in range(m):
-        f = sf[t]
-        d = depth[t]
-        # roots level by level, finest first: the level-k root of a grain is the level-k root of
-        # its level-(k+1) root, so coarse finds start next to the data just touched
-        ra = si[t]
-        rc = sj[t]
-        for k in range(L - 1, -1, -1):
-            mode = modes[k]
-            # grains already in one cluster of a finer level are in one cluster here: one find
-            same = ra == rc
-            if mode == SPAN_WRAP:
-                # offsets are relative to the finer root: its cluster holds uncut bonds only
-                ra = _find_offset_kernel(node, k, ra, ua)
-                if same:
-                    rc = ra
-                    uc[0] = ua[0]
-                    uc[1] = ua[1]
-                else:
-                    rc = _find_offset_kernel(node, k, rc, uc)
-            else:
-                ra = _find_node_kernel(node, k, ra)
-                rc = ra if same else _find_node_kernel(node, k, rc)
-            if k > d:
-                continue
-            p = base[k] + (node[si[t], k, _PIECE] if k > 0 else 0)
-            if not touched[p]:
+        b = order[t]
+        f = bf[b]
+        a = bi[b]
+        c = bj[b]
+        d = depth[b]
+        # a cut bond (finest level < top, or with an image when level 0 is the finest) joins groups
+        cut = d < top or (top == 0 and use_image and (bimage[b, 0] != 0 or bimage[b, 1] != 0))
+        h = hid[a]
+        q = h  # finest piece
+        for k in range(d + 1):
+            p = (1 << k) - 1 + (h >> (top - k))
+            if G > 0:
+                # grid values at or above this bond's threshold keep the state before it
+                if f <= cutoff[p]:
+                    thr = f / mean[p]
+                    g = gpos[p]
+                    if g >= 0 and grid[g] >= thr:
+                        qk = h >> (top - k)
+                        s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+                        rest = np.float64(s2 - smx * smx)
+                        v = rest / np.float64(n_bonds[p])
+                        vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+                        while g >= 0 and grid[g] >= thr:
+                            m2g[p, g] = v
+                            m2cg[p, g] = vc
+                            g -= 1
+                        gpos[p] = g
+                        cutoff[p] = _grid_cut(grid, g, mean[p])
+            elif not touched[p]:
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-            if ra == rc:
-                s = np.int64(node[ra, k, _SIZE])
-                snew = s + 1
-                node[ra, k, _SIZE] = snew
-                s2[p] += 2 * s + 1
-                if s == 0:
-                    ncl[p] += 1
-                if mode == SPAN_WRAP:
-                    if ua[0] + simage[t, 0] != uc[0] or ua[1] + simage[t, 1] != uc[1]:
-                        spanned[p] = True
-                elif mode == SPAN_OPEN:
-                    mk = node[ra, k, _MASK]
-                    if (mk & 3) == 3 or (mk & 12) == 12:
-                        spanned[p] = True
+        ra = _find_kernel(bpar, a)
+        rc = _find_kernel(bpar, c)
+        sx = bsize[ra]
+        sy = bsize[rc]
+        if not cut and ra == rc:
+            # base bond inside a base cluster: +1 there and in its groups
+            bsize[ra] = sx + 1
+            s2f[q] += 2 * sx + 1
+            smaxf[q] = max(smaxf[q], sx + 1)
+            if sx == 0:
+                nclf[q] += 1
+                mk = bmask[ra]  # a self-loop on a lone grain: its sides now count
+                sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[q]
+                sp &= ~((np.int64(1) << (4 * (gdep[ra] + 1))) - 1)
+                if sp != 0:
+                    for k in range(gdep[ra] + 1, L):
+                        if (sp >> (4 * k)) & 1:
+                            _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
+            for k in range(gdep[ra] + 1):
+                p = (1 << k) - 1 + (h >> (top - k))
+                r = _group_find_offset_kernel(gp, goff, ra, ua) if (k == 0 and wrap0) else _group_find_kernel(gp, k, ra)
+                S = gs[r, k]
+                gs[r, k] = S + 1
+                corr[p] += 2 * (S - sx)
+                if sx == 0:
+                    ncorr[p] -= 1
+                gmax[p] = max(gmax[p], S + 1)
+        elif not cut:
+            # base bond joining two base clusters X = ra, Y = rc into Z
+            snew = sx + sy + 1
+            df2 = snew * snew - sx * sx - sy * sy
+            dfn = 1 - (1 if sx > 0 else 0) - (1 if sy > 0 else 0)
+            s2f[q] += df2
+            nclf[q] += dfn
+            smaxf[q] = max(smaxf[q], snew)
+            if sx >= sy:
+                z = ra
+                bpar[rc] = ra
             else:
-                sa = np.int64(node[ra, k, _SIZE])
-                sc = np.int64(node[rc, k, _SIZE])
-                snew = sa + sc + 1
-                s2[p] += snew * snew - sa * sa - sc * sc
-                ncl[p] += 1 - (1 if sa > 0 else 0) - (1 if sc > 0 else 0)
-                # union by size; the offset keeps c's image equal to a's image + the bond's.
-                # ra, rc stay the start points of the next coarser level (still valid there).
-                if sa >= sc:
-                    root = ra
-                    node[rc, k, _PARENT] = ra
-                    if mode == SPAN_WRAP:
-                        node[rc, k, _OX] = ua[0] + simage[t, 0] - uc[0]
-                        node[rc, k, _OY] = ua[1] + simage[t, 1] - uc[1]
+                z = rc
+                bpar[ra] = rc
+            bsize[z] = snew
+            mk = bmask[ra] | bmask[rc]
+            bmask[z] = mk
+            gx = gdep[ra]
+            gy = gdep[rc]
+            lo = min(gx, gy)
+            hi = max(gx, gy)
+            for k in range(hi + 1):
+                p = (1 << k) - 1 + (h >> (top - k))
+                qk = h >> (top - k)
+                wrap = k == 0 and wrap0
+                if k <= lo:
+                    # both in groups at this level
+                    if wrap:
+                        rg = _group_find_offset_kernel(gp, goff, ra, ua)
+                        rh = _group_find_offset_kernel(gp, goff, rc, uc)
+                    else:
+                        rg = _group_find_kernel(gp, k, ra)
+                        rh = _group_find_kernel(gp, k, rc)
+                    SG = gs[rg, k]
+                    if rg == rh:
+                        gs[rg, k] = SG + 1
+                        corr[p] += 2 * SG + 1 - df2
+                        ncorr[p] -= dfn
+                        gmax[p] = max(gmax[p], SG + 1)
+                        if wrap and (ua[0] != uc[0] or ua[1] != uc[1]):
+                            _span(p, k, qk, top, f, span_force, known)
+                        continue
+                    SH = gs[rh, k]
+                    S = SG + SH + 1
+                    corr[p] += S * S - SG * SG - SH * SH - df2
+                    ncorr[p] += -1 - dfn
+                    if SG >= SH:
+                        root = rg
+                        gp[rh, k] = rg
+                        if wrap:
+                            goff[rh, 0] = ua[0] - uc[0]  # a base bond has no image
+                            goff[rh, 1] = ua[1] - uc[1]
+                    else:
+                        root = rh
+                        gp[rg, k] = rh
+                        if wrap:
+                            goff[rg, 0] = uc[0] - ua[0]
+                            goff[rg, 1] = uc[1] - ua[1]
+                    gs[root, k] = S
+                    gmk = gm[rg, k] | gm[rh, k]
+                    gm[root, k] = gmk
                 else:
-                    root = rc
-                    node[ra, k, _PARENT] = rc
-                    if mode == SPAN_WRAP:
-                        node[ra, k, _OX] = uc[0] - simage[t, 0] - ua[0]
-                        node[ra, k, _OY] = uc[1] - simage[t, 1] - ua[1]
-                node[root, k, _SIZE] = snew
-                if mode == SPAN_OPEN:
-                    mk = node[ra, k, _MASK] | node[rc, k, _MASK]
-                    node[root, k, _MASK] = mk
-                    if (mk & 3) == 3 or (mk & 12) == 12:
-                        spanned[p] = True
-            if snew > smax[p]:
-                smax[p] = snew
-        if n_touched > 0 and (t + 1 == m or sf[t + 1] != f):
-            for q in range(n_touched):
-                p = touched_list[q]
+                    # one in a group (o), the other (u) plain: the group takes u in
+                    o = ra if gx > gy else rc
+                    un = rc if gx > gy else ra
+                    su = sy if gx > gy else sx
+                    if wrap:
+                        root = _group_find_offset_kernel(gp, goff, o, ua)
+                    else:
+                        root = _group_find_kernel(gp, k, o)
+                    SG = gs[root, k]
+                    S = SG + su + 1
+                    so = sx if gx > gy else sy
+                    corr[p] += S * S - SG * SG - su * su - df2
+                    ncorr[p] += (1 if so > 0 else 0) - 1
+                    gs[root, k] = S
+                    gmk = gm[root, k] | ((bmask[un] >> (4 * k)) & 15)
+                    gm[root, k] = gmk
+                    if z == un:
+                        gp[un, k] = root
+                        if wrap:
+                            goff[un, 0] = ua[0]
+                            goff[un, 1] = ua[1]
+                gmax[p] = max(gmax[p], S)
+                if (gmk & 3) == 3 or (gmk & 12) == 12:
+                    _span(p, k, qk, top, f, span_force, known)
+            gdep[z] = hi
+            # plain levels: the merged base cluster's own sides
+            sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[q]
+            sp &= ~((np.int64(1) << (4 * (hi + 1))) - 1)
+            if sp != 0:
+                for k in range(hi + 1, L):
+                    if (sp >> (4 * k)) & 1:
+                        _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
+        else:
+            # a cut bond: joins the groups of its base clusters at levels 0..d
+            ix = bimage[b, 0] if wrap0 else 0
+            iy = bimage[b, 1] if wrap0 else 0
+            for k in range(d + 1):
+                p = (1 << k) - 1 + (h >> (top - k))
+                qk = h >> (top - k)
+                wrap = k == 0 and wrap0
+                for e in range(2):
+                    x = ra if e == 0 else rc
+                    if gdep[x] < k and (e == 0 or rc != ra):
+                        gp[x, k] = x
+                        gs[x, k] = sx if e == 0 else sy
+                        gm[x, k] = 0 if wrap else (bmask[x] >> (4 * k)) & 15
+                        if wrap:
+                            goff[x, 0] = 0
+                            goff[x, 1] = 0
+                if wrap:
+                    rg = _group_find_offset_kernel(gp, goff, ra, ua)
+                    rh = _group_find_offset_kernel(gp, goff, rc, uc)
+                else:
+                    rg = _group_find_kernel(gp, k, ra)
+                    rh = _group_find_kernel(gp, k, rc)
+                SG = gs[rg, k]
+                if rg == rh:
+                    S = SG + 1
+                    gs[rg, k] = S
+                    corr[p] += 2 * SG + 1
+                    if SG == 0:
+                        ncorr[p] += 1
+                    gmk = gm[rg, k]
+                    if wrap and (ua[0] + ix != uc[0] or ua[1] + iy != uc[1]):
+                        _span(p, k, qk, top, f, span_force, known)
+                else:
+                    SH = gs[rh, k]
+                    S = SG + SH + 1
+                    corr[p] += S * S - SG * SG - SH * SH
+                    ncorr[p] += 1 - (1 if SG > 0 else 0) - (1 if SH > 0 else 0)
+                    if SG >= SH:
+                        root = rg
+                        gp[rh, k] = rg
+                        if wrap:
+                            goff[rh, 0] = ua[0] + ix - uc[0]
+                            goff[rh, 1] = ua[1] + iy - uc[1]
+                    else:
+                        root = rh
+                        gp[rg, k] = rh
+                        if wrap:
+                            goff[rg, 0] = uc[0] - ix - ua[0]
+                            goff[rg, 1] = uc[1] - iy - ua[1]
+                    gs[root, k] = S
+                    gmk = gm[rg, k] | gm[rh, k]
+                    gm[root, k] = gmk
+                gmax[p] = max(gmax[p], S)
+                if (gmk & 3) == 3 or (gmk & 12) == 12:
+                    _span(p, k, qk, top, f, span_force, known)
+            gdep[ra] = max(gdep[ra], d)
+            gdep[rc] = max(gdep[rc], d)
+        if G == 0 and (t + 1 == m or bf[order[t + 1]] != f):
+            for i in range(n_touched):
+                p = touched_list[i]
                 touched[p] = False
-                rest = np.float64(s2[p] - smax[p] * smax[p])
-                thr = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
-                v = rest / np.float64(n_bonds[p])
-                vc = rest / np.float64(ncl[p] - 1) if ncl[p] > 1 else 0.0
-                if G == 0:
-                    row = start[p] + n_steps[p]
-                    thresholds[row] = thr
-                    m2[row] = v
-                    m2c[row] = vc
-                    smax_out[row] = smax[p]
-                    ncl_out[row] = ncl[p]
-                else:
-                    # grid values at or above this threshold keep the state before this step
-                    g = gpos[p]
-                    while g >= 0 and grid[g] >= thr:
-                        m2g[p, g] = last[p]
-                        m2cg[p, g] = lastc[p]
-                        g -= 1
-                    gpos[p] = g
-                    last[p] = v
-                    lastc[p] = vc
+                k = 0
+                while (1 << (k + 1)) - 1 <= p:
+                    k += 1
+                qk = p - ((1 << k) - 1)
+                s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+                rest = np.float64(s2 - smx * smx)
+                row = start[p] + n_steps[p]
+                thresholds[row] = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
+                m2[row] = rest / np.float64(n_bonds[p])
+                m2c[row] = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+                smax_out[row] = smx
+                ncl_out[row] = ncl
                 n_steps[p] += 1
-                if spanned[p] and np.isnan(span_force[p]):
-                    span_force[p] = f
             n_touched = 0
-    for p in range(P):
-        for g in range(gpos[p] + 1):
-            m2g[p, g] = last[p]
-            m2cg[p, g] = lastc[p]
+    if G > 0:
+        for p in range(P):
+            k = 0
+            while (1 << (k + 1)) - 1 <= p:
+                k += 1
+            qk = p - ((1 << k) - 1)
+            s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+            rest = np.float64(s2 - smx * smx)
+            v = rest / np.float64(n_bonds[p]) if n_bonds[p] > 0 else 0.0
+            vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+            for g in range(gpos[p] + 1):
+                m2g[p, g] = v
+                m2cg[p, g] = vc
     return start, n_steps, m2g, m2cg, mean, n_bonds, span_force
 
 
@@ -307,51 +546,6 @@ def _wrap_kernel(positions, origin, box):
                 r += b
             u[x, d] = 0.0 if r >= b else r
     return u
-
-
-@njit
-def _pieces_kernel(u, box, diameter, levels):
-    """Piece id of every grain at levels 1 .. levels-1 and its side masks (subsystems._level).
-
-    u : (n, 2) wrapped positions; returns piece (levels, n) int32 (row 0: every grain in piece 0),
-    boundary (levels, n) int64 (row 0 zero), with the same float operations as _level, and
-    whether every grain's piece at level k lies inside its piece at level k - 1 (it does: the
-    widths are the box over powers of 2, so the cell indices scale exactly; _sweep_kernel
-    relies on it, so it is checked, not assumed).
-    """
-    n = u.shape[0]
-    piece = np.zeros((levels, n), np.int32)
-    boundary = np.zeros((levels, n), np.int64)
-    nested = True
-    for k in range(1, levels):
-        nx = 2 ** ((k + 1) // 2)
-        ny = 2 ** (k // 2)
-        w0 = box[0] / np.float64(nx)
-        w1 = box[1] / np.float64(ny)
-        for x in range(n):
-            c0 = min(np.int64(np.floor(u[x, 0] / w0)), nx - 1)
-            c1 = min(np.int64(np.floor(u[x, 1] / w1)), ny - 1)
-            piece[k, x] = c1 * nx + c0
-            l0 = u[x, 0] - np.float64(c0) * w0
-            l1 = u[x, 1] - np.float64(c1) * w1
-            mk = 0
-            if l0 < diameter:
-                mk += 1
-            if l0 > w0 - diameter:
-                mk += 2
-            if l1 < diameter:
-                mk += 4
-            if l1 > w1 - diameter:
-                mk += 8
-            boundary[k, x] = mk
-            # the enclosing cell one level up: level k halved the columns (k odd) or the rows
-            if k % 2 == 1:
-                up = c1 * (nx >> 1) + (c0 >> 1)
-            else:
-                up = (c1 >> 1) * nx + c0
-            if up != piece[k - 1, x]:
-                nested = False
-    return piece, boundary, nested
 
 
 @njit

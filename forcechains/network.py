@@ -117,27 +117,46 @@ def _force_order(forces):
     return np.argsort(-forces)
 
 
-def _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=None, grid=None):
+def _halve_order(levels):
+    """Hierarchical index (_sweep_kernel's numbering) of every piece, in halve() order."""
+    out = []
+    for k in range(levels):
+        nx = 2 ** ((k + 1) // 2)
+        slot = np.empty(2 ** k, np.int64)
+        for q in range(2 ** k):
+            col = row = 0
+            for j in range(1, k + 1):
+                bit = (q >> (k - j)) & 1
+                if j % 2:
+                    col = 2 * col + bit
+                else:
+                    row = 2 * row + bit
+            slot[row * nx + col] = q
+        out.append(2 ** k - 1 + slot)
+    return np.concatenate(out)
+
+
+def _run_levels(network, forces, order, hid, masks, depth, levels, mode0, grid=None):
     """Sweep every piece of every level in one pass over the sorted bonds (_sweep_kernel).
 
     forces : (m,) the swept force of each bond; order : from _force_order (one sort serves
-    every level); piece : (L, n_nodes) int32
-    (row 0 ignored: level 0 is one piece of every grain; -1: in no piece; pieces of level k + 1
-    nested in those of level k); n_pieces : (L,) pieces per level; boundary : (L, n_nodes) side
-    masks of the SPAN_OPEN levels; modes : (L,) span modes; cut : (m,) bool in the network's
-    bond order (bonds in no piece of levels >= 1), or None; grid : (G,) non-decreasing thresholds for m2 on a grid instead of
-    per-step outputs, or None. Returns the kernel's arrays; raises for a piece with bonds but
-    zero mean force.
+    every level); hid, masks, depth : grains' finest pieces, packed side masks and bonds' finest
+    levels (subsystems._level_arrays or _one_level); mode0 : span mode of level 0; grid : (G,)
+    non-decreasing thresholds for m2 on a grid instead of per-step outputs, or None. Returns the
+    step outputs and the kernel's per-piece arrays, pieces in halve() order; raises for a piece
+    with bonds but zero mean force.
     """
-    image = network.image if SPAN_WRAP in modes and network.image is not None else np.zeros((1, 2), np.int64)
-    cut = np.zeros(0, np.bool_) if cut is None else cut
+    wrap = mode0 == SPAN_WRAP
+    image = network.image if wrap else np.zeros((0, 2), np.int64)
     # the step outputs in one block (rows: thresholds, m2, m2c, s_max, n_clusters), sized for
     # every bond in every level: one large allocation is faulted in far faster than five
-    steps = np.empty((5, 0 if grid is not None else order.shape[0] * len(n_pieces)))
+    steps = np.empty((5, 0 if grid is not None else order.shape[0] * levels))
     grid = np.zeros(0) if grid is None else grid
     cols = (steps[0], steps[1], steps[2], steps[3].view(np.int64), steps[4].view(np.int64))
-    out = _sweep_kernel(order, network.i, network.j, forces, cut, image, piece, np.asarray(n_pieces, np.int64), boundary,
-                        np.asarray(modes, np.int64), grid, *cols)
+    out = _sweep_kernel(order, network.i, network.j, forces, image, depth, hid, masks, levels, wrap, grid, *cols)
+    if levels > 1:
+        slot = _halve_order(levels)
+        out = tuple(a[slot] for a in out)
     mean, nb = out[4], out[5]
     if np.any((nb > 0) & (mean <= 0.0)):
         raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
@@ -190,13 +209,10 @@ def _grid_arg(f_grid):
 
 
 def _one_level(network):
-    """piece, n_pieces, boundary, mode of the whole network as the single level 0."""
-    n = network.n_nodes
+    """hid, masks, depth and span mode of the whole network as the single level 0."""
     mode = _span_mode(network)
-    boundary = np.zeros((1, n), np.int64)
-    if mode == SPAN_OPEN:
-        boundary[0] = network.boundary
-    return np.zeros((1, n), np.int32), (1,), boundary, (mode,)
+    masks = network.boundary.astype(np.int64) & 15 if mode == SPAN_OPEN else np.zeros(network.n_nodes, np.int64)
+    return np.zeros(network.n_nodes, np.int64), masks, np.zeros(network.n_contacts, np.int64), mode
 
 
 def sweep_on_grid(network: ContactNetwork, f_grid=None, *, variant: str = "sum_excl_largest_over_N",
@@ -210,17 +226,17 @@ def sweep_on_grid(network: ContactNetwork, f_grid=None, *, variant: str = "sum_e
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
     _check.choice("variant", variant, VARIANTS)
     grid = _grid_arg(f_grid)
-    piece, n_pieces, boundary, modes = _one_level(network)
+    hid, masks, depth, mode = _one_level(network)
     forces = _force_values(network, force)
-    out = _run_levels(network, forces, _force_order(forces), piece, n_pieces, boundary, modes, grid=grid)
-    return _grids_from(out, n_pieces, grid, variant)[0]
+    out = _run_levels(network, forces, _force_order(forces), hid, masks, depth, 1, mode, grid=grid)
+    return _grids_from(out, (1,), grid, variant)[0]
 
 
 def _sweep_one(network, forces, order, variant):
     """The Sweep of the whole network (level 0 alone)."""
-    piece, n_pieces, boundary, modes = _one_level(network)
-    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes)
-    return _sweeps_from(out, n_pieces, variant)[0][0]
+    hid, masks, depth, mode = _one_level(network)
+    out = _run_levels(network, forces, order, hid, masks, depth, 1, mode)
+    return _sweeps_from(out, (1,), variant)[0][0]
 
 
 def sweep(network: ContactNetwork, *, variant: str = "sum_excl_largest_over_N", force: str = "normal") -> Sweep:

@@ -111,47 +111,48 @@ def halve(network: ContactNetwork, levels: int = 5) -> list[list[ContactNetwork]
 
 
 def _level_arrays(network, levels):
-    """Pieces of every level for the one-pass sweep: piece (levels, n) int32, n_pieces,
-    boundary (levels, n) int64 (row 0: the network's own masks when it is open), level-0 span
-    mode, and the crossing flags of the bonds."""
-    from ._network_kernels import SPAN_OPEN, _pieces_kernel
-    from .network import _span_mode
+    """Finest piece of every grain, packed side masks (4 bits per level; level 0: the network's
+    own when it is open), finest level of every bond, and the span mode of level 0."""
+    from ._network_kernels import SPAN_OPEN, _prepare_kernel
+    from .network import _one_level
 
-    mode0 = _span_mode(network)
-    n_pieces = [1] + [2 ** ((k + 1) // 2) * 2 ** (k // 2) for k in range(1, levels)]
-    if levels > 1:
-        u, box, _, cut, diameter = _layout(network)
-        piece, boundary, nested = _pieces_kernel(u, box, diameter, levels)
-        if not nested:  # cannot happen with power-of-2 widths; the one-pass sweep needs it
-            raise RuntimeError("subsystems: pieces of consecutive levels are not nested")
+    hid, masks, depth, mode0 = _one_level(network)
+    if levels == 1:
+        return hid, masks, depth, mode0
+    if network.positions is None or network.box is None:
+        raise InvalidInputError("network: expected positions and box for subsystems, got a network without them")
+    box = np.asarray(network.box, float)
+    if network.periodic and network.image is not None and network.radii is not None and np.all(box > 0):
+        # the common case, without the general layout: cut bonds are those with an image
+        origin = np.zeros(2) if network.origin is None else np.asarray(network.origin, float)
+        diameter = 2.0 * float(network.radii.mean()) if network.n_nodes else 0.0
+        image, cut = network.image, np.zeros(0, np.bool_)
     else:
-        cut = None
-        piece = np.zeros((1, network.n_nodes), np.int32)
-        boundary = np.zeros((1, network.n_nodes), np.int64)
+        _, box, origin, cut, diameter = _layout(network)
+        image = np.zeros((0, 2), np.int64)
+    hid, masks, depth = _prepare_kernel(network.positions, origin, box, diameter, levels, network.i, network.j,
+                                        image, cut)
     if mode0 == SPAN_OPEN:
-        boundary[0] = network.boundary
-    return piece, n_pieces, boundary, mode0, cut
+        masks |= network.boundary & 15
+    return hid, masks, depth, mode0
 
 
 def sweep_levels(network: ContactNetwork, levels: int = 5, *, variant: str = "sum_excl_largest_over_N",
                  force: str = "normal"):
     """[[sweep(piece) for piece in level] for level in halve(network, levels)], after one sort.
 
-    A grain is in exactly one piece per level, so one union-find pass over the network's bonds
-    in force order sweeps every piece of every level at once (one table per level over the
-    global grain ids). The result is bit-identical to sweeping each piece of halve() on its own.
+    A grain is in exactly one piece per level and pieces nest, so one pass over the network's
+    bonds in force order sweeps every piece of every level at once. The result is bit-identical
+    to sweeping each piece of halve() on its own.
     """
-    from ._network_kernels import SPAN_OPEN
     from .network import VARIANTS, _force_order, _force_values, _run_levels, _sweeps_from
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
     forces = _force_values(network, force)
-    order = _force_order(forces)
-    piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
-    modes = [mode0] + [SPAN_OPEN] * (levels - 1)
-    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=cut)
-    return _sweeps_from(out, n_pieces, variant)
+    hid, masks, depth, mode0 = _level_arrays(network, levels)
+    out = _run_levels(network, forces, _force_order(forces), hid, masks, depth, levels, mode0)
+    return _sweeps_from(out, [2 ** k for k in range(levels)], variant)
 
 
 def sweep_levels_on_grid(network: ContactNetwork, levels: int = 5, f_grid=None, *,
@@ -163,15 +164,12 @@ def sweep_levels_on_grid(network: ContactNetwork, levels: int = 5, f_grid=None, 
     no per-step arrays are written. f_grid : (k,) non-decreasing, in units of each piece's own
     <F>; default network.DEFAULT_F_GRID.
     """
-    from ._network_kernels import SPAN_OPEN
     from .network import VARIANTS, _force_order, _force_values, _grid_arg, _grids_from, _run_levels
 
     levels = _check_levels(network, levels)
     _check.choice("variant", variant, VARIANTS)
     grid = _grid_arg(f_grid)
     forces = _force_values(network, force)
-    order = _force_order(forces)
-    piece, n_pieces, boundary, mode0, cut = _level_arrays(network, levels)
-    modes = [mode0] + [SPAN_OPEN] * (levels - 1)
-    out = _run_levels(network, forces, order, piece, n_pieces, boundary, modes, cut=cut, grid=grid)
-    return _grids_from(out, n_pieces, grid, variant)
+    hid, masks, depth, mode0 = _level_arrays(network, levels)
+    out = _run_levels(network, forces, _force_order(forces), hid, masks, depth, levels, mode0, grid=grid)
+    return _grids_from(out, [2 ** k for k in range(levels)], grid, variant)

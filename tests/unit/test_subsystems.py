@@ -95,21 +95,36 @@ def test_needs_geometry():
         halve(lattice_network("square", 4, 0), 0)
 
 
-def test_piece_kernel_matches_level_and_nests():
-    from forcechains._network_kernels import _pieces_kernel
+def test_prepare_kernel_matches_level_and_nests():
+    """The finest hierarchical piece, packed side masks and bond levels of _prepare_kernel
+    against _level level by level, on positions that hit the piece edges exactly."""
+    from forcechains._network_kernels import _prepare_kernel
+    from forcechains.network import _halve_order
     from forcechains.subsystems import _layout, _level
 
     net = lattice_network("triangular", 24, 1)
-    u, box, _, _, diameter = _layout(net)
-    piece, boundary, nested = _pieces_kernel(u, box, diameter, 9)
-    assert nested
-    for k in range(1, 9):
-        p, b, *_ = _level(u, box, k, diameter)
-        np.testing.assert_array_equal(piece[k], p)
-        np.testing.assert_array_equal(boundary[k], b)
-        # every piece of level k lies in one piece of level k - 1
-        pairs = np.unique(np.stack([piece[k], piece[k - 1]]), axis=1)
-        assert len(np.unique(pairs[0])) == pairs.shape[1]
+    rng = np.random.default_rng(2)
+    pos = net.positions.copy()
+    box = np.asarray(net.box, float)
+    edges = np.array([box * q / 16 for q in range(17)])  # every piece edge up to level 8, and the box
+    pos[: edges.shape[0]] = edges
+    pos[edges.shape[0]: 2 * edges.shape[0]] = edges * (1 - 1e-16)
+    pos[40:60] = rng.uniform(-3, 3, (20, 2)) * box  # outside the cell: wrapped
+    net = dataclasses.replace(net, positions=pos)
+    u, box, origin, cut, diameter = _layout(net)
+    levels = 9
+    hid, masks, depth = _prepare_kernel(net.positions, origin, box, diameter, levels, net.i, net.j, net.image,
+                                        np.zeros(0, bool))
+    slot = _halve_order(levels)
+    for k in range(1, levels):
+        piece, boundary, *_ = _level(u, box, k, diameter)
+        q = hid >> (levels - 1 - k)  # hierarchical piece at level k, mapped to halve() order
+        inverse = np.argsort(slot[2 ** k - 1: 2 ** (k + 1) - 1])
+        np.testing.assert_array_equal(inverse[q], piece)
+        np.testing.assert_array_equal((masks >> (4 * k)) & 15, boundary)
+        inside = (piece[net.i] == piece[net.j]) & ~cut
+        np.testing.assert_array_equal(depth >= k, inside)
+    assert np.all((masks & 15) == 0)
 
 
 def test_sweep_levels_on_grid_rows_are_m2_on_grid():
