@@ -2,8 +2,9 @@
 
 Plain arrays in, plain arrays out, no validation: forcechains.network validates and wraps.
 Cluster size = number of bonds. Every subsystem level of one packing is swept in one pass over
-one global force order: a grain belongs to exactly one piece per level, so one union-find table
-per level over the global grain ids serves all pieces of that level without interference.
+one global force order: pieces nest, so the clusters inside the finest pieces (one union-find
+over grains) are the clusters of every level, joined at coarser levels only through the few
+bonds cut by the finer pieces (small quick-find groups per level, see _sweep_kernel).
 """
 
 import numpy as np
@@ -33,39 +34,13 @@ def _find_kernel(parent, x):
 
 
 @njit
-def _group_find_kernel(gp, k, x):
-    """Root of group node x at level k (gp[:, k] parents), with path halving."""
-    while gp[x, k] != x:
-        gp[x, k] = gp[gp[x, k], k]
-        x = gp[x, k]
+def _find_u32_kernel(parent, x):
+    """_find_kernel on uint32 ids (unsigned indices skip numba's negative-index fix-up, which
+    sits on the critical path of every find)."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
     return x
-
-
-@njit
-def _group_find_offset_kernel(gp, off, x, out):
-    """Root of group node x at level 0; out[:] = image of x relative to its root. Full path
-    compression, offsets (off[x] relative to gp[x, 0]) kept consistent."""
-    r = x
-    ox = 0
-    oy = 0
-    while gp[r, 0] != r:
-        ox += off[r, 0]
-        oy += off[r, 1]
-        r = gp[r, 0]
-    out[0] = ox
-    out[1] = oy
-    y = x
-    while y != r and gp[y, 0] != r:
-        nxt = gp[y, 0]
-        sx = off[y, 0]
-        sy = off[y, 1]
-        off[y, 0] = ox
-        off[y, 1] = oy
-        gp[y, 0] = r
-        ox -= sx
-        oy -= sy
-        y = nxt
-    return r
 
 
 @njit
@@ -105,38 +80,51 @@ def _prepare_kernel(positions, origin, box, diameter, levels, bi, bj, image, cut
     wf1 = box[1] / np.float64(nyf)
     w0 = np.empty(levels)
     w1 = np.empty(levels)
+    e0 = np.empty(levels)  # w - diameter, as _level computes it
+    e1 = np.empty(levels)
     for k in range(levels):
         w0[k] = box[0] / np.float64(1 << ((k + 1) // 2))
         w1[k] = box[1] / np.float64(1 << (k // 2))
+        e0[k] = w0[k] - diameter
+        e1[k] = w1[k] - diameter
     hid = np.zeros(n, np.int64)
     masks = np.zeros(n, np.int64)
-    for x in range(n):
-        u0 = _wrap1(positions[x, 0] - origin[0], box[0])
-        u1 = _wrap1(positions[x, 1] - origin[1], box[1])
-        c0 = min(np.int64(np.floor(u0 / wf0)), nxf - 1)
-        c1 = min(np.int64(np.floor(u1 / wf1)), nyf - 1)
-        h = 0
-        mk = 0
+    # blocks of grains, level by level inside a block (the inner loops vectorise)
+    B = 256
+    u0 = np.empty(B)
+    u1 = np.empty(B)
+    c0 = np.empty(B, np.int64)
+    c1 = np.empty(B, np.int64)
+    hb = np.empty(B, np.int64)
+    mb = np.empty(B, np.int64)
+    for lo in range(0, n, B):
+        nb = min(B, n - lo)
+        for i in range(nb):
+            u0[i] = _wrap1(positions[lo + i, 0] - origin[0], box[0])
+            u1[i] = _wrap1(positions[lo + i, 1] - origin[1], box[1])
+            c0[i] = min(np.int64(u0[i] / wf0), nxf - 1)  # u >= 0: truncation is floor
+            c1[i] = min(np.int64(u1[i] / wf1), nyf - 1)
+            hb[i] = 0
+            mb[i] = 0
         for k in range(1, levels):
-            xb = (k + 1) // 2
-            yb = k // 2
-            col = c0 >> (xbf - xb)
-            row = c1 >> (ybf - yb)
-            h = 2 * h + ((col & 1) if k % 2 == 1 else (row & 1))
-            l0 = u0 - np.float64(col) * w0[k]
-            l1 = u1 - np.float64(row) * w1[k]
-            side = 0
-            if l0 < diameter:
-                side += 1
-            if l0 > w0[k] - diameter:
-                side += 2
-            if l1 < diameter:
-                side += 4
-            if l1 > w1[k] - diameter:
-                side += 8
-            mk |= side << (4 * k)
-        hid[x] = h
-        masks[x] = mk
+            sx = xbf - (k + 1) // 2
+            sy = ybf - k // 2
+            odd = k % 2 == 1
+            a0 = w0[k]
+            a1 = w1[k]
+            b0 = e0[k]
+            b1 = e1[k]
+            for i in range(nb):
+                col = c0[i] >> sx
+                row = c1[i] >> sy
+                l0 = u0[i] - np.float64(col) * a0
+                l1 = u1[i] - np.float64(row) * a1
+                side = (np.int64(l0 < diameter) | (np.int64(l0 > b0) << 1) | (np.int64(l1 < diameter) << 2)
+                        | (np.int64(l1 > b1) << 3))
+                hb[i] = 2 * hb[i] + ((col if odd else row) & 1)
+                mb[i] |= side << (4 * k)
+        hid[lo:lo + nb] = hb[:nb]
+        masks[lo:lo + nb] = mb[:nb]
     depth = np.zeros(m, np.int64)
     use_image = image.shape[0] > 0
     for b in range(m):
@@ -191,38 +179,70 @@ def _span(p, k, q, top, f, span_force, known):
 
 
 @njit
+def _span_plain(mk, gdep, h, top, levels, f, span_force, known):
+    """Record the levels above gdep at which a base cluster with packed sides mk spans."""
+    sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[h]
+    sp &= ~((np.int64(1) << (4 * (gdep + 1))) - 1)
+    if sp != 0:
+        for k in range(gdep + 1, levels):
+            if (sp >> (4 * k)) & 1:
+                _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
+
+
+@njit
+def _merge_groups_kernel(big, small, k, groot, gnext, gfirst, gcnt, goff, dx, dy):
+    """Move the base roots of group slot `small` into `big` at level k (quick-find: every
+    member points at its slot), shifting their images by (dx, dy) when goff is tracked."""
+    y = gfirst[small]
+    for _ in range(gcnt[small]):
+        groot[y, k] = big
+        if goff.shape[0] > 0:
+            goff[y, 0] += dx
+            goff[y, 1] += dy
+        y = gnext[y, k]
+    # splice the two member circles
+    fb = gfirst[big]
+    fs = gfirst[small]
+    nb = gnext[fb, k]
+    gnext[fb, k] = gnext[fs, k]
+    gnext[fs, k] = nb
+    gcnt[big] += gcnt[small]
+
+
+@njit
 def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, grid, thresholds, m2, m2c,
                   smax_out, ncl_out):
     """Add bonds in decreasing force order, tied forces as one step, for every piece of every
     level at once.
 
     One union-find over grains ("base") takes the bonds inside a finest piece; its clusters are
-    the clusters of every coarser level too, except where bonds cut at the finest level (and,
-    at level 0, bonds with a periodic image) join them: such a bond of finest level d joins, at
-    each level k <= d, the groups holding its two base clusters (a small union-find per level
-    over base roots; a base root belongs to groups at levels 0..gdep, a prefix, since a bond of
-    level d lies in every coarser level). A level's sum of s^2 and cluster count are the sums
-    over its finest pieces plus a per-piece correction kept by the group events; its largest
-    cluster is the largest base cluster or group. Base bonds in clusters no cut bond touches
-    (most of them, above f_c) so cost one union-find step for all levels.
+    the clusters of every coarser level too, except where cut bonds join them: a bond cut at the
+    finest level (or, at level 0, one with a periodic image) whose finest level is d joins, at
+    each level k <= d, the groups holding its two base clusters. Groups are quick-find sets of
+    base roots, one slot per group, so a base root reaches its group at each level in one load;
+    a base root is in groups at levels 0..gdep (a prefix: a bond of level d lies in every
+    coarser level). A level's sum of s^2 and cluster count are the sums over its finest pieces
+    plus a per-piece correction kept by the group events; its largest cluster is the largest
+    base cluster or group. A base bond in a cluster no cut bond touches costs one union-find
+    step for all levels.
 
     Parameters (plain arrays in the network's bond order)
     order : (m,) bond indices in order of non-increasing force; bi, bj : (m,) grains;
-    bf : (m,) forces; bimage : (m, 2) bond images (level 0 wraps) or (0, 2);
-    depth : (m,) finest level of each bond (_prepare_kernel; 0 across the boundary);
-    hid : (n,) finest piece of each grain; masks : (n,) packed side masks (nibble 0: level 0's
-    own, zero unless level 0 is open); levels : number of levels; wrap0 : level 0 spans by
-    wrapping (images tracked) instead of by masks;
+    bf : (m,) forces; bimage : (m, 2) bond images (needed when level 0 wraps, or when it is the
+    only level) or (0, 2); depth : (m,) finest level of each bond (_prepare_kernel; 0 across
+    the boundary); hid : (n,) finest piece of each grain; masks : (n,) packed side masks
+    (nibble 0: level 0's own, zero unless level 0 is open); levels : number of levels;
+    wrap0 : level 0 spans by wrapping (images tracked) instead of by masks;
     grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,);
     thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs: (R,) with R >=
         m * levels, or (0,) when G > 0.
 
     Returns, per piece in hierarchical order, start, n_steps (rows of the step outputs),
     m2g, m2cg (P, G) (the state of the last step with threshold > grid value), mean force
-    (summed in decreasing force order), n_bonds and span_force (force of the first spanning
-    step, nan if none). The step outputs hold thresholds (step force / the piece's mean), m2
-    (sum over clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below
-    2 clusters), s_max and n_clusters.
+    (summed in bond order), n_bonds and span_force (force of the first spanning step, nan if
+    none). The step outputs hold thresholds (step force / the piece's mean), m2 (sum over
+    clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2
+    clusters), s_max and n_clusters.
     """
     m = order.shape[0]
     n = hid.shape[0]
@@ -233,17 +253,27 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
     G = grid.shape[0]
     use_image = bimage.shape[0] > 0
     # bonds and mean force of every piece, summed in the network's bond order (a piece of
-    # halve() keeps that order, so a piece swept alone gives the same bits)
+    # halve() keeps that order, so a piece swept alone gives the same bits); cut bonds per level
     n_bonds = np.zeros(P, np.int64)
     force_sum = np.zeros(P, np.float64)
+    n_cut = 0
+    sum0 = 0.0
     for b in range(m):
         d = depth[b]
-        h = hid[bi[b]]
         f = bf[b]
-        for k in range(d + 1):
-            p = (1 << k) - 1 + (h >> (top - k))
-            n_bonds[p] += 1
-            force_sum[p] += f
+        sum0 += f
+        if d < top:
+            n_cut += d + 1
+        elif top == 0 and use_image and (bimage[b, 0] != 0 or bimage[b, 1] != 0):
+            n_cut += 1
+        if d > 0:
+            h = hid[bi[b]]
+            for k in range(1, d + 1):
+                p = (1 << k) - 1 + (h >> (top - k))
+                n_bonds[p] += 1
+                force_sum[p] += f
+    n_bonds[0] = m
+    force_sum[0] = sum0
     mean = np.zeros(P, np.float64)
     start = np.zeros(P, np.int64)
     acc = 0
@@ -252,15 +282,22 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
         acc += n_bonds[p]
         if n_bonds[p] > 0:
             mean[p] = force_sum[p] / np.float64(n_bonds[p])
-    # state: base union-find over grains, groups per level over base roots, piece sums
-    bpar = np.arange(n)
+    # base union-find over grains (uint32 ids)
+    bpar = np.arange(n).astype(np.uint32)
     bsize = np.zeros(n, np.int64)
     bmask = masks.copy()
     gdep = np.full(n, -1, np.int64)  # base root: in groups at levels 0..gdep
-    gp = np.empty((n, L), np.int64)
-    gs = np.empty((n, L), np.int64)
-    gm = np.empty((n, L), np.int64)
-    goff = np.zeros((n if wrap0 else 0, 2), np.int64)
+    # groups: slot of each base root per level, member circles, and per-slot size, sides
+    groot = np.empty((n, L), np.int64)
+    gnext = np.empty((n, L), np.int64)
+    n_slots = 2 * n_cut + 1
+    gsz = np.empty(n_slots, np.int64)
+    gmk = np.empty(n_slots, np.int64)
+    gcnt = np.empty(n_slots, np.int64)
+    gfirst = np.empty(n_slots, np.int64)
+    goff = np.zeros((n if wrap0 else 0, 2), np.int64)  # image of a base root in its level-0 group
+    used = 0
+    # per finest piece: base sums; per piece: group corrections, largest group
     s2f = np.zeros(F, np.int64)
     nclf = np.zeros(F, np.int64)
     smaxf = np.zeros(F, np.int64)
@@ -279,18 +316,14 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
     touched = np.zeros(P, np.bool_)
     touched_list = np.empty(P, np.int64)
     n_touched = 0
-    ua = np.zeros(2, np.int64)
-    uc = np.zeros(2, np.int64)
     for t in range(m):
         b = order[t]
         f = bf[b]
-        a = bi[b]
-        c = bj[b]
+        a = np.uint32(bi[b])
+        c = np.uint32(bj[b])
         d = depth[b]
-        # a cut bond (finest level < top, or with an image when level 0 is the finest) joins groups
         cut = d < top or (top == 0 and use_image and (bimage[b, 0] != 0 or bimage[b, 1] != 0))
         h = hid[a]
-        q = h  # finest piece
         for k in range(d + 1):
             p = (1 << k) - 1 + (h >> (top - k))
             if G > 0:
@@ -299,8 +332,7 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
                     thr = f / mean[p]
                     g = gpos[p]
                     if g >= 0 and grid[g] >= thr:
-                        qk = h >> (top - k)
-                        s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+                        s2, ncl, smx = _piece_state(k, h >> (top - k), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
                         rest = np.float64(s2 - smx * smx)
                         v = rest / np.float64(n_bonds[p])
                         vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
@@ -314,41 +346,37 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-        ra = _find_kernel(bpar, a)
-        rc = _find_kernel(bpar, c)
+        ra = _find_u32_kernel(bpar, a)
+        rc = _find_u32_kernel(bpar, c)
         sx = bsize[ra]
         sy = bsize[rc]
         if not cut and ra == rc:
             # base bond inside a base cluster: +1 there and in its groups
             bsize[ra] = sx + 1
-            s2f[q] += 2 * sx + 1
-            smaxf[q] = max(smaxf[q], sx + 1)
-            if sx == 0:
-                nclf[q] += 1
-                mk = bmask[ra]  # a self-loop on a lone grain: its sides now count
-                sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[q]
-                sp &= ~((np.int64(1) << (4 * (gdep[ra] + 1))) - 1)
-                if sp != 0:
-                    for k in range(gdep[ra] + 1, L):
-                        if (sp >> (4 * k)) & 1:
-                            _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
-            for k in range(gdep[ra] + 1):
+            s2f[h] += 2 * sx + 1
+            smaxf[h] = max(smaxf[h], sx + 1)
+            gx = gdep[ra]
+            for k in range(gx + 1):
                 p = (1 << k) - 1 + (h >> (top - k))
-                r = _group_find_offset_kernel(gp, goff, ra, ua) if (k == 0 and wrap0) else _group_find_kernel(gp, k, ra)
-                S = gs[r, k]
-                gs[r, k] = S + 1
+                g = groot[ra, k]
+                S = gsz[g]
+                gsz[g] = S + 1
                 corr[p] += 2 * (S - sx)
-                if sx == 0:
-                    ncorr[p] -= 1
                 gmax[p] = max(gmax[p], S + 1)
+            if sx == 0:
+                # a self-loop on a lone grain: a new cluster, and its sides now count
+                nclf[h] += 1
+                for k in range(gx + 1):
+                    ncorr[(1 << k) - 1 + (h >> (top - k))] -= 1
+                _span_plain(bmask[ra], gx, h, top, L, f, span_force, known)
         elif not cut:
-            # base bond joining two base clusters X = ra, Y = rc into Z
+            # base bond joining base clusters ra and rc into z
             snew = sx + sy + 1
             df2 = snew * snew - sx * sx - sy * sy
             dfn = 1 - (1 if sx > 0 else 0) - (1 if sy > 0 else 0)
-            s2f[q] += df2
-            nclf[q] += dfn
-            smaxf[q] = max(smaxf[q], snew)
+            s2f[h] += df2
+            nclf[h] += dfn
+            smaxf[h] = max(smaxf[h], snew)
             if sx >= sy:
                 z = ra
                 bpar[rc] = ra
@@ -364,133 +392,116 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
             hi = max(gx, gy)
             for k in range(hi + 1):
                 p = (1 << k) - 1 + (h >> (top - k))
-                qk = h >> (top - k)
                 wrap = k == 0 and wrap0
                 if k <= lo:
                     # both in groups at this level
-                    if wrap:
-                        rg = _group_find_offset_kernel(gp, goff, ra, ua)
-                        rh = _group_find_offset_kernel(gp, goff, rc, uc)
-                    else:
-                        rg = _group_find_kernel(gp, k, ra)
-                        rh = _group_find_kernel(gp, k, rc)
-                    SG = gs[rg, k]
-                    if rg == rh:
-                        gs[rg, k] = SG + 1
+                    g = groot[ra, k]
+                    g2 = groot[rc, k]
+                    SG = gsz[g]
+                    if g == g2:
+                        S = SG + 1
+                        gsz[g] = S
                         corr[p] += 2 * SG + 1 - df2
                         ncorr[p] -= dfn
-                        gmax[p] = max(gmax[p], SG + 1)
-                        if wrap and (ua[0] != uc[0] or ua[1] != uc[1]):
-                            _span(p, k, qk, top, f, span_force, known)
-                        continue
-                    SH = gs[rh, k]
-                    S = SG + SH + 1
-                    corr[p] += S * S - SG * SG - SH * SH - df2
-                    ncorr[p] += -1 - dfn
-                    if SG >= SH:
-                        root = rg
-                        gp[rh, k] = rg
-                        if wrap:
-                            goff[rh, 0] = ua[0] - uc[0]  # a base bond has no image
-                            goff[rh, 1] = ua[1] - uc[1]
+                        if wrap and (goff[ra, 0] != goff[rc, 0] or goff[ra, 1] != goff[rc, 1]):
+                            _span(p, k, h >> (top - k), top, f, span_force, known)
                     else:
-                        root = rh
-                        gp[rg, k] = rh
-                        if wrap:
-                            goff[rg, 0] = uc[0] - ua[0]
-                            goff[rg, 1] = uc[1] - ua[1]
-                    gs[root, k] = S
-                    gmk = gm[rg, k] | gm[rh, k]
-                    gm[root, k] = gmk
+                        SH = gsz[g2]
+                        S = SG + SH + 1
+                        corr[p] += S * S - SG * SG - SH * SH - df2
+                        ncorr[p] += -1 - dfn
+                        # a base bond has no image: rc's image becomes ra's
+                        dx = goff[ra, 0] - goff[rc, 0] if wrap else 0
+                        dy = goff[ra, 1] - goff[rc, 1] if wrap else 0
+                        mk2 = gmk[g] | gmk[g2]
+                        if gcnt[g] >= gcnt[g2]:
+                            _merge_groups_kernel(g, g2, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], dx, dy)
+                        else:
+                            _merge_groups_kernel(g2, g, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], -dx,
+                                                 -dy)
+                            g = g2
+                        gsz[g] = S
+                        gmk[g] = mk2
                 else:
                     # one in a group (o), the other (u) plain: the group takes u in
                     o = ra if gx > gy else rc
-                    un = rc if gx > gy else ra
+                    u = rc if gx > gy else ra
                     su = sy if gx > gy else sx
-                    if wrap:
-                        root = _group_find_offset_kernel(gp, goff, o, ua)
-                    else:
-                        root = _group_find_kernel(gp, k, o)
-                    SG = gs[root, k]
-                    S = SG + su + 1
                     so = sx if gx > gy else sy
+                    g = groot[o, k]
+                    SG = gsz[g]
+                    S = SG + su + 1
                     corr[p] += S * S - SG * SG - su * su - df2
                     ncorr[p] += (1 if so > 0 else 0) - 1
-                    gs[root, k] = S
-                    gmk = gm[root, k] | ((bmask[un] >> (4 * k)) & 15)
-                    gm[root, k] = gmk
-                    if z == un:
-                        gp[un, k] = root
+                    gsz[g] = S
+                    gmk[g] |= (bmask[u] >> (4 * k)) & 15
+                    if z == u:
+                        groot[u, k] = g
+                        fg = gfirst[g]
+                        gnext[u, k] = gnext[fg, k]
+                        gnext[fg, k] = u
+                        gcnt[g] += 1
                         if wrap:
-                            goff[un, 0] = ua[0]
-                            goff[un, 1] = ua[1]
+                            goff[u, 0] = goff[o, 0]
+                            goff[u, 1] = goff[o, 1]
                 gmax[p] = max(gmax[p], S)
-                if (gmk & 3) == 3 or (gmk & 12) == 12:
-                    _span(p, k, qk, top, f, span_force, known)
+                gm_ = gmk[g]
+                if (gm_ & 3) == 3 or (gm_ & 12) == 12:
+                    _span(p, k, h >> (top - k), top, f, span_force, known)
             gdep[z] = hi
-            # plain levels: the merged base cluster's own sides
-            sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[q]
-            sp &= ~((np.int64(1) << (4 * (hi + 1))) - 1)
-            if sp != 0:
-                for k in range(hi + 1, L):
-                    if (sp >> (4 * k)) & 1:
-                        _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
+            _span_plain(mk, hi, h, top, L, f, span_force, known)
         else:
             # a cut bond: joins the groups of its base clusters at levels 0..d
-            ix = bimage[b, 0] if wrap0 else 0
-            iy = bimage[b, 1] if wrap0 else 0
+            ix = bimage[b, 0] if use_image else 0
+            iy = bimage[b, 1] if use_image else 0
             for k in range(d + 1):
                 p = (1 << k) - 1 + (h >> (top - k))
-                qk = h >> (top - k)
                 wrap = k == 0 and wrap0
                 for e in range(2):
                     x = ra if e == 0 else rc
                     if gdep[x] < k and (e == 0 or rc != ra):
-                        gp[x, k] = x
-                        gs[x, k] = sx if e == 0 else sy
-                        gm[x, k] = 0 if wrap else (bmask[x] >> (4 * k)) & 15
+                        g = used
+                        used += 1
+                        groot[x, k] = g
+                        gnext[x, k] = x
+                        gfirst[g] = x
+                        gcnt[g] = 1
+                        gsz[g] = bsize[x]
+                        gmk[g] = 0 if wrap else (bmask[x] >> (4 * k)) & 15
                         if wrap:
                             goff[x, 0] = 0
                             goff[x, 1] = 0
-                if wrap:
-                    rg = _group_find_offset_kernel(gp, goff, ra, ua)
-                    rh = _group_find_offset_kernel(gp, goff, rc, uc)
-                else:
-                    rg = _group_find_kernel(gp, k, ra)
-                    rh = _group_find_kernel(gp, k, rc)
-                SG = gs[rg, k]
-                if rg == rh:
+                g = groot[ra, k]
+                g2 = groot[rc, k]
+                SG = gsz[g]
+                if g == g2:
                     S = SG + 1
-                    gs[rg, k] = S
+                    gsz[g] = S
                     corr[p] += 2 * SG + 1
                     if SG == 0:
                         ncorr[p] += 1
-                    gmk = gm[rg, k]
-                    if wrap and (ua[0] + ix != uc[0] or ua[1] + iy != uc[1]):
-                        _span(p, k, qk, top, f, span_force, known)
+                    if wrap and (goff[ra, 0] + ix != goff[rc, 0] or goff[ra, 1] + iy != goff[rc, 1]):
+                        _span(p, k, h >> (top - k), top, f, span_force, known)
                 else:
-                    SH = gs[rh, k]
+                    SH = gsz[g2]
                     S = SG + SH + 1
                     corr[p] += S * S - SG * SG - SH * SH
                     ncorr[p] += 1 - (1 if SG > 0 else 0) - (1 if SH > 0 else 0)
-                    if SG >= SH:
-                        root = rg
-                        gp[rh, k] = rg
-                        if wrap:
-                            goff[rh, 0] = ua[0] + ix - uc[0]
-                            goff[rh, 1] = ua[1] + iy - uc[1]
+                    # rc's image becomes ra's plus the bond's
+                    dx = goff[ra, 0] + ix - goff[rc, 0] if wrap else 0
+                    dy = goff[ra, 1] + iy - goff[rc, 1] if wrap else 0
+                    mk2 = gmk[g] | gmk[g2]
+                    if gcnt[g] >= gcnt[g2]:
+                        _merge_groups_kernel(g, g2, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], dx, dy)
                     else:
-                        root = rh
-                        gp[rg, k] = rh
-                        if wrap:
-                            goff[rg, 0] = uc[0] - ix - ua[0]
-                            goff[rg, 1] = uc[1] - iy - ua[1]
-                    gs[root, k] = S
-                    gmk = gm[rg, k] | gm[rh, k]
-                    gm[root, k] = gmk
+                        _merge_groups_kernel(g2, g, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], -dx, -dy)
+                        g = g2
+                    gsz[g] = S
+                    gmk[g] = mk2
                 gmax[p] = max(gmax[p], S)
-                if (gmk & 3) == 3 or (gmk & 12) == 12:
-                    _span(p, k, qk, top, f, span_force, known)
+                gm_ = gmk[g]
+                if (gm_ & 3) == 3 or (gm_ & 12) == 12:
+                    _span(p, k, h >> (top - k), top, f, span_force, known)
             gdep[ra] = max(gdep[ra], d)
             gdep[rc] = max(gdep[rc], d)
         if G == 0 and (t + 1 == m or bf[order[t + 1]] != f):
@@ -500,8 +511,7 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
                 k = 0
                 while (1 << (k + 1)) - 1 <= p:
                     k += 1
-                qk = p - ((1 << k) - 1)
-                s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+                s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
                 rest = np.float64(s2 - smx * smx)
                 row = start[p] + n_steps[p]
                 thresholds[row] = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
@@ -516,8 +526,7 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
             k = 0
             while (1 << (k + 1)) - 1 <= p:
                 k += 1
-            qk = p - ((1 << k) - 1)
-            s2, ncl, smx = _piece_state(k, qk, top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
+            s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
             rest = np.float64(s2 - smx * smx)
             v = rest / np.float64(n_bonds[p]) if n_bonds[p] > 0 else 0.0
             vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0

@@ -21,6 +21,7 @@ altered). Otherwise f_span is nan.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,6 +118,7 @@ def _force_order(forces):
     return np.argsort(-forces)
 
 
+@functools.lru_cache(maxsize=16)
 def _halve_order(levels):
     """Hierarchical index (_sweep_kernel's numbering) of every piece, in halve() order."""
     out = []
@@ -133,7 +135,9 @@ def _halve_order(levels):
                     row = 2 * row + bit
             slot[row * nx + col] = q
         out.append(2 ** k - 1 + slot)
-    return np.concatenate(out)
+    out = np.concatenate(out)
+    out.setflags(write=False)
+    return out
 
 
 def _run_levels(network, forces, order, hid, masks, depth, levels, mode0, grid=None):

@@ -3,14 +3,14 @@
 Units: times in milliseconds (wall, and CPU time of the thread: median and minimum); f in units of the sample's mean force; N in bonds.
 
 1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five
-   subsystem levels (one sort, one nested union-find pass for every level: subsystems.sweep_levels,
-   per-step Sweep records; and subsystems.sweep_levels_on_grid, m2 straight onto the 401-point
-   grid), against np.argsort of its forces measured in the same process (the goal is a ratio
+   subsystem levels (one sort, one pass: a union-find over the finest pieces plus per-level
+   groups joined by the cut bonds; subsystems.sweep_levels, per-step Sweep records, and
+   subsystems.sweep_levels_on_grid, m2 straight onto the 401-point grid), against np.argsort of its forces measured in the same process (the goal is a ratio
    <= 3); also the sweep of the full cell alone, the naive route (halve, then sweep every piece
    with its own sort) and one LabelIndex.labels call.
-   Then a profile of sweep_levels by phase: the sort, the layout (wrap, cut flags), the pieces,
-   and the kernel cut short after its first pass and after its union-find (copies of the
-   kernel's own source with the later stages removed), the full kernel, and the Sweep records.
+   Then a profile by phase: the sort, the pieces (finest piece, side masks, bond levels), and
+   the kernel cut short after each stage (copies of the kernel's own source with the later
+   stages removed), the full kernel with grid and with per-step outputs, and the Sweep records.
    The network is a packing's (forcechains.contacts): the first of --packing FILE, else a new
    10,000-grain Hertz packing (p = 1e-2, d = 0.2; about 27,000 bonds); --lattice uses a periodic
    triangular lattice of L = 90 instead (24,300 bonds, i.i.d. forces).
@@ -124,48 +124,49 @@ def _kernel_stage(name, cut_at, replacement):
 
 
 def phases(net, repeats=7):
-    """Median times of the phases of sweep_levels(net, 5), against np.argsort of the forces."""
+    """Median times of the phases of sweep_levels_on_grid(net, 5) and sweep_levels(net, 5),
+    against np.argsort of the forces. Kernel rows are cumulative: copies of the kernel cut
+    short after a stage (timing only; the cut copies compute wrong numbers)."""
     from .. import network as nw
     from .. import subsystems as sub
-    from .._network_kernels import SPAN_OPEN, _pieces_kernel, _sweep_kernel
+    from .._network_kernels import _sweep_kernel
 
     first = _kernel_stage("_first_pass_only", "    mean = np.zeros(P, np.float64)\n",
                           "    return n_bonds\n    mean = np.zeros(P, np.float64)\n")
-    no_out = _kernel_stage("_union_find_only", "        if n_touched > 0 and (t + 1 == m or sf[t + 1] != f):",
-                           "        n_touched = 0\n        if False:")
-    stores = ("                    row = start[p] + n_steps[p]\n                    thresholds[row] = thr\n"
-              "                    m2[row] = v\n                    m2c[row] = vc\n"
-              "                    smax_out[row] = smax[p]\n                    ncl_out[row] = ncl[p]\n")
-    no_store = _kernel_stage("_steps_without_stores", stores, "                    span_force[0] += thr + v + vc\n")
+    setup = _kernel_stage("_setup_only", "    n_touched = 0\n    for t in range(m):\n",
+                          "    n_touched = 0\n    return n_bonds\n    for t in range(m):\n")
+    no_union = _kernel_stage("_no_union_find", "        ra = _find_u32_kernel(bpar, a)\n",
+                             "        continue\n        ra = _find_u32_kernel(bpar, a)\n")
+    no_groups = _kernel_stage("_no_groups", "        else:\n            # a cut bond", "        elif False:\n            # a cut bond")
     forces = net.force
     order = nw._force_order(forces)
-    u, box, _, cut, diameter = sub._layout(net)
-    piece, n_pieces, boundary, mode0, cut = sub._level_arrays(net, 5)
-    modes = np.array([mode0] + [SPAN_OPEN] * 4)
-    image = net.image if net.image is not None else np.zeros((1, 2), np.int64)
-    npc = np.array(n_pieces)
+    hid, masks, depth, mode0 = sub._level_arrays(net, 5)
+    wrap = mode0 == nw.SPAN_WRAP
+    image = net.image if wrap else np.zeros((0, 2), np.int64)
     m = order.shape[0]
     e = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    grid = nw.DEFAULT_F_GRID
 
     def block():
         b = np.empty((5, 5 * m))
         return b[0], b[1], b[2], b[3].view(np.int64), b[4].view(np.int64)
 
-    args = (order, net.i, net.j, forces, cut, image, piece, npc, boundary, modes)
-    out = nw._run_levels(net, forces, order, piece, n_pieces, boundary, modes, cut=cut)
-    for fn in (first, no_out, no_store):
-        fn(*args, np.zeros(0), *e)
+    args = (order, net.i, net.j, forces, image, depth, hid, masks, 5, wrap)
+    for fn in (first, setup, no_union, no_groups):
+        fn(*args, grid, *e)
+    out = nw._run_levels(net, forces, order, hid, masks, depth, 5, mode0)
     cases = [
         ("np.argsort(force) (baseline)", lambda: np.argsort(forces), repeats),
         ("sort: argsort(-F)", lambda: nw._force_order(forces), repeats),
-        ("layout: wrap, cut flags, 2R", lambda: sub._layout(net), repeats),
-        ("pieces + side masks, levels 1-4", lambda: _pieces_kernel(u, box, diameter, 5), repeats),
-        ("kernel: tables + first pass", lambda: first(*args, np.zeros(0), *e), repeats),
-        ("kernel: + union-find, 5 levels", lambda: no_out(*args, np.zeros(0), *e), repeats),
-        ("kernel: + step bookkeeping, no stores", lambda: no_store(*args, np.zeros(0), *e), repeats),
-        ("kernel: + per-step outputs (full)", lambda: _sweep_kernel(*args, np.zeros(0), *block()), repeats),
-        ("kernel: grid outputs instead", lambda: _sweep_kernel(*args, nw.DEFAULT_F_GRID, *e), repeats),
-        ("31 Sweep records", lambda: nw._sweeps_from(out, n_pieces, nw.VARIANTS[0]), repeats),
+        ("pieces, side masks, bond levels", lambda: sub._level_arrays(net, 5), repeats),
+        ("kernel: piece bond counts and means", lambda: first(*args, grid, *e), repeats),
+        ("kernel: + state", lambda: setup(*args, grid, *e), repeats),
+        ("kernel: + grid points, no union-find", lambda: no_union(*args, grid, *e), repeats),
+        ("kernel: + base union-find, no groups", lambda: no_groups(*args, grid, *e), repeats),
+        ("kernel: full, grid outputs", lambda: _sweep_kernel(*args, grid, *e), repeats),
+        ("kernel: full, per-step outputs", lambda: _sweep_kernel(*args, np.zeros(0), *block()), repeats),
+        ("31 Sweep records", lambda: nw._sweeps_from(out, [1, 2, 4, 8, 16], nw.VARIANTS[0]), repeats),
+        ("sweep_levels_on_grid(net, 5), all phases", lambda: sub.sweep_levels_on_grid(net, 5), repeats),
         ("sweep_levels(net, 5), all phases", lambda: sub.sweep_levels(net, 5), repeats),
     ]
     return _timed(cases)
@@ -216,7 +217,7 @@ def run(args):
     rows = speed(net, args.repeats)
     columns = ["what", "ms", "x_argsort", "cpu_ms", "cpu_x_argsort", "cpu_min_ms", "cpu_min_x_argsort"]
     print_table(rows, columns)
-    print("# phases of sweep_levels(net, 5) (kernel rows are cumulative)")
+    print("# phases of the five-level sweep (kernel rows are cumulative)")
     phase_rows = phases(net, args.repeats)
     print_table(phase_rows, columns)
     print(f"# error: m2 at f_c, triangular lattice L={args.error_size}")
