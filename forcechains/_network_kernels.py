@@ -9,7 +9,7 @@ bonds cut by the finer pieces (small quick-find groups per level, see _sweep_ker
 
 import numpy as np
 
-from ._numba import njit
+from ._numba import njit, njit_inline
 
 # Spanning modes of _sweep_kernel.
 SPAN_NONE = 0
@@ -33,7 +33,7 @@ def _find_kernel(parent, x):
     return x
 
 
-@njit
+@njit_inline
 def _find_u32_kernel(parent, x):
     """_find_kernel on uint32 ids (unsigned indices skip numba's negative-index fix-up, which
     sits on the critical path of every find)."""
@@ -43,7 +43,7 @@ def _find_u32_kernel(parent, x):
     return x
 
 
-@njit
+@njit_inline
 def _wrap1(r, b):
     """np.mod(r, b) for b > 0, with a result equal to b set to 0 (as _wrap_kernel)."""
     if not (r >= 0.0 and r < b):  # already in the cell: fmod would return r itself
@@ -142,7 +142,7 @@ def _prepare_kernel(positions, origin, box, diameter, levels, bi, bj, image, cut
     return hid, masks, depth
 
 
-@njit
+@njit_inline
 def _piece_state(k, q, top, p, s2f, nclf, smaxf, corr, ncorr, gmax):
     """sum of s^2, number of clusters and largest cluster of piece q of level k (global p)."""
     s2 = corr[p]
@@ -156,7 +156,7 @@ def _piece_state(k, q, top, p, s2f, nclf, smaxf, corr, ncorr, gmax):
     return s2, ncl, smax
 
 
-@njit
+@njit_inline
 def _grid_cut(grid, g, mean):
     """A raw force above which f / mean > grid[g] surely holds (inf: always test exactly)."""
     if g < 0:
@@ -167,7 +167,7 @@ def _grid_cut(grid, g, mean):
     return c if (grid[g] > 1e-290 and c > 1e-290 and c < 1e300) else np.inf
 
 
-@njit
+@njit_inline
 def _span(p, k, q, top, f, span_force, known):
     """Record that piece q of level k (global p) spans at force f (first time only)."""
     lo = q << (top - k)
@@ -178,7 +178,7 @@ def _span(p, k, q, top, f, span_force, known):
         known[fq] |= np.int64(1) << (4 * k)
 
 
-@njit
+@njit_inline
 def _span_plain(mk, gdep, h, top, levels, f, span_force, known):
     """Record the levels above gdep at which a base cluster with packed sides mk spans."""
     sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[h]
@@ -189,7 +189,7 @@ def _span_plain(mk, gdep, h, top, levels, f, span_force, known):
                 _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
 
 
-@njit
+@njit_inline
 def _merge_groups_kernel(big, small, k, groot, gnext, gfirst, gcnt, goff, dx, dy):
     """Move the base roots of group slot `small` into `big` at level k (quick-find: every
     member points at its slot), shifting their images by (dx, dy) when goff is tracked."""

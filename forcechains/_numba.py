@@ -11,3 +11,7 @@ njit = numba.njit(cache=True, nogil=True, fastmath=False)
 def njit_parallel(fn):
     """For order-independent loops only (results must not depend on the thread count)."""
     return numba.njit(cache=True, nogil=True, fastmath=False, parallel=True)(fn)
+
+#: For small helpers called from hot kernel loops: inlined at numba's IR level, so no call and no
+#: reference counting of the array arguments per call.
+njit_inline = numba.njit(cache=True, nogil=True, fastmath=False, inline="always")

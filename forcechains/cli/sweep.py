@@ -101,8 +101,8 @@ def _control(net, args, index, repeat=0):
 def _tables_from_packings(path, args, f_grid):
     from ..io.packings import read_packings
     from ..io.store import group_names, open_store
-    from ..network import table_from_grids, m2_on_grid
-    from ..subsystems import sweep_levels
+    from ..network import table_from_grids
+    from ..subsystems import sweep_levels_on_grid
 
     try:
         from ..contacts import find_contacts
@@ -127,14 +127,14 @@ def _tables_from_packings(path, args, f_grid):
                 network = find_contacts(packing)
                 for r in range(args.repeat):
                     net = _control(network, args, index, r)
-                    for k, level in enumerate(sweep_levels(net, levels, variant=args.variant, force=args.force)):
+                    by_level = sweep_levels_on_grid(net, levels, f_grid, variant=args.variant, force=args.force)
+                    for k, level in enumerate(by_level):
                         if args.square_only and (k == 0 or k % 2):
                             continue  # open square pieces only: not the periodic cell, not the 2:1 halves
-                        for s in level:
-                            grids[k].append(m2_on_grid(s, f_grid))
-                            nbonds[k].append(s.n_bonds)
-                            spans[k].append(s.f_span)
-                            groups[k].append(index)  # force draws on one geometry are not independent units
+                        grids[k].extend(level.m2)
+                        nbonds[k].extend(level.n_bonds.tolist())
+                        spans[k].extend(level.f_span.tolist())
+                        groups[k].extend([index] * level.m2.shape[0])  # force draws on one geometry: one unit
             if not any(grids):
                 continue
             name = set_ if args.control == "none" else f"{set_}_{args.control}"

@@ -149,7 +149,7 @@ def percolation_samples(lattice, size, samples, seed=0, f_grid=None, variant="su
     Returns (m2 (samples, k), n_bonds (samples,), f_span (samples,)). Each sample's generator is
     sample_seed(seed, size, index), so any split of the samples over workers gives the same table.
     """
-    from ..network import DEFAULT_F_GRID, m2_on_grid, sweep
+    from ..network import DEFAULT_F_GRID, sweep_on_grid
 
     f = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     n = _check.integer("samples", samples, minimum=1)
@@ -158,10 +158,10 @@ def percolation_samples(lattice, size, samples, seed=0, f_grid=None, variant="su
     nb = np.empty(n, np.int64)
     span = np.empty(n)
     for q in range(n):
-        s = sweep(lattice_network(lattice, size, sample_seed(seed, size, first + q)), variant=variant)
-        m2[q] = m2_on_grid(s, f)
-        nb[q] = s.n_bonds
-        span[q] = s.f_span
+        g = sweep_on_grid(lattice_network(lattice, size, sample_seed(seed, size, first + q)), f, variant=variant)
+        m2[q] = g.m2[0]
+        nb[q] = g.n_bonds[0]
+        span[q] = g.f_span[0]
     return m2, nb, span
 
 

@@ -121,7 +121,7 @@ def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", tran
     Sample s of width W is seeded by SeedSequence(seed, spawn_key=(W, s)); every sample is its
     own independent unit. The set name records the variant and aspect ratio.
     """
-    from ..network import DEFAULT_F_GRID, m2_on_grid, sweep, table_from_grids
+    from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
 
     grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     n_samples = _check.integer("n_samples", n_samples, minimum=1)
@@ -136,10 +136,10 @@ def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", tran
         rows, nb, sp = [], [], []
         for s in range(n_samples):
             net = run_qmodel(w, h, 1, np.random.SeedSequence(seed, spawn_key=(w, s)), variant=variant, transient=transient)[0]
-            sw = sweep(net, variant=sweep_variant)
-            rows.append(m2_on_grid(sw, grid))
-            nb.append(sw.n_bonds)
-            sp.append(sw.f_span)
+            sw = sweep_on_grid(net, grid, variant=sweep_variant)
+            rows.append(sw.m2[0])
+            nb.append(sw.n_bonds[0])
+            sp.append(sw.f_span[0])
         m2s.append(np.array(rows))
         nbs.append(np.array(nb))
         spans.append(np.array(sp))

@@ -324,7 +324,7 @@ def m2_series(n_rows, n_records, every, burn_in, seed, f_grid) -> np.ndarray:
 
     The raw material of autocorrelation times and of the error of m2 against run length.
     """
-    from ..network import m2_on_grid, sweep
+    from ..network import sweep_on_grid
 
     n_records = _check.integer("n_records", n_records, minimum=1)
     every = _check.integer("every", every, minimum=1)
@@ -335,7 +335,7 @@ def m2_series(n_rows, n_records, every, burn_in, seed, f_grid) -> np.ndarray:
     out = np.empty((n_records, grid.shape[0]))
     for q in range(n_records):
         chain.sweep(every)
-        out[q] = m2_on_grid(sweep(chain.network()), grid)
+        out[q] = sweep_on_grid(chain.network(), grid).m2[0]
     return out
 
 
@@ -387,7 +387,7 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     of the same forces randomly permuted over the bonds ('snooker_shuffled': percolation on the
     same geometry with the same force distribution). Returns [table] or [table, shuffled].
     """
-    from ..network import DEFAULT_F_GRID, m2_on_grid, sweep, table_from_grids
+    from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
     from .percolation import shuffled_forces
 
     grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
@@ -416,11 +416,11 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
                 if shuffle:
                     nets["shuffled"] = shuffled_forces(net, shuffle_rng)
                 for k, x in nets.items():
-                    s = sweep(x, variant=variant)
-                    acc[k][0].append(m2_on_grid(s, grid))
-                    acc[k][1].append(s.n_bonds)
+                    s = sweep_on_grid(x, grid, variant=variant)
+                    acc[k][0].append(s.m2[0])
+                    acc[k][1].append(s.n_bonds[0])
                     acc[k][2].append((z * n_chains + c) * blocks_per_chain + q // block)
-                    acc[k][3].append(s.f_span)
+                    acc[k][3].append(s.f_span[0])
             if progress is not None:
                 progress(n, c + 1, n_chains)
         for k in kinds:
