@@ -5,7 +5,9 @@ Units: times in milliseconds (wall, and CPU time of the thread: median and minim
 1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five
    subsystem levels (one sort, one pass: a union-find over the finest pieces plus per-level
    groups joined by the cut bonds; subsystems.sweep_levels, per-step Sweep records, and
-   subsystems.sweep_levels_on_grid, m2 straight onto the 401-point grid), against np.argsort of its forces measured in the same process (the goal is a ratio
+   subsystems.sweep_levels_on_grid, m2 straight onto the 401-point grid), against np.argsort
+   of its forces run right before every timed call (x_argsort: median of those paired ratios;
+   the goal is a ratio
    <= 3); also the sweep of the full cell alone, the naive route (halve, then sweep every piece
    with its own sort) and one LabelIndex.labels call.
    Then a profile by phase: the sort, the pieces (finest piece, side masks, bond levels), and
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import median_time, print_table, write_json
+from . import print_table, write_json
 
 
 def _network(path, set_name, lattice=False):
@@ -54,18 +56,27 @@ def _network(path, set_name, lattice=False):
     raise InvalidInputError(f"packing: expected a file with packings, got none in {path!r}")
 
 
-def _cpu_times(fn, repeats):
-    """Median and minimum CPU time of this thread (less sensitive than wall time to other
-    processes; the minimum shows how much of the median is contention on a shared machine)."""
+def _paired(fn, baseline, repeats):
+    """Wall and CPU-thread times of fn, each run right after one run of the baseline: per-run
+    ratios to the baseline next to it are far less sensitive to other processes than ratios of
+    separate medians (the minimum shows how much of a median is contention)."""
     import time
 
-    times = []
+    wall, cpu, base_cpu, wall_x, cpu_x = [], [], [], [], []
     for _ in range(repeats):
-        t0 = time.thread_time()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        baseline()
+        t1, c1 = time.perf_counter(), time.thread_time()
         fn()
-        times.append(time.thread_time() - t0)
-    times.sort()
-    return times[len(times) // 2], times[0]
+        t2, c2 = time.perf_counter(), time.thread_time()
+        wall.append(t2 - t1)
+        cpu.append(c2 - c1)
+        base_cpu.append(c1 - c0)
+        wall_x.append((t2 - t1) / (t1 - t0))
+        cpu_x.append((c2 - c1) / max(c1 - c0, 1e-9))
+    # the last column: fastest run over fastest baseline run
+    return [np.median(wall), np.median(cpu), np.min(cpu), np.median(wall_x), np.median(cpu_x),
+            np.min(cpu) / max(np.min(base_cpu), 1e-9)]
 
 
 def speed(net, repeats=7):
@@ -94,15 +105,13 @@ def speed(net, repeats=7):
 
 
 def _timed(cases):
+    """Rows of median times (ms) and of median paired ratios to the first case (the baseline)."""
+    baseline = cases[0][1]
     rows = []
     for what, fn, r in cases:
-        wall, _ = median_time(fn, r)
-        cpu, cpu_min = _cpu_times(fn, r)
-        rows.append({"what": what, "ms": 1e3 * wall, "cpu_ms": 1e3 * cpu, "cpu_min_ms": 1e3 * cpu_min})
-    for row in rows:
-        row["x_argsort"] = row["ms"] / rows[0]["ms"]
-        row["cpu_x_argsort"] = row["cpu_ms"] / rows[0]["cpu_ms"]
-        row["cpu_min_x_argsort"] = row["cpu_min_ms"] / rows[0]["cpu_min_ms"]
+        wall, cpu, cpu_min, wall_x, cpu_x, cpu_min_x = _paired(fn, baseline, r)
+        rows.append({"what": what, "ms": 1e3 * wall, "x_argsort": wall_x, "cpu_ms": 1e3 * cpu, "cpu_x_argsort": cpu_x,
+                     "cpu_min_ms": 1e3 * cpu_min, "cpu_min_x_argsort": cpu_min_x})
     return rows
 
 

@@ -211,3 +211,19 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     # open square pieces only: level 2 (the smallest size); neither the periodic cell nor the 2:1 halves
     np.testing.assert_array_equal(square.sizes, real.sizes[[0]])
     np.testing.assert_array_equal(square.m2, real.m2[[0]])
+
+
+def test_bench_sweep_runs_and_reports_ratios(tmp_path, capsys):
+    """`forcechains bench sweep` still runs against the current kernel (its phase profile cuts
+    copies of the kernel's source at named lines) and reports paired ratios to np.argsort."""
+    import json
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sweep", "--lattice", "--repeats", "1", "--samples", "2", "3", "--error-size", "8",
+                 "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "sweep_levels_on_grid, 5 levels" in text and "kernel: + base union-find, no groups" in text
+    data = json.loads(out.read_text())
+    rows = {r["what"]: r for r in data["speed"]}
+    assert rows["sweep_levels_on_grid, 5 levels, 401 f"]["x_argsort"] > 1.0  # a sweep is dearer than its sort
+    assert {r["what"] for r in data["phases"]} >= {"kernel: full, grid outputs", "31 Sweep records"}
