@@ -24,19 +24,10 @@ SPAN_WRAP = 2  # periodic images of the bonds: a cycle with non-zero winding wra
 _NIBBLE_ONES = 0x111111111111  # bit 4k for k < 12
 
 
-@njit
-def _find_kernel(parent, x):
-    """Root of x in a plain parent array, with path halving."""
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
-
-
 @njit_inline
-def _find_u32_kernel(parent, x):
-    """_find_kernel on uint32 ids (unsigned indices skip numba's negative-index fix-up, which
-    sits on the critical path of every find)."""
+def _find_kernel(parent, x):
+    """Root of x in a plain parent array, with path halving. Compiled per id type: with uint32
+    ids numba drops its negative-index fix-up, which sits on the critical path of every find."""
     while parent[x] != x:
         parent[x] = parent[parent[x]]
         x = parent[x]
@@ -346,8 +337,8 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
                 touched[p] = True
                 touched_list[n_touched] = p
                 n_touched += 1
-        ra = _find_u32_kernel(bpar, a)
-        rc = _find_u32_kernel(bpar, c)
+        ra = _find_kernel(bpar, a)
+        rc = _find_kernel(bpar, c)
         sx = bsize[ra]
         sy = bsize[rc]
         if not cut and ra == rc:

@@ -114,11 +114,11 @@ def _level_arrays(network, levels):
     """Finest piece of every grain, packed side masks (4 bits per level; level 0: the network's
     own when it is open), finest level of every bond, and the span mode of level 0."""
     from ._network_kernels import SPAN_OPEN, _prepare_kernel
-    from .network import _one_level
+    from .network import _one_level, _span_mode
 
-    hid, masks, depth, mode0 = _one_level(network)
     if levels == 1:
-        return hid, masks, depth, mode0
+        return _one_level(network)
+    mode0 = _span_mode(network)
     if network.positions is None or network.box is None:
         raise InvalidInputError("network: expected positions and box for subsystems, got a network without them")
     box = np.asarray(network.box, float)

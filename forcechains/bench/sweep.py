@@ -144,8 +144,8 @@ def phases(net, repeats=7):
                           "    return n_bonds\n    mean = np.zeros(P, np.float64)\n")
     setup = _kernel_stage("_setup_only", "    n_touched = 0\n    for t in range(m):\n",
                           "    n_touched = 0\n    return n_bonds\n    for t in range(m):\n")
-    no_union = _kernel_stage("_no_union_find", "        ra = _find_u32_kernel(bpar, a)\n",
-                             "        continue\n        ra = _find_u32_kernel(bpar, a)\n")
+    no_union = _kernel_stage("_no_union_find", "        ra = _find_kernel(bpar, a)\n",
+                             "        continue\n        ra = _find_kernel(bpar, a)\n")
     no_groups = _kernel_stage("_no_groups", "        else:\n            # a cut bond", "        elif False:\n            # a cut bond")
     forces = net.force
     order = nw._force_order(forces)
