@@ -34,6 +34,60 @@ def _find_kernel(parent, x):
     return x
 
 
+@njit
+def _sort_keys_kernel(forces, bits):
+    """uint64 keys whose ascending order is non-increasing force: the order-preserving bits of
+    each force (complemented), with the low `bits` bits replaced by the bond index. Sorting
+    these with numpy's vectorised sort is about twice as fast as np.argsort of the forces."""
+    m = forces.shape[0]
+    keys = np.empty(m, np.uint64)
+    sign = np.uint64(1) << np.uint64(63)
+    low = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    one = np.zeros(1)
+    ubits = one.view(np.uint64)
+    for b in range(m):
+        one[0] = forces[b] + 0.0  # -0.0 -> +0.0
+        u = ubits[0]
+        u = ~u if u & sign else u | sign  # ascending in the force
+        keys[b] = (~u & ~low) | np.uint64(b)
+    return keys
+
+
+@njit
+def _order_from_keys_kernel(keys, forces, bits):
+    """Bond indices from sorted _sort_keys_kernel keys. Forces that agree in the kept high bits
+    are put in exact non-increasing order (runs are rare and short); equal forces stay in index
+    order."""
+    m = keys.shape[0]
+    low = (np.uint64(1) << np.uint64(bits)) - np.uint64(1)
+    high = ~low
+    order = np.empty(m, np.int64)
+    for t in range(m):
+        order[t] = np.int64(keys[t] & low)
+    t = 0
+    while t < m - 1:
+        if (keys[t] & high) != (keys[t + 1] & high):
+            t += 1
+            continue
+        s = t
+        while t < m - 1 and (keys[t] & high) == (keys[t + 1] & high):
+            t += 1
+        if t - s < 32:
+            for u in range(s + 1, t + 1):  # insertion sort, stable
+                x = order[u]
+                fx = forces[x]
+                v = u - 1
+                while v >= s and forces[order[v]] < fx:
+                    order[v + 1] = order[v]
+                    v -= 1
+                order[v + 1] = x
+        else:
+            run = order[s:t + 1].copy()
+            order[s:t + 1] = run[np.argsort(-forces[run], kind="mergesort")]
+        t += 1
+    return order
+
+
 @njit_inline
 def _wrap1(r, b):
     """np.mod(r, b) for b > 0, with a result equal to b set to 0 (as _wrap_kernel)."""

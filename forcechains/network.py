@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _check
-from ._network_kernels import SPAN_NONE, SPAN_OPEN, SPAN_WRAP, _labels_kernel, _sweep_kernel
+from ._network_kernels import (SPAN_NONE, SPAN_OPEN, SPAN_WRAP, _labels_kernel, _order_from_keys_kernel,
+                               _sort_keys_kernel, _sweep_kernel)
 from .errors import InvalidInputError
 from .records import ContactNetwork, M2Table
 
@@ -114,8 +115,12 @@ def _span_mode(network):
 
 
 def _force_order(forces):
-    """Bond indices in order of decreasing force (the one sort of a sweep, all levels)."""
-    return np.argsort(-forces)
+    """Bond indices in order of non-increasing force, equal forces by index (the one sort of a
+    sweep, all levels)."""
+    bits = max(1, int(forces.shape[0] - 1).bit_length())
+    keys = _sort_keys_kernel(forces, bits)
+    keys.sort()
+    return _order_from_keys_kernel(keys, forces, bits)
 
 
 @functools.lru_cache(maxsize=16)

@@ -166,7 +166,7 @@ def phases(net, repeats=7):
     out = nw._run_levels(net, forces, order, hid, masks, depth, 5, mode0)
     cases = [
         ("np.argsort(force) (baseline)", lambda: np.argsort(forces), repeats),
-        ("sort: argsort(-F)", lambda: nw._force_order(forces), repeats),
+        ("sort: packed keys, np.sort (network._force_order)", lambda: nw._force_order(forces), repeats),
         ("pieces, side masks, bond levels", lambda: sub._level_arrays(net, 5), repeats),
         ("kernel: piece bond counts and means", lambda: first(*args, grid, *e), repeats),
         ("kernel: + state", lambda: setup(*args, grid, *e), repeats),

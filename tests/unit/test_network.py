@@ -5,6 +5,7 @@ import pytest
 from forcechains.errors import InvalidInputError
 from forcechains.network import (
     DEFAULT_F_GRID,
+    _force_order,
     LabelIndex,
     Sweep,
     ensemble_table,
@@ -27,6 +28,22 @@ def test_empty_and_single_bond():
     s = sweep(_net([0], [1], [2.5]))
     assert s.thresholds.tolist() == [1.0] and s.s_max.tolist() == [1] and s.m2.tolist() == [0.0]
     assert s.n_clusters.tolist() == [1] and s.mean_force == 2.5
+
+
+@pytest.mark.parametrize("case", ["exponential", "rounded", "near_ties", "long_near_run", "zeros", "empty", "extremes"])
+def test_force_order_is_non_increasing_with_ties_by_index(case):
+    """The packed-key sort: exact order even where forces agree in the kept high bits."""
+    rng = np.random.default_rng(3)
+    f = {"exponential": rng.exponential(size=3000), "rounded": np.round(rng.exponential(size=3000), 1),
+         "near_ties": 1.0 + 2.0 ** -52 * rng.integers(0, 8, 500),  # differ only in the lowest bits
+         "long_near_run": 1.0 + 2.0 ** -52 * rng.permutation(200), "zeros": np.array([0.0, -0.0, 0.0, -0.0, 1.0]),
+         "empty": np.zeros(0), "extremes": np.array([5e-324, 0.0, 1e308, 1.0, 5e-324])}[case]
+    order = _force_order(f)
+    assert np.array_equal(np.sort(order), np.arange(f.size))
+    fo = f[order]
+    assert np.all(fo[:-1] >= fo[1:])
+    tied = fo[:-1] == fo[1:]
+    assert np.all(order[:-1][tied] < order[1:][tied])
 
 
 def test_ties_are_one_step_and_self_loops_count():
