@@ -3,8 +3,8 @@
 Units: times in milliseconds (wall, and CPU time of the thread: median and minimum); f in units of the sample's mean force; N in bonds.
 
 1. Speed (median wall and CPU-thread times): the sweep of one ~25,000-bond network with all five
-   subsystem levels (one sort, one pass: a union-find over the finest pieces plus per-level
-   groups joined by the cut bonds; subsystems.sweep_levels, per-step Sweep records, and
+   subsystem levels (one sort of packed keys, one pass: a union-find over the finest pieces plus
+   per-level groups joined by the cut bonds; subsystems.sweep_levels, per-step Sweep records, and
    subsystems.sweep_levels_on_grid, m2 straight onto the 401-point grid), against np.argsort
    of its forces run right before every timed call (x_argsort: median of those paired ratios;
    the goal is a ratio
