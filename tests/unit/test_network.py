@@ -35,7 +35,8 @@ def test_force_order_is_non_increasing_with_ties_by_index(case):
     """The packed-key sort: exact order even where forces agree in the kept high bits."""
     rng = np.random.default_rng(3)
     f = {"exponential": rng.exponential(size=3000), "rounded": np.round(rng.exponential(size=3000), 1),
-         "near_ties": 1.0 + 2.0 ** -52 * rng.integers(0, 8, 500),  # differ only in the lowest bits
+         # runs of forces that differ only in the lowest bits: short (insertion sort) and long
+         "near_ties": np.concatenate([rng.exponential(size=3000), 1.0 + 2.0 ** -52 * rng.integers(0, 8, 20)]),
          "long_near_run": 1.0 + 2.0 ** -52 * rng.permutation(200), "zeros": np.array([0.0, -0.0, 0.0, -0.0, 1.0]),
          "empty": np.zeros(0), "extremes": np.array([5e-324, 0.0, 1e308, 1.0, 5e-324])}[case]
     order = _force_order(f)
