@@ -80,6 +80,7 @@ class CollapseFit:
         valid window (left out of the errors, reported)
     omega, correction, correction_err : the correction-to-scaling exponent (given) and the fitted
         amplitude c of 1 + c N^{-omega/2} with its error (NaN without the correction)
+    shift, shift_err : the fitted d of x = (f - f_c) N^{1/(2 nu)} + d N^{-omega/2} (NaN without)
     error_kind : 'groups' (resampled independent units), 'samples' (resampled samples),
         'parametric' (m2 ~ normal(m2, m2_err): tables without samples, e.g. from CSV; ignores
         the correlation of m2 between thresholds) or 'none'
@@ -110,6 +111,8 @@ class CollapseFit:
     omega: float = float("nan")
     correction: float = float("nan")
     correction_err: float = float("nan")
+    shift: float = float("nan")
+    shift_err: float = float("nan")
     set_name: str = "default"
 
     def _sys(self, name):
@@ -152,6 +155,7 @@ class CollapseFit:
             n_bootstrap=int(self.bootstrap.shape[0]),
             bootstrap_failed=self.bootstrap_failed,
             omega=self.omega, correction=self.correction, correction_err=self.correction_err,
+            shift=self.shift, shift_err=self.shift_err,
             scan=[dict(zip(("window", "drop_smallest", "phi", "nu", "fc", "quality", "n_points"), r)) for r in self.scan.tolist()],
         )
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
@@ -278,7 +282,7 @@ def collapsed(table: M2Table, phi: float, nu: float, f_c: float):
 # ---------------------------------------------------------------- single-set fit internals
 
 
-def _objective_single(data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf)):
+def _objective_single(data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf), shift=False):
     ones = np.ones(data.logn.shape[0])
     decay = None if omega is None else np.exp(-0.5 * omega * data.logn)
 
@@ -292,15 +296,23 @@ def _objective_single(data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.
             if np.any(corr <= 0.0):
                 return np.inf
             by = 1.0 / corr
-        total, count = data.sum_quality(m2, phi, a, np.full_like(ones, fc), ones, by, x_max, mask)
+        total, count = data.sum_quality(m2, phi, a, _curve_fc(data, p, omega, shift), ones, by, x_max, mask)
         return total / count if count >= min_count and count > 0 else np.inf
 
     return fn
 
 
-def _window_single(data, p, x_max):
+def _curve_fc(data, p, omega, shift):
+    """f_c of every curve: f_c, or with the shift f_c - d N^{-1/(2 nu) - omega/2} (pseudo-critical point)."""
+    fc = np.full(data.logn.shape[0], p[2])
+    if shift:
+        fc -= p[4] * np.exp(-(p[1] + 0.5 * omega) * data.logn)
+    return fc
+
+
+def _window_single(data, p, x_max, omega=None, shift=False):
     ones = np.ones(data.logn.shape[0])
-    return np.abs(data.x(p[1], np.full_like(ones, p[2]), ones)) <= x_max
+    return np.abs(data.x(p[1], _curve_fc(data, p, omega, shift), ones)) <= x_max
 
 
 def _nelder_mead(fn, x0, steps):
@@ -405,28 +417,31 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
     return starts, steps
 
 
-def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, omega=None):
+def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, omega=None, shift=False):
     """Fit from the global grid (start None) or a local grid around start.
 
-    Returns (params (phi, a, f_c[, c]), S, mask); c is the amplitude of the correction
-    1 + c N^{-omega/2} when omega is given.
+    Returns (params (phi, a, f_c[, c[, d]]), S, mask); c is the amplitude of the correction
+    1 + c N^{-omega/2} when omega is given, d the shift of the pseudo-critical point with shift.
     """
     m2 = data.m2 if m2 is None else m2
     fixed = None if height is None else data.height_mask(height, m2)
 
     def objective(mask, min_count):
-        return _objective_single(data, m2, x_max, mask, min_count, omega, fc_box)
+        return _objective_single(data, m2, x_max, mask, min_count, omega, fc_box, shift)
 
     def window(p):
-        return _window_single(data, p, x_max) if fixed is None else fixed
+        return _window_single(data, p, x_max, omega, shift) if fixed is None else fixed
 
     starts, steps = _grid_start(data, m2, table, drop_smallest, x_max, start)
     lo, hi, _ = _fc_range(table, drop_smallest)
     fc_box = (lo, hi) if start is None else (lo - (hi - lo), hi + (hi - lo))  # replicas may move further
     if omega is not None:
-        c0 = float(start[3]) if start is not None and len(start) > 3 else 0.0
-        starts = [np.append(q, c0) for q in starts]
-        steps = np.append(steps, 0.5)
+        n_extra = 2 if shift else 1
+        extra = np.zeros(n_extra)
+        if start is not None and len(start) > 3:
+            extra[:len(start) - 3] = np.asarray(start[3:3 + n_extra])
+        starts = [np.concatenate([q[:3], extra]) for q in starts]
+        steps = np.concatenate([steps, np.full(n_extra, 0.5)])
     if fixed is None:
         # The |x| window starts from the collapse of the fixed height window, so that the
         # first window it sees is already centred on the right (nu, f_c).
@@ -494,7 +509,7 @@ def _half_width(values):
 
 def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float | None = None, drop_smallest: int = 0,
                  start=None, bootstrap: int = 0, rng=None, systematics: bool = True,
-                 err_floor: float = ERR_FLOOR, omega: float | None = None) -> CollapseFit:
+                 err_floor: float = ERR_FLOOR, omega: float | None = None, shift: bool = False) -> CollapseFit:
     """Fit phi, nu, f_c of m2 = N^phi M((f - f_c) N^{1/(2 nu)}) by minimising the quality S.
 
     Parameters
@@ -514,6 +529,9 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
     err_floor : relative floor of m2_err
     omega : if given (> 0), fit m2 = N^phi M(x) (1 + c N^{-omega/2}) with a free amplitude c, a
         leading correction to scaling of known exponent omega (L^{-omega} in lattice terms)
+    shift : with omega, also shift the scaling variable, x = (f - f_c) N^{1/(2 nu)} + d N^{-omega/2}:
+        the pseudo-critical point f_c(N) = f_c - d N^{-1/(2 nu) - omega/2} approaches f_c with the
+        same correction exponent (free d)
 
     Returns
     -------
@@ -528,10 +546,14 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
         height = _check.real("height", height, low=0.0, high=1.0, low_open=True, high_open=True)
     bootstrap = _check.integer("bootstrap", bootstrap, minimum=0)
     err_floor = _check.real("err_floor", err_floor, low=0.0)
+    if shift and omega is None:
+        raise InvalidInputError("shift: expected a correction exponent omega with the shift of the scaling variable, got none")
     if start is not None:
-        start = _check.array("start", start, np.float64, (3,))
+        start = _check.array("start", start, np.float64, (None,))
+        if not 3 <= start.shape[0] <= 5:
+            raise InvalidInputError(f"start: expected (phi, nu, f_c[, c[, d]]), got {start.shape[0]} values")
         _check.real("start[1] (nu)", float(start[1]), low=0.0, low_open=True)
-        start = np.array([start[0], 0.5 / start[1], start[2]])
+        start = np.concatenate([[start[0], 0.5 / start[1]], start[2:]])
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(0 if rng is None else _check.integer("rng", rng, minimum=0))
     data = _Curves([table], drop_smallest, err_floor)
@@ -539,8 +561,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
 
     def fit_at(value, curves=data, drop=drop_smallest, x0=None, m2=None):
         if height is None:
-            return _fit_single(curves, table, drop, value, x0, m2=m2, omega=omega)
-        return _fit_single(curves, table, drop, x_max, x0, m2=m2, height=value, omega=omega)
+            return _fit_single(curves, table, drop, value, x0, m2=m2, omega=omega, shift=shift)
+        return _fit_single(curves, table, drop, x_max, x0, m2=m2, height=value, omega=omega, shift=shift)
 
     p, s, mask = fit_at(window, x0=start)
     central = _as_phys(p)
@@ -571,7 +593,7 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
 
     boot = np.empty((0, 3))
     err = np.full(3, np.nan)
-    amp_err = float("nan")
+    amp_err = np.full(2, np.nan)
     kind = "none"
     if bootstrap:
         replicas, kind = _replicas(table, drop_smallest, bootstrap, rng)
@@ -582,12 +604,12 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
             except InvalidInputError:
                 continue
             out.append(_as_phys(q))
-            amps.append(q[3] if omega is not None else np.nan)
+            amps.append(q[3:5] if omega is not None else np.nan)
         boot = np.array(out).reshape(-1, 3)
         if boot.shape[0] >= 2:
             err = _half_width(boot)
             if omega is not None:
-                amp_err = float(_half_width(np.array(amps)))
+                amp_err = _half_width(np.array(amps))
     return CollapseFit(
         phi=float(central[0]), nu=float(central[1]), f_c=float(central[2]),
         phi_err=float(err[0]), nu_err=float(err[1]), f_c_err=float(err[2]),
@@ -600,7 +622,8 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
         bootstrap=_check.array("bootstrap", boot, np.float64, (None, 3)),
         error_kind=kind, bootstrap_failed=bootstrap - boot.shape[0] if bootstrap else 0,
         omega=float("nan") if omega is None else omega,
-        correction=float(p[3]) if omega is not None else float("nan"), correction_err=amp_err,
+        correction=float(p[3]) if omega is not None else float("nan"), correction_err=float(amp_err[0]),
+        shift=float(p[4]) if shift else float("nan"), shift_err=float(amp_err[1]) if shift else float("nan"),
         set_name=table.set_name,
     )
 

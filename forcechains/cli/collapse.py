@@ -1,4 +1,10 @@
-"""`forcechains collapse TABLE`: fit phi, nu, f_c of m2(f, N) = N^phi M((f - f_c) N^{1/(2 nu)}).
+"""`forcechains collapse TABLE`: phi, nu, f_c of m2(f, N) = N^phi M((f - f_c) N^{1/(2 nu)}).
+
+A single set gets the full finite-size-scaling analysis (forcechains.fss): the collapse and the
+estimators read from the samples (spanning-threshold width, shift and crossing, spanning-probability
+slope, m2 peak height and position), each with its size drift, combined into one estimate with a
+total (statistical + systematic) error and a `converged` verdict. `--collapse-only` gives the
+collapse alone. Several sets are fitted to one universal function.
 
 TABLE is a CSV with header N,f,m2,m2_err (one row per size and threshold; optional `set` column:
 several sets are fitted to one universal function) or an HDF5 file written by `forcechains sweep`
@@ -11,7 +17,7 @@ from __future__ import annotations
 
 import json
 
-from .. import scaling
+from .. import fss, scaling
 from ..errors import InvalidInputError
 
 def read_tables(path):
@@ -37,7 +43,10 @@ def register(sub):
     p.add_argument("--omega", type=float, metavar="W",
                    help="fit a correction to scaling m2 = N^phi M(x) (1 + c N^(-W/2)) with free c (single set)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
-    p.add_argument("--no-systematics", action="store_true", help="skip the window and size refits")
+    p.add_argument("--no-systematics", action="store_true", help="skip the window and size refits (--collapse-only)")
+    p.add_argument("--collapse-only", action="store_true", help="fit the collapse alone (no estimators, no drift)")
+    p.add_argument("--compare", nargs="+", metavar="NU", default=(),
+                   help="reference values of nu, e.g. 4/3 1.6: print the distance in total sigma")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -46,6 +55,17 @@ def run(args):
     tables = read_tables(args.table)
     window = dict(x_max=scaling.DEFAULT_X_MAX if args.window is None else args.window, height=args.height)
     common = dict(drop_smallest=args.drop_smallest, bootstrap=args.bootstrap, rng=args.seed, **window)
+    if len(tables) == 1 and not args.collapse_only and args.omega is None:
+        if args.drop_smallest:
+            tables = [fss.subset(tables[0], range(args.drop_smallest, tables[0].sizes.shape[0]))]
+        out = fss.analyse(tables[0], bootstrap=args.bootstrap, rng=args.seed, compare=args.compare, **window).to_dict()
+        if args.json:
+            print(json.dumps(out, sort_keys=True))
+        else:
+            print(_analysis_summary(out))
+        return 0
+    if args.compare:
+        raise InvalidInputError("compare: expected the full analysis of one set, got --collapse-only, --omega or several sets")
     if len(tables) == 1:
         fit = scaling.fit_collapse(tables[0], systematics=not args.no_systematics, omega=args.omega, **common)
         out = fit.to_dict()
@@ -87,4 +107,42 @@ def _summary(d, n_sets):
         lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points; reference set {d['reference']}")
         for s in d["sets"]:
             lines.append(f"  {s['set']}: f_c = {_pm(s, 'fc')}, A = {_pm(s, 'A')}, B = {_pm(s, 'B')}")
+    return "\n".join(lines)
+
+
+def _f(v, digits=4):
+    return "   n/a" if v is None else f"{v:.{digits}f}"
+
+
+def _analysis_summary(d):
+    lines = [f"final estimate ({d['family']}; {d['n_bootstrap']} bootstrap replicas; total = stat (+) sys):"]
+    for q, label in (("phi", "phi"), ("nu", "nu "), ("fc", "f_c")):
+        lines.append(f"  {label} = {_f(d[q])} +- {_f(d[q + '_total_err'])}  (stat {_f(d[q + '_err'])}, sys {_f(d[q + '_sys'])})")
+    lines.append("estimators:")
+    for e in d["estimators"]:
+        if e["available"]:
+            n = e["sizes"]
+            lines.append(f"  {e['name']:14s} {e['quantity']:3s} {_f(e['value'])} +- {_f(e['error'])} "
+                         f"(stat {_f(e['stat'])}, sys {_f(e['sys'])}; N = {n[0]:g} ... {n[-1]:g})")
+        else:
+            lines.append(f"  {e['name']:14s} {e['quantity']:3s} not available: {e['reason']}")
+    lines.append("collapse drift (sizes kept: phi, nu, f_c, S):")
+    for r in d["drift"]:
+        if r.get("error"):
+            lines.append(f"  N {r['n_min']:g} ... {r['n_max']:g}: {r['error']}")
+        else:
+            lines.append(f"  N {r['n_min']:g} ... {r['n_max']:g}: {_f(r['phi'])} {_f(r['nu'])} {_f(r['fc'])} "
+                         f"S = {_f(r['quality'], 2)}")
+    for e in d["estimators"]:
+        ex = [r for r in e["drift"] if r.get("form") == "extrapolated 1/L_min -> 0"]
+        if e["name"] == "collapse" and ex and ex[0]["value"] is not None:
+            lines.append(f"  extrapolated to 1/L_min -> 0: {e['quantity']} = {_f(ex[0]['value'])} +- {_f(ex[0]['stat'])}")
+    for c in d["compare"]:
+        lines.append(f"nu = {c['reference']:.4g}: {_f(c['sigma'], 1)} total sigma away")
+    if d["converged"]:
+        lines.append("converged: the estimators and the drift agree within their errors")
+    else:
+        lines.append("NOT CONVERGED:")
+        lines += [f"  - {m}" for m in d["diagnostics"]]
+    lines += [f"note: {m}" for m in d.get("notes", [])]
     return "\n".join(lines)

@@ -1,0 +1,761 @@
+"""The finite-size-scaling analysis of an m2 table: independent estimators of phi, nu and f_c,
+their drift with the sizes kept, and one combined estimate with an honest total error.
+
+A three-parameter collapse (forcechains.scaling) converges slowly at the sizes of the paper: on
+exact percolation with L = 16 ... 128 it returns nu ~ 1.5 for the exact 4/3. The estimators of
+this module read the same samples differently (docs/fss.md):
+
+- ``span_width``: the spread of the per-sample spanning threshold, ~ N^{-1/(2 nu)};
+- ``span_slope``: the slope of the spanning probability at f_c, ~ N^{1/(2 nu)};
+- ``span_shift``: the mean spanning threshold, f_c + b N^{-1/(2 nu)};
+- ``span_crossing``: where the spanning probabilities of two sizes cross, -> f_c;
+- ``peak_height``: the height of the m2 peak, ~ N^phi;
+- ``peak_position``: its position, f_c + b N^{-1/(2 nu)};
+- ``collapse``: the collapse of m2(f, N) itself (scaling.fit_collapse).
+
+Every estimator is fitted again with the smallest sizes dropped one by one (the drift), and its
+value is the drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) through the two largest
+L_min; the systematic error is the distance of that extrapolation from the last fit, i.e. the
+size of the correction that was removed. Fits with a correction to scaling (exponent omega
+profiled over OMEGAS, in the amplitude and, for the collapse, in the scaling variable) are
+reported beside it as a cross-check. Statistical errors come from one bootstrap over the table's
+independent units, shared by all estimators. The estimators are not independent (same samples),
+so the combination is an inverse-variance mean whose error is never below the best single total
+error, and is widened by the Birge ratio when they disagree.
+
+Units: f in units of each sample's own mean force, N in bonds, L = sqrt(N) in the drift.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.stats import chi2 as chi2_dist
+
+from . import _check, scaling
+from .errors import InvalidInputError
+from .records import M2Table
+
+#: correction-to-scaling exponents profiled in the cross-check fits (N^{-omega/2} = L^{-omega}).
+OMEGAS = (0.5, 1.0, 1.5, 2.0, 3.0)
+#: a correction fit counts as a cross-check only if its correction is at most this large at the
+#: smallest size (a larger one is not a correction but a different curve).
+MAX_CORRECTION = 0.5
+#: estimators (or drift rows) disagreeing at a chi^2 p-value below this flag the result.
+P_DISAGREE = 0.01
+#: an estimator whose drift extrapolates this many sigma away from its estimate flags the result.
+DRIFT_SIGMA = 3.0
+#: the collapse counts as one only if its quality S is at most this at the central fit.
+S_BAD = 3.0
+#: a size whose samples never span in more than this fraction has no spanning estimators.
+MAX_NEVER_SPAN = 0.05
+#: kernel half-width of the spanning-probability slope, in units of that size's f_span spread.
+SLOPE_BANDWIDTH = 0.5
+#: |exponent| range of the profiled power-law fits.
+_KAPPA_RANGE = (0.02, 2.0)
+
+QUANTITIES = ("phi", "nu", "fc")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One estimator's value of one quantity.
+
+    name, quantity : e.g. 'span_width', 'nu'
+    value, stat, sys, total : the drift-extrapolated value, its bootstrap error, the systematic
+        error |extrapolated - last drift row| and their quadrature sum (NaN where unavailable)
+    sizes : N of the sizes used; drift : rows {n_min, n_max, value, stat[, chi2, dof]}
+    corrections : cross-check fits {omega, value, stat, accepted}
+    reason : why the estimator is unavailable ('' when it ran)
+    method : 'corrections' (likelihood-weighted mean over the profiled omega, spread as sys),
+        'drift' (fit on all sizes, change on dropping the smallest as sys) or 'collapse'
+    """
+
+    name: str
+    quantity: str
+    value: float = float("nan")
+    stat: float = float("nan")
+    sys: float = float("nan")
+    total: float = float("nan")
+    sizes: tuple = ()
+    drift: tuple = ()
+    corrections: tuple = ()
+    reason: str = ""
+    method: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason and np.isfinite(self.value) and np.isfinite(self.total)
+
+    def to_dict(self) -> dict:
+        return _clean(dict(name=self.name, quantity=self.quantity, value=self.value, error=self.total, stat=self.stat,
+                           sys=self.sys, sizes=list(self.sizes), drift=list(self.drift),
+                           corrections=list(self.corrections), available=self.ok, reason=self.reason or None,
+                           method=self.method or None))
+
+
+@dataclass(frozen=True, slots=True)
+class Analysis:
+    """The combined estimate of phi, nu, f_c of one table, with every estimator behind it.
+
+    phi, nu, fc and *_stat, *_sys, *_total_err : the combination (see the module docstring)
+    converged : False when any diagnostic fired; diagnostics : the reasons, in words
+    estimates : every Estimate (available or not); collapse : the central scaling.CollapseFit
+    drift : the collapse refitted on every contiguous size range (rows of dicts)
+    family : which shape family was used; compare : rows {quantity, value, sigma}
+    """
+
+    phi: float
+    nu: float
+    fc: float
+    phi_stat: float
+    nu_stat: float
+    fc_stat: float
+    phi_sys: float
+    nu_sys: float
+    fc_sys: float
+    converged: bool
+    diagnostics: tuple
+    estimates: tuple
+    collapse: object
+    drift: tuple
+    family: str
+    n_bootstrap: int
+    compare: tuple = ()
+    notes: tuple = ()
+
+    def total(self, q) -> float:
+        return float(np.hypot(getattr(self, f"{q}_stat"), np.nan_to_num(getattr(self, f"{q}_sys"))))
+
+    def to_dict(self) -> dict:
+        out = {"collapse": self.collapse.to_dict()}
+        # The collapse's own keys stay available at the top level under their old names ...
+        out.update({k: v for k, v in out["collapse"].items() if k not in ("phi", "nu", "fc")})
+        # ... but phi, nu, fc and their errors are now the combined estimate.
+        for q in QUANTITIES:
+            out[q] = getattr(self, q)
+            out[f"{q}_err"] = getattr(self, f"{q}_stat")
+            out[f"{q}_sys"] = getattr(self, f"{q}_sys")
+            out[f"{q}_total_err"] = self.total(q)
+        out.update(converged=self.converged, diagnostics=list(self.diagnostics), family=self.family,
+                   estimators=[e.to_dict() for e in self.estimates], drift=list(self.drift),
+                   n_bootstrap=self.n_bootstrap, compare=list(self.compare), notes=list(self.notes))
+        return _clean(out)
+
+
+def _clean(v):
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+# ---------------------------------------------------------------- tables, families, replicas
+
+
+_PER_SIZE = ("sizes", "m2", "m2_err", "samples", "groups", "f_span", "aspect", "periodic")
+
+
+def subset(table: M2Table, index) -> M2Table:
+    """The table restricted to the sizes `index` (increasing), every per-size field with it."""
+    index = np.asarray(index, dtype=np.int64)
+    changes = {}
+    for fld in dataclasses.fields(table):
+        if fld.name not in _PER_SIZE:
+            continue
+        value = getattr(table, fld.name)
+        if value is None:
+            continue
+        changes[fld.name] = value[index] if isinstance(value, np.ndarray) else tuple(value[i] for i in index)
+    return dataclasses.replace(table, **changes)
+
+
+def families(table: M2Table):
+    """[(label, size indices)] of the table's shape families (one unknown family without shape data)."""
+    fam = getattr(table, "families", None)
+    if fam is None:
+        return [("unknown shape", np.arange(table.sizes.shape[0]))]
+    out = []
+    for key, idx in fam():
+        aspect, periodic = key
+        if aspect is None and periodic is None:
+            label = "unknown shape"
+        else:
+            label = f"{'periodic' if periodic else 'open'} {_ratio(aspect)}"
+        out.append((label, np.asarray(idx, dtype=np.int64)))
+    return out
+
+
+def _ratio(aspect):
+    if aspect is None:
+        return "?"
+    frac = Fraction(float(aspect)).limit_denominator(4)
+    return f"{frac.numerator}:{frac.denominator}" if abs(float(frac) - aspect) < 0.01 else f"{aspect:.3g}:1"
+
+
+def _weights(table, count, rng):
+    """`count` bootstrap replicas: per replica, per size, the weight of every sample.
+
+    Samples of one independent unit (groups) are resampled together, jointly over the sizes when
+    they share one set of units (subsystem pieces of the same packings).
+    """
+    s = table.sizes.shape[0]
+    groups = [table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0]) for q in range(s)]
+    uniq = [np.unique(g) for g in groups]
+    joint = all(u.shape == uniq[0].shape and np.array_equal(u, uniq[0]) for u in uniq)
+    inverse = [np.searchsorted(u, g) for u, g in zip(uniq, groups)]
+    out = []
+    for _ in range(count):
+        if joint:
+            counts = np.bincount(rng.integers(0, uniq[0].size, uniq[0].size), minlength=uniq[0].size)
+        rep = []
+        for u, inv in zip(uniq, inverse):
+            if not joint:
+                counts = np.bincount(rng.integers(0, u.size, u.size), minlength=u.size)
+            rep.append(counts[inv].astype(np.float64))
+        out.append(rep)
+    return out
+
+
+# ---------------------------------------------------------------- per-size observables
+
+
+def _spans(table):
+    """Per size the finite f_span values' mask, or a reason why the spanning estimators cannot run."""
+    if table.samples is None:
+        return None, "the table has no per-sample data (e.g. a CSV of means)"
+    if table.f_span is None:
+        return None, "the table has no per-sample spanning thresholds"
+    masks = []
+    for q, s in enumerate(table.f_span):
+        fin = np.isfinite(s)
+        if 1.0 - fin.mean() > MAX_NEVER_SPAN:
+            return None, (f"at N={table.sizes[q]:g}, {100 * (1 - fin.mean()):.0f} % of the samples never span "
+                          f"(more than {100 * MAX_NEVER_SPAN:.0f} %)")
+        masks.append(fin)
+    return masks, ""
+
+
+def _wmean_std(x, w):
+    m = np.sum(w * x) / np.sum(w)
+    v = np.sum(w * (x - m) ** 2) / np.sum(w)
+    n_eff = np.sum(w) ** 2 / np.sum(w * w)
+    return m, np.sqrt(v * n_eff / max(n_eff - 1.0, 1.0))
+
+
+def _peak(f, m2):
+    """Height and position of the maximum of a curve on a grid: the parabola through the top three points."""
+    k = int(np.argmax(m2))
+    if k == 0 or k == f.shape[0] - 1:
+        return float(m2[k]), float(f[k])
+    x, y = f[k - 1:k + 2], m2[k - 1:k + 2]
+    c2, c1, c0 = np.polyfit(x - x[1], y, 2)
+    if c2 >= 0:
+        return float(m2[k]), float(f[k])
+    u = np.clip(-c1 / (2 * c2), x[0] - x[1], x[2] - x[1])
+    return float(c0 + c1 * u + c2 * u * u), float(x[1] + u)
+
+
+class _Observables:
+    """Per-size observables of one (re)weighting of the samples."""
+
+    def __init__(self, table, spans, weights=None, bandwidth=None, f_star=None):
+        s = table.sizes.shape[0]
+        w = weights if weights is not None else [np.ones(table.samples[q].shape[0]) if table.samples is not None
+                                                 else None for q in range(s)]
+        if table.samples is not None:
+            curves = [w[q] @ table.samples[q] / w[q].sum() for q in range(s)]
+        else:
+            curves = list(table.m2)
+        peaks = np.array([_peak(table.f, c) for c in curves])
+        self.peak_height, self.peak_position = peaks[:, 0], peaks[:, 1]
+        self.curves = curves
+        self.spans = spans is not None
+        if not self.spans:
+            return
+        ms = [_wmean_std(table.f_span[q][spans[q]], w[q][spans[q]]) for q in range(s)]
+        self.span_mean = np.array([m for m, _ in ms])
+        self.span_width = np.array([sd for _, sd in ms])
+        self._f = [table.f_span[q][spans[q]] for q in range(s)]
+        self._w = [w[q][spans[q]] for q in range(s)]
+        self._n = [w[q].sum() for q in range(s)]
+        self.bandwidth = self.span_width * SLOPE_BANDWIDTH if bandwidth is None else bandwidth
+        self.f_star = f_star
+
+    def probability(self, q, f):
+        """Spanning probability of size q at thresholds f: the weighted fraction with f_span >= f,
+        linear between the order statistics (so that two sizes' curves cross at one point)."""
+        order = np.argsort(self._f[q])
+        fs, ws = self._f[q][order], self._w[q][order]
+        below = (np.cumsum(ws) - 0.5 * ws) / self._n[q]
+        return 1.0 - np.interp(f, fs, below, left=0.0, right=float(ws.sum() / self._n[q]))
+
+    def span_slope(self, f_star):
+        """-dP/df at f_star of every size: the weighted fraction of f_span within f_star +- h over 2h."""
+        out = np.empty(len(self._f))
+        for q, (fs, ws) in enumerate(zip(self._f, self._w)):
+            h = self.bandwidth[q]
+            out[q] = ws[np.abs(fs - f_star) <= h].sum() / self._n[q] / (2 * h)
+        return out
+
+    def crossing(self, q, r, around, width):
+        """The threshold where the spanning probabilities of sizes q and r cross, nearest `around`."""
+        f = np.linspace(around - 4 * width, around + 4 * width, 1601)
+        d = self.probability(q, f) - self.probability(r, f)
+        idx = np.nonzero((d[:-1] > 0) != (d[1:] > 0))[0]
+        if idx.size == 0:
+            return np.nan
+        k = idx[np.argmin(np.abs(f[idx] - around))]
+        return float(f[k] - d[k] * (f[k + 1] - f[k]) / (d[k + 1] - d[k])) if d[k + 1] != d[k] else float(f[k])
+
+
+# ---------------------------------------------------------------- power-law fits
+
+
+def _design(logn, fam, kappa, form, omega):
+    """Columns of the model at exponent kappa: per-family amplitudes (and corrections), a common offset."""
+    n_fam = int(fam.max()) + 1
+    cols = []
+    if form == "offset":  # y = f_c + b_F N^{-kappa} (1 + c_F N^{-omega/2})
+        cols.append(np.ones_like(logn))
+        base = np.exp(-kappa * logn)
+    else:  # y = A_F N^{kappa} (1 + c_F N^{-omega/2})
+        base = np.exp(kappa * logn)
+    for k in range(n_fam):
+        cols.append(np.where(fam == k, base, 0.0))
+    if omega is not None:
+        corr = base * np.exp(-0.5 * omega * logn)
+        for k in range(n_fam):
+            cols.append(np.where(fam == k, corr, 0.0))
+    return np.column_stack(cols)
+
+
+_KAPPAS = np.linspace(*_KAPPA_RANGE, 1981)
+
+
+def _power_fits(n, ys, e, fam, form="power", omega=None, sign=1.0):
+    """Fit every row of ys (R, s) by the model of `form`, the exponent profiled on a fine grid.
+
+    The model is linear in its amplitudes at fixed kappa, so chi^2(kappa) of all rows comes from
+    one projection per grid point; the minimum is refined by a parabola through its neighbours.
+    Returns (kappa (R,), coef (R, p), chi2 (R,), dof); sign = -1 fits y ~ N^{-kappa}.
+    """
+    logn = np.log(n)
+    fam = np.unique(fam, return_inverse=True)[1]
+    ys = np.atleast_2d(ys)
+    b = ys / e
+    good = np.all(np.isfinite(b), axis=1)
+    b = np.where(good[:, None], b, 0.0)
+    norm = np.sum(b * b, axis=1)
+    chi = np.empty((_KAPPAS.size, b.shape[0]))
+    for i, k in enumerate(_KAPPAS):
+        q, _ = np.linalg.qr(_design(logn, fam, sign * k if form == "power" else k, form, omega) / e[:, None])
+        proj = b @ q
+        chi[i] = norm - np.sum(proj * proj, axis=1)
+    i = np.argmin(chi, axis=0)
+    j = np.clip(i, 1, _KAPPAS.size - 2)
+    c0, c1, c2 = chi[j - 1, np.arange(b.shape[0])], chi[j, np.arange(b.shape[0])], chi[j + 1, np.arange(b.shape[0])]
+    den = c0 - 2 * c1 + c2
+    step = _KAPPAS[1] - _KAPPAS[0]
+    shift = np.where(den > 0, 0.5 * (c0 - c2) / np.where(den > 0, den, 1.0), 0.0)
+    kappa = np.where(i == j, _KAPPAS[j] + np.clip(shift, -1, 1) * step, _KAPPAS[i])
+    coefs, chis = [], []
+    for r in range(b.shape[0]):
+        kk = sign * kappa[r] if form == "power" else kappa[r]
+        A = _design(logn, fam, kk, form, omega) / e[:, None]
+        coef, *_ = np.linalg.lstsq(A, b[r], rcond=None)
+        res = A @ coef - b[r]
+        coefs.append(coef)
+        chis.append(float(res @ res))
+    dof = n.shape[0] - A.shape[1] - 1
+    kappa = np.where(good, kappa, np.nan)
+    return kappa, np.array(coefs), np.where(good, chis, np.nan), dof
+
+
+def _correction_size(n, fam, coef, form, omega, kappa):
+    """Largest |correction / leading term| at the smallest size of each family."""
+    fam = np.unique(fam, return_inverse=True)[1]
+    n_fam = int(fam.max()) + 1
+    off = 1 if form == "offset" else 0
+    lead, corr = coef[off:off + n_fam], coef[off + n_fam:off + 2 * n_fam]
+    out = 0.0
+    for k in range(n_fam):
+        nmin = n[fam == k].min()
+        if lead[k] != 0:
+            out = max(out, abs(corr[k] / lead[k]) * nmin ** (-0.5 * omega))
+    return out
+
+
+# ---------------------------------------------------------------- the estimators
+
+
+@dataclass(frozen=True)
+class _Spec:
+    """One estimator: its observable per size, and the model fitted to it.
+
+    form 'power': y = A N^{sign * kappa} (1 + c N^{-omega/2}), giving phi = kappa or nu = 1/(2 kappa);
+    form 'offset': y = f_c + b N^{-kappa} (1 + c N^{-omega/2}), giving f_c and nu = 1/(2 kappa).
+    """
+
+    name: str
+    quantities: tuple
+    form: str
+    sign: float
+    observable: object
+    uses_spans: bool = True
+
+    @property
+    def min_sizes(self):
+        return 2 if self.form == "power" else 3
+
+
+def _specs(f_star):
+    return [
+        _Spec("span_width", ("nu",), "power", -1.0, lambda o: o.span_width),
+        _Spec("span_slope", ("nu",), "power", 1.0, lambda o: o.span_slope(f_star)),
+        _Spec("span_shift", ("nu", "fc"), "offset", 1.0, lambda o: o.span_mean),
+        _Spec("peak_height", ("phi",), "power", 1.0, lambda o: o.peak_height, uses_spans=False),
+        _Spec("peak_position", ("nu", "fc"), "offset", 1.0, lambda o: o.peak_position, uses_spans=False),
+    ]
+
+
+def _fit_values(spec, n, ys, e, fam, omega=None):
+    """Fits of spec's model to every row of ys: ({quantity: (R,) values}, chi2 (R,), dof, correction sizes (R,))."""
+    k, coef, c2, dof = _power_fits(n, ys, e, fam, spec.form, omega, spec.sign)
+    values = {"nu": 0.5 / k, "phi": k, "fc": coef[:, 0]}
+    size = np.array([_correction_size(n, fam, c, spec.form, omega, kk) for c, kk in zip(coef, k)]) \
+        if omega is not None else np.zeros(k.shape[0])
+    return {q: values[q] for q in spec.quantities}, c2, dof, size
+
+
+def _extrapolate(nmins, values):
+    """Linear extrapolation in 1 / L_min (L = sqrt N) through the last two rows."""
+    if len(values) < 2:
+        return np.nan
+    x = 1.0 / np.sqrt(np.asarray(nmins[-2:], dtype=np.float64))
+    y = np.asarray(values[-2:], dtype=np.float64)
+    return float(y[1] - (y[0] - y[1]) * x[1] / (x[0] - x[1]))
+
+
+def _half_width(values):
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return np.nan
+    lo, hi = np.percentile(v, [15.865, 84.135])
+    return 0.5 * (hi - lo)
+
+
+def _run_spec(spec, table, fam, central, replicas):
+    """The Estimates of one estimator (one per quantity): drift, corrections, value; replicas: _Observables."""
+    n = table.sizes
+    s = n.shape[0]
+    if s < spec.min_sizes:
+        return [Estimate(spec.name, q, reason=f"needs at least {spec.min_sizes} sizes, got {s}") for q in spec.quantities]
+    y = spec.observable(central)
+    ys = np.array([spec.observable(o) for o in replicas])
+    e = np.array([_half_width(ys[:, q]) for q in range(s)])
+    if not np.all(np.isfinite(e) & (e > 0)):
+        return [Estimate(spec.name, q, reason="its per-size errors could not be estimated (bootstrap)")
+                for q in spec.quantities]
+
+    def fit_all(idx, omega=None):
+        v, c2, dof, size = _fit_values(spec, n[idx], np.vstack([y, ys])[:, idx], e[idx], fam[idx], omega)
+        return {q: v[q][0] for q in v}, {q: v[q][1:] for q in v}, c2[0], dof, size[0]
+
+    drift = [(q0,) + fit_all(np.arange(q0, s)) for q0 in range(0, s - spec.min_sizes + 1)]
+    corr = [(om,) + fit_all(np.arange(s), om) for om in OMEGAS] if s >= spec.min_sizes + 2 else []
+    # The estimate: the fit on the largest sizes that still leave a degree of freedom to test it;
+    # its systematic error is the change caused by the last size dropped.
+    use = max([i for i, d in enumerate(drift) if d[4] >= 1], default=0)
+    out = []
+    for q in spec.quantities:
+        rows = [dict(n_min=float(n[q0]), n_max=float(n[-1]), value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof,
+                     form="power law") for q0, v, r, c2, dof, _ in drift]
+        corrections = [dict(omega=om, value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof, correction_at_smallest=size,
+                            accepted=bool(np.isfinite(v[q]) and size <= MAX_CORRECTION))
+                       for om, v, r, c2, dof, size in corr]
+        value, stat = rows[use]["value"], rows[use]["stat"]
+        others = [rows[i]["value"] for i in (use - 1, use + 1) if 0 <= i < len(rows)]
+        sys = abs(value - others[0]) if others else np.nan
+        nmins = [r["n_min"] for r in rows]
+        extrap = _extrapolate(nmins, [r["value"] for r in rows])
+        extrap_stat = _half_width([_extrapolate(nmins, [d[2][q][i] for d in drift]) for i in range(len(replicas))])
+        rows.append(dict(n_min=None, n_max=float(n[-1]), value=extrap, stat=extrap_stat, form="extrapolated 1/L_min -> 0"))
+        total = float(np.hypot(stat, sys)) if np.isfinite(stat) and np.isfinite(sys) else np.nan
+        reason = "" if np.isfinite(value) and np.isfinite(total) else (
+            "no error: too few sizes for a drift" if np.isfinite(value) else "the fit did not converge")
+        out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(s_ for s_ in n[rows[use]["n_min"] <= n].tolist()),
+                            tuple(rows), tuple(corrections), reason, "drift"))
+    return out
+
+
+def _crossing_estimate(table, central, replicas, fam):
+    """f_c from the crossing of the spanning probabilities of neighbouring sizes of one family."""
+    n = table.sizes
+    pairs = [(q, r) for q in range(n.shape[0]) for r in range(q + 1, n.shape[0]) if fam[q] == fam[r]]
+    pairs = [min((p for p in pairs if p[0] == q), key=lambda p: p[1]) for q in sorted({p[0] for p in pairs})]
+    if not pairs:
+        return Estimate("span_crossing", "fc", reason="needs two sizes of one shape family")
+    rows, nmins, reps = [], [], []
+    for q, r in pairs:
+        around, width = central.span_mean[r], central.span_width[q]
+        v = central.crossing(q, r, around, width)
+        rv = [o.crossing(q, r, around, width) for o in replicas]
+        rows.append(dict(n_min=float(n[q]), n_max=float(n[r]), value=v, stat=_half_width(rv)))
+        nmins.append(n[q])
+        reps.append(rv)
+    vals = [row["value"] for row in rows]
+    if not np.isfinite(vals[-1]):
+        return Estimate("span_crossing", "fc", drift=tuple(rows), reason="the spanning probabilities do not cross")
+    # The crossings approach f_c from alternating or one side; take the last, with the change
+    # from the one before as its systematic error.
+    stat = rows[-1]["stat"]
+    sys = abs(vals[-1] - vals[-2]) if len(vals) >= 2 and np.isfinite(vals[-2]) else np.nan
+    total = float(np.hypot(stat, np.nan_to_num(sys)))
+    return Estimate("span_crossing", "fc", vals[-1], stat, sys, total, tuple(n.tolist()), tuple(rows), (),
+                    "" if np.isfinite(total) else "no error")
+
+
+def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
+    """The collapse's Estimates, its central fit and its drift.
+
+    The drift refits the collapse on the sizes >= each N_min and <= each N_max (bootstrap errors
+    from `weights`). As for the other estimators, the estimate is the fit on the largest sizes
+    that keep 3 sizes (all of them with fewer), refitted with `bootstrap` replicas and the window
+    systematics; the change from the fit with one more smaller size is its size systematic, and
+    the spread of the profiled correction-to-scaling fits (amplitude and shift, on all sizes) is
+    added to it.
+    """
+    n = table.sizes
+    s = n.shape[0]
+
+    def replica(t, w, idx):
+        m2 = np.array([w[q] @ table.samples[q] / w[q].sum() for q in idx])
+        return M2Table(f=t.f, sizes=t.sizes, m2=m2, m2_err=t.m2_err, f_span=t.f_span, set_name=t.set_name,
+                       variant=t.variant)
+
+    def refits(t, idx, c):
+        out = []
+        for w in weights:
+            try:
+                r = scaling.fit_collapse(replica(t, w, idx), start=(c.phi, c.nu, c.f_c), systematics=False, **kwargs)
+                out.append((r.phi, r.nu, r.f_c))
+            except InvalidInputError:
+                out.append((np.nan,) * 3)
+        return np.array(out).reshape(-1, 3)
+
+    rows, fits = [], {}
+    ranges = [(q0, s) for q0 in range(0, s - 1)] + [(0, q1) for q1 in range(s - 1, 1, -1)]
+    for q0, q1 in ranges:
+        idx = np.arange(q0, q1)
+        row = dict(n_min=float(n[q0]), n_max=float(n[q1 - 1]))
+        try:
+            c = scaling.fit_collapse(subset(table, idx), systematics=False, **kwargs)
+        except InvalidInputError as exc:
+            rows.append(dict(row, error=str(exc)))
+            continue
+        rv = refits(subset(table, idx), idx, c) if weights and table.samples is not None else np.empty((0, 3))
+        row.update(phi=c.phi, nu=c.nu, fc=c.f_c, quality=c.quality, n_points=c.n_points)
+        for k, qn in enumerate(QUANTITIES):
+            row[f"{qn}_err"] = _half_width(rv[:, k]) if rv.size else np.nan
+        row["_reps"] = rv
+        rows.append(row)
+        fits[(q0, q1)] = c
+    if (0, s) not in fits:
+        raise InvalidInputError(next(r["error"] for r in rows if "error" in r))
+    base = [(q0, r) for (q0, q1), r in zip(ranges, rows) if q1 == s and "phi" in r]
+    use = max([q0 for q0, _ in base if s - q0 >= 3], default=0)
+    fit = scaling.fit_collapse(subset(table, np.arange(use, s)), bootstrap=bootstrap, rng=rng,
+                               start=None, **kwargs)
+    prev = [r for q0, r in base if q0 == use - 1] or [r for q0, r in base if q0 == use + 1]
+    corr = []
+    for om in omegas:
+        try:
+            c = scaling.fit_collapse(table, systematics=False, omega=om, shift=True,
+                                     start=(fits[(0, s)].phi, fits[(0, s)].nu, fits[(0, s)].f_c), **kwargs)
+            corr.append(dict(omega=om, phi=c.phi, nu=c.nu, fc=c.f_c, quality=c.quality, amplitude=c.correction,
+                             shift=c.shift, accepted=bool(c.quality <= scaling.SYS_MAX_QUALITY * max(fit.quality, 1.0))))
+        except InvalidInputError as exc:
+            corr.append(dict(omega=om, error=str(exc), accepted=False))
+    estimates = []
+    for k, qn in enumerate(QUANTITIES):
+        name = {"fc": "f_c"}.get(qn, qn)
+        value = getattr(fit, name)
+        stat = getattr(fit, f"{name}_err")
+        spread = [c[qn] - value for c in corr if c["accepted"]]
+        sys_parts = [getattr(fit, f"{name}_sys_window"), abs(prev[0][qn] - value) if prev else np.nan,
+                     float(np.sqrt(np.mean(np.square(spread)))) if spread else np.nan]
+        sys = float(np.sqrt(np.nansum(np.square(sys_parts)))) if np.any(np.isfinite(sys_parts)) else np.nan
+        drift = [dict(n_min=r["n_min"], n_max=r["n_max"], value=r.get(qn), stat=r.get(f"{qn}_err"),
+                      quality=r.get("quality"), error=r.get("error")) for r in rows]
+        three = [r for q0, r in base if s - q0 >= 3]
+        if len(three) >= 2:
+            nm = [r["n_min"] for r in three]
+            ex = _extrapolate(nm, [r[qn] for r in three])
+            reps = [r["_reps"] for r in three]
+            m = min(len(rv) for rv in reps)
+            ex_stat = _half_width([_extrapolate(nm, [rv[i, k] for rv in reps]) for i in range(m)]) if m else np.nan
+            drift.append(dict(n_min=None, n_max=float(n[-1]), value=ex, stat=ex_stat, form="extrapolated 1/L_min -> 0"))
+        corrections = [dict(omega=c["omega"], value=c.get(qn), quality=c.get("quality"), amplitude=c.get("amplitude"),
+                            shift=c.get("shift"), accepted=c["accepted"], error=c.get("error")) for c in corr]
+        total = float(np.hypot(stat, np.nan_to_num(sys))) if np.isfinite(stat) else np.nan
+        reason = "" if np.isfinite(total) else "no error: needs a bootstrap"
+        estimates.append(Estimate("collapse", qn, value, stat, sys, total, tuple(n[use:].tolist()), tuple(drift),
+                                  tuple(corrections), reason, "collapse"))
+    for r in rows:
+        r.pop("_reps", None)
+    return estimates, fit, rows
+
+
+def _combine(estimates, quantity):
+    """Inverse-variance mean of the available estimates of one quantity; (value, stat, sys, chi2, dof)."""
+    use = [e for e in estimates if e.quantity == quantity and e.ok and e.total > 0]
+    if not use:
+        return np.nan, np.nan, np.nan, np.nan, 0
+    v = np.array([e.value for e in use])
+    t = np.array([e.total for e in use])
+    st = np.array([e.stat for e in use])
+    w = 1.0 / t ** 2
+    mean = float(np.sum(w * v) / np.sum(w))
+    chi2 = float(np.sum(w * (v - mean) ** 2))
+    dof = len(use) - 1
+    # Correlated estimators: the error never shrinks below the best single one; Birge ratio on top.
+    best = int(np.argmin(t))
+    total = float(t[best]) * (max(1.0, np.sqrt(chi2 / dof)) if dof > 0 else 1.0)
+    stat = float(min(st[best], total))
+    sys = float(np.sqrt(max(total ** 2 - stat ** 2, 0.0)))
+    return mean, stat, sys, chi2, dof
+
+
+def parse_reference(text) -> float:
+    """A reference value such as '4/3' or '1.6'."""
+    try:
+        return float(Fraction(str(text)))
+    except (ValueError, ZeroDivisionError):
+        raise InvalidInputError(f"compare: expected a number or fraction such as 4/3, got {text!r}") from None
+
+
+def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scaling.DEFAULT_X_MAX,
+            height: float | None = None, compare=(), collapse_bootstrap: int | None = None,
+            corrections: bool = True) -> Analysis:
+    """Estimate phi, nu, f_c of one table from every estimator that its data allow, and combine them.
+
+    Parameters
+    ----------
+    table : M2Table, at least 2 sizes; per-sample m2 and f_span enable the spanning estimators
+        and the bootstrap (a table of means only gets a parametric bootstrap of the collapse)
+    bootstrap : replicas shared by all estimators (>= 20 for an error; 0 leaves them NaN)
+    rng : seed or Generator of the bootstrap
+    x_max, height : the collapse window (scaling.fit_collapse)
+    compare : reference values of nu (floats or strings like '4/3'), reported in sigmas
+    collapse_bootstrap : replicas for the collapse drift refits (default bootstrap // 4: each
+        refit costs a polish); corrections : also fit the profiled correction-to-scaling collapses
+
+    Returns
+    -------
+    Analysis
+    """
+    if not isinstance(table, M2Table):
+        raise InvalidInputError(f"table: expected an M2Table, got {type(table).__name__}")
+    bootstrap = _check.integer("bootstrap", bootstrap, minimum=0)
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(_check.integer("rng", rng, minimum=0))
+    refs = [parse_reference(c) for c in compare]
+    if table.sizes.shape[0] < 2:
+        raise InvalidInputError(f"table: expected at least 2 sizes, got {table.sizes.shape[0]} size(s) {table.sizes.tolist()}")
+    diagnostics = []
+    fams = families(table)
+    usable = [(lab, idx) for lab, idx in fams if idx.size >= 2]
+    if not usable:
+        raise InvalidInputError("table: expected at least 2 sizes of one shape family, got families "
+                                + ", ".join(f"{lab} ({idx.size})" for lab, idx in fams))
+    lab, idx = max(usable, key=lambda li: (li[1].size, table.sizes[li[1]].max()))
+    notes = []
+    if len(fams) > 1:
+        notes.append(f"the table mixes {len(fams)} shape families ({', '.join(f'{a}: {i.size} sizes' for a, i in fams)}); "
+                           f"the analysis uses the {lab} family only")
+    work = subset(table, idx) if len(fams) > 1 else table
+    fam = np.zeros(work.sizes.shape[0], dtype=np.int64)
+
+    kwargs = dict(x_max=x_max, height=height)
+    spans, span_reason = _spans(work)
+    weights = _weights(work, bootstrap, rng) if work.samples is not None and bootstrap else []
+    central = _Observables(work, spans)
+    # The slope of the spanning probability is read at the crossing of the two largest sizes'
+    # spanning probabilities (the collapse's f_c without spanning data).
+    f_star = np.nan
+    if spans is not None:
+        f_star = central.crossing(work.sizes.shape[0] - 2, work.sizes.shape[0] - 1, central.span_mean[-1],
+                                  central.span_width[-2])
+    if not np.isfinite(f_star):
+        f_star = scaling.fit_collapse(work, systematics=False, **kwargs).f_c
+    if spans is not None:
+        central.f_star = f_star
+    reps = [_Observables(work, spans, w, central.bandwidth if spans is not None else None) for w in weights]
+    estimates = []
+    for spec in _specs(f_star):
+        if work.samples is None:
+            reason = "the table has no per-sample data (e.g. a CSV of means)"
+        elif spec.uses_spans and spans is None:
+            reason = span_reason
+        elif not reps:
+            reason = "needs a bootstrap (bootstrap >= 2)"
+        else:
+            estimates.extend(_run_spec(spec, work, fam, central, reps))
+            continue
+        estimates.extend(Estimate(spec.name, q, reason=reason) for q in spec.quantities)
+    if work.samples is None or spans is None or not reps:
+        estimates.append(Estimate("span_crossing", "fc", reason="the table has no per-sample data (e.g. a CSV of means)"
+                                  if work.samples is None else span_reason or "needs a bootstrap (bootstrap >= 2)"))
+    else:
+        estimates.append(_crossing_estimate(work, central, reps, fam))
+    cb = max(bootstrap // 10, 2) if collapse_bootstrap is None else _check.integer("collapse_bootstrap", collapse_bootstrap, minimum=0)
+    col, fit, drift = _collapse_estimates(work, weights[:cb], kwargs, OMEGAS if corrections else (), bootstrap, rng)
+    estimates.extend(col)
+    if fit.quality > S_BAD:
+        diagnostics.append(f"the collapse is poor: S = {fit.quality:.1f} > {S_BAD:g} in its window")
+    if work.samples is None:
+        diagnostics.append("no per-sample data: only the collapse could run, and its parametric bootstrap ignores the "
+                           "correlation of m2 between thresholds")
+
+    result = {}
+    for q in QUANTITIES:
+        mean, stat, sys, c2, dof = _combine(estimates, q)
+        result[q] = (mean, stat, sys)
+        if dof > 0 and chi2_dist.sf(c2, dof) < P_DISAGREE:
+            names = ", ".join(f"{e.name} {e.value:.4g}+-{e.total:.2g}" for e in estimates if e.quantity == q and e.ok)
+            diagnostics.append(f"the estimators of {q} disagree beyond their errors (chi2 = {c2:.1f} for {dof} dof): {names}")
+        if not np.isfinite(mean):
+            diagnostics.append(f"no estimator of {q} could run")
+    for e in estimates:
+        ex = [r for r in e.drift if r.get("form") == "extrapolated 1/L_min -> 0"]
+        if e.ok and ex and np.isfinite(ex[0]["value"]) and np.isfinite(ex[0]["stat"]):
+            gap = abs(ex[0]["value"] - e.value) / np.hypot(e.total, ex[0]["stat"])
+            if gap > DRIFT_SIGMA:
+                diagnostics.append(f"{e.name} ({e.quantity}): its drift extrapolates to {ex[0]['value']:.4g}, "
+                                   f"{gap:.1f} sigma from its estimate {e.value:.4g}: the sizes have not converged")
+        if e.ok and e.drift and "dof" in e.drift[0]:
+            bad = [r for r in e.drift if r.get("dof", 0) > 0 and np.isfinite(r.get("chi2", np.nan))
+                   and chi2_dist.sf(r["chi2"], r["dof"]) < P_DISAGREE]
+            if bad and bad[-1] is e.drift[-1]:
+                diagnostics.append(f"{e.name} ({e.quantity}): even its fit on the largest sizes does not describe the data")
+    compare_rows = []
+    nu, nu_stat, nu_sys = result["nu"]
+    nu_tot = float(np.hypot(nu_stat, np.nan_to_num(nu_sys)))
+    for r in refs:
+        compare_rows.append(dict(quantity="nu", reference=r, sigma=abs(nu - r) / nu_tot if nu_tot > 0 else np.nan))
+    return Analysis(
+        phi=result["phi"][0], nu=nu, fc=result["fc"][0],
+        phi_stat=result["phi"][1], nu_stat=nu_stat, fc_stat=result["fc"][1],
+        phi_sys=result["phi"][2], nu_sys=nu_sys, fc_sys=result["fc"][2],
+        converged=not diagnostics, diagnostics=tuple(diagnostics), estimates=tuple(estimates), collapse=fit,
+        drift=tuple(drift), family=lab, n_bootstrap=bootstrap, compare=tuple(compare_rows), notes=tuple(notes),
+    )
