@@ -63,6 +63,13 @@ def register(topics):
     p.add_argument("--bootstrap", type=int, default=200, help="bootstrap refits to time")
     p.add_argument("--percolation", metavar="TABLE", help="also fit this percolation CSV/HDF5 table")
     p.add_argument("--json", metavar="PATH", help="write the tables as JSON")
+    p.add_argument("--coverage", type=int, default=0, metavar="K",
+                   help="also analyse K independent percolation ensembles and report how often the total "
+                        "errors cover the exact phi, nu, f_c")
+    p.add_argument("--lattice", default="triangular", choices=("triangular", "square"), help="lattice of --coverage")
+    p.add_argument("--sizes", type=int, nargs="+", default=(16, 32, 64), metavar="L", help="sizes of --coverage")
+    p.add_argument("--samples", type=int, default=400, help="samples per size of --coverage")
+    p.add_argument("--skip-errors", action="store_true", help="skip the synthetic error table (slow)")
     p.set_defaults(run=run)
 
 
@@ -88,6 +95,52 @@ def _speed(repeats, bootstrap):
         dict(what=f"{bootstrap} bootstrap refits, |x| window", seconds=t_boot, ratio=t_boot / base,
              note=f"nu_err={boot.nu_err:.3f} target <= 30 s"),
     ]
+
+
+def _analysis_speed(bootstrap):
+    """The whole analysis (forcechains.fss: collapse, estimators, drift) of 5 sizes x 401 x 100 samples."""
+    from ..fss import analyse
+    from ..sources.percolation import percolation_table
+
+    table = percolation_table("triangular", (16, 24, 32, 48, 64), 100, seed=11)
+    base, _ = median_time(lambda: np.sort(table.m2.ravel()), repeats=20)
+    t0 = time.perf_counter()
+    a = analyse(table, bootstrap=bootstrap, rng=0)
+    t = time.perf_counter() - t0
+    return dict(what=f"full analysis, 5 sizes x 401 x 100 samples, {bootstrap} replicas", seconds=t, ratio=t / base,
+                note=f"nu={a.nu:.3f}+-{a.total('nu'):.3f} target <= 60 s")
+
+
+def coverage(count, lattice="triangular", sizes=(16, 32, 64), samples=400, bootstrap=100, progress=None):
+    """Analyse `count` independent percolation ensembles; per quantity the pulls (estimate - exact) / total error.
+
+    Returns a list of dict rows (seed, phi, nu, fc, their total errors, converged) and a summary
+    of the fraction within 1 and 2 total sigma (expected about 68 and 95 %).
+    """
+    from ..fss import analyse
+    from ..sources.percolation import f_c_uniform, percolation_table
+
+    exact = dict(phi=43 / 48, nu=4 / 3, fc=f_c_uniform(lattice))
+    rows = []
+    for k in range(count):
+        table = percolation_table(lattice, sizes, samples, seed=1000 + k)
+        a = analyse(table, bootstrap=bootstrap, rng=k)
+        row = dict(seed=1000 + k, converged=a.converged)
+        for q in ("phi", "nu", "fc"):
+            row[q] = getattr(a, q)
+            row[f"{q}_total_err"] = a.total(q)
+            row[f"{q}_pull"] = (getattr(a, q) - exact[q]) / a.total(q)
+        rows.append(row)
+        if progress is not None:
+            progress(k, row)
+    summary = []
+    for q in ("phi", "nu", "fc"):
+        pulls = np.abs([r[f"{q}_pull"] for r in rows])
+        summary.append(dict(quantity=q, exact=exact[q], mean=float(np.mean([r[q] for r in rows])),
+                            scatter=float(np.std([r[q] for r in rows], ddof=1)) if count > 1 else None,
+                            median_total_err=float(np.median([r[f"{q}_total_err"] for r in rows])),
+                            within_1sigma=float(np.mean(pulls <= 1)), within_2sigma=float(np.mean(pulls <= 2))))
+    return rows, summary
 
 
 def _errors(replicas):
@@ -184,13 +237,25 @@ def run(args):
     repeats = _check.integer("--repeats", args.repeats, minimum=1)
     replicas = _check.integer("--replicas", args.replicas, minimum=2)
     bootstrap = _check.integer("--bootstrap", args.bootstrap, minimum=2)
-    speed = _speed(repeats, bootstrap)
+    speed = _speed(repeats, bootstrap) + [_analysis_speed(bootstrap)]
     print("speed (medians; ratio against the baseline measured in this process)")
     print_table(speed, ["what", "seconds", "ratio", "note"])
-    errors = _errors(replicas)
-    print(f"\nerror of nu against samples and sizes (synthetic, truth nu = 1.4, {replicas} replicas each)")
-    print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
-    payload = dict(speed=speed, errors=errors)
+    payload = dict(speed=speed)
+    if not args.skip_errors:
+        errors = _errors(replicas)
+        print(f"\nerror of nu against samples and sizes (synthetic, truth nu = 1.4, {replicas} replicas each)")
+        print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
+        payload["errors"] = errors
+    if args.coverage:
+        count = _check.integer("--coverage", args.coverage, minimum=2)
+        rows, summary = coverage(count, args.lattice, tuple(args.sizes), _check.integer("--samples", args.samples, minimum=10),
+                                 progress=lambda k, r: print(f"  ensemble {k}: phi {r['phi']:.4f}+-{r['phi_total_err']:.4f} "
+                                                             f"nu {r['nu']:.4f}+-{r['nu_total_err']:.4f} "
+                                                             f"fc {r['fc']:.4f}+-{r['fc_total_err']:.4f}", flush=True))
+        print(f"\ncoverage of the total errors: {count} {args.lattice} ensembles, L = {list(args.sizes)}, "
+              f"{args.samples} samples (expected 0.68 / 0.95)")
+        print_table(summary, ["quantity", "exact", "mean", "scatter", "median_total_err", "within_1sigma", "within_2sigma"])
+        payload["coverage"] = dict(rows=rows, summary=summary)
     if args.percolation:
         from ..cli.collapse import read_tables
 

@@ -1,0 +1,130 @@
+"""The finite-size-scaling analysis (forcechains.fss): estimators, drift, combination, CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from forcechains import fss, scaling
+from forcechains.bench.collapse import scaling_function
+from forcechains.cli import main
+from forcechains.errors import InvalidInputError
+from forcechains.io.sweeps import write_m2_tables
+from forcechains.records import M2Table
+from forcechains.sources.percolation import percolation_table
+
+
+@pytest.fixture(scope="module")
+def perc():
+    return percolation_table("triangular", (8, 12, 16, 24), 150, seed=5)
+
+
+@pytest.fixture(scope="module")
+def analysis(perc):
+    return fss.analyse(perc, bootstrap=24, rng=1, compare=["4/3", "1.6"], corrections=False)
+
+
+def test_power_fits_recover_a_known_correction_to_scaling():
+    n = np.array([500.0, 1000, 2000, 4000, 8000, 16000])
+    kappa, omega, amp, corr = 0.375, 1.5, 0.8, -2.0
+    y = amp * n ** -kappa * (1 + corr * n ** (-omega / 2))
+    e = 0.01 * y
+    k, coef, chi2, dof = fss._power_fits(n, y, e, np.zeros(6, np.int64), "power", omega, -1.0)
+    assert k[0] == pytest.approx(kappa, abs=1e-4) and chi2[0] < 1e-6 and dof == 3
+    assert coef[0, 0] == pytest.approx(amp, rel=1e-3) and coef[0, 1] / coef[0, 0] == pytest.approx(corr, rel=1e-2)
+    naive, _, chi_naive, _ = fss._power_fits(n, y, e, np.zeros(6, np.int64), "power", None, -1.0)
+    assert abs(naive[0] - kappa) > 0.01 and chi_naive[0] > 10  # the correction matters and is seen
+    # y = f_c + b N^-kappa: the offset form gives f_c and kappa
+    f = 1.3 + 0.4 * n ** -0.375
+    k, coef, _, _ = fss._power_fits(n, f, np.full(6, 1e-5), np.zeros(6, np.int64), "offset")
+    assert k[0] == pytest.approx(0.375, abs=1e-3) and coef[0, 0] == pytest.approx(1.3, abs=1e-5)
+
+
+def test_collapse_with_amplitude_and_shift_corrections_recovers_them():
+    f = np.linspace(0.3, 2.3, 401)
+    sizes = np.array([500.0, 1000, 2000, 4000, 8000, 16000])
+    phi, nu, fc, omega, c, d = 0.9, 1.4, 1.3, 1.0, 2.0, 3.0
+    x = (f[None, :] - fc) * sizes[:, None] ** (0.5 / nu) + d * sizes[:, None] ** (-omega / 2)
+    m2 = sizes[:, None] ** phi * scaling_function(x) * (1 + c * sizes[:, None] ** (-omega / 2))
+    table = M2Table(f=f, sizes=sizes, m2=m2, m2_err=0.01 * m2)
+    fit = scaling.fit_collapse(table, systematics=False, omega=omega, shift=True)
+    assert fit.phi == pytest.approx(phi, abs=0.01) and fit.nu == pytest.approx(nu, abs=0.03)
+    assert fit.f_c == pytest.approx(fc, abs=0.003)
+    assert fit.correction == pytest.approx(c, rel=0.15) and fit.shift == pytest.approx(d, rel=0.15)
+    with pytest.raises(InvalidInputError, match="shift"):
+        scaling.fit_collapse(table, shift=True)
+
+
+def test_analysis_reports_every_estimator(analysis):
+    d = analysis.to_dict()
+    names = {(e["name"], e["quantity"]) for e in d["estimators"]}
+    assert {("span_width", "nu"), ("span_slope", "nu"), ("span_shift", "fc"), ("span_crossing", "fc"),
+            ("peak_height", "phi"), ("collapse", "nu"), ("collapse", "phi"), ("collapse", "fc")} <= names
+    for e in d["estimators"]:
+        assert (e["available"] and e["error"] > 0) or e["reason"], e
+    for q in ("phi", "nu", "fc"):
+        assert np.isfinite(d[q]) and d[f"{q}_total_err"] >= d[f"{q}_err"] > 0
+        assert d[f"{q}_total_err"] == pytest.approx(np.hypot(d[f"{q}_err"], d[f"{q}_sys"]))
+    # the drift: every contiguous size range of the collapse, with its errors
+    assert [(r["n_min"], r["n_max"]) for r in d["drift"]][:3] == [(192.0, 1728.0), (432.0, 1728.0), (768.0, 1728.0)]
+    assert d["compare"][0]["reference"] == pytest.approx(4 / 3)
+    assert d["compare"][0]["sigma"] == pytest.approx(abs(d["nu"] - 4 / 3) / d["nu_total_err"])
+    assert isinstance(d["converged"], bool) and (d["converged"] == (not d["diagnostics"]))
+
+
+def test_analysis_is_deterministic(perc, analysis):
+    again = fss.analyse(perc, bootstrap=24, rng=1, compare=["4/3", "1.6"], corrections=False)
+    assert again.to_dict() == analysis.to_dict()
+
+
+def test_final_estimate_combines_the_available_estimators(analysis):
+    for q in ("phi", "nu", "fc"):
+        use = [e for e in analysis.estimates if e.quantity == q and e.ok]
+        w = np.array([1 / e.total ** 2 for e in use])
+        assert getattr(analysis, q) == pytest.approx(np.sum(w * [e.value for e in use]) / w.sum())
+        assert analysis.total(q) >= min(e.total for e in use) - 1e-12  # correlated: never below the best
+
+
+def test_table_without_spanning_data_says_why(perc):
+    bare = M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err, samples=perc.samples, groups=perc.groups)
+    a = fss.analyse(bare, bootstrap=8, corrections=False)
+    span = [e for e in a.estimates if e.name.startswith("span_")]
+    assert span and all(not e.ok and "spanning" in e.reason for e in span)
+    assert any(e.ok for e in a.estimates if e.name == "peak_height")
+
+
+def test_table_of_means_runs_the_collapse_only_and_is_not_converged(perc):
+    means = M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err)
+    a = fss.analyse(means, bootstrap=6, corrections=False)
+    assert not a.converged and any("per-sample" in m for m in a.diagnostics)
+    assert all(e.ok == (e.name == "collapse") for e in a.estimates)
+
+
+def test_bad_input(perc):
+    with pytest.raises(InvalidInputError, match="at least 2 sizes"):
+        fss.analyse(fss.subset(perc, [2]))
+    with pytest.raises(InvalidInputError, match="4/3"):
+        fss.parse_reference("four thirds")
+    assert fss.parse_reference("4/3") == pytest.approx(4 / 3)
+
+
+def test_subset_keeps_every_per_size_field(perc):
+    sub = fss.subset(perc, [1, 3])
+    assert sub.sizes.tolist() == [perc.sizes[1], perc.sizes[3]]
+    assert sub.samples[1] is perc.samples[3] and sub.f_span[0] is perc.f_span[1]
+    assert np.array_equal(sub.m2, perc.m2[[1, 3]])
+
+
+def test_cli_json_and_text(tmp_path, perc, capsys):
+    path = str(tmp_path / "perc.h5")
+    write_m2_tables(path, perc)
+    assert main(["collapse", path, "--json", "--bootstrap", "8", "--compare", "4/3", "1.6"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("phi", "nu", "fc", "phi_total_err", "nu_total_err", "fc_total_err", "converged", "estimators",
+                "drift", "compare", "quality", "collapse"):
+        assert key in out
+    assert [c["reference"] for c in out["compare"]] == pytest.approx([4 / 3, 1.6])
+    assert main(["collapse", path, "--bootstrap", "8", "--compare", "4/3"]) == 0
+    text = capsys.readouterr().out
+    assert "final estimate" in text and "span_width" in text and "total sigma away" in text
+    assert main(["collapse", path, "--compare", "x"]) == 2
+    assert "compare" in capsys.readouterr().err
