@@ -159,6 +159,10 @@ class M2Table:
     f_span : per size a (n_samples,) float64 spanning threshold per sample (NaN: never spans), or None
     set_name : the parameter set, e.g. 'hertz_p1e-03_d0.20_n10000'
     variant : 'sum_excl_largest_over_N' (default, SCIENCE.md section 1) or 'mean_s2_over_clusters'
+    aspect : (s,) float64 long side / short side (>= 1) of each size's samples, or None (unknown)
+    periodic : (s,) bool, True where a size's samples are periodic (torus), or None (unknown)
+
+    Each shape and boundary has its own scaling function: families() splits the sizes by them.
     """
 
     f: np.ndarray
@@ -170,6 +174,8 @@ class M2Table:
     f_span: tuple | None = None
     set_name: str = "default"
     variant: str = "sum_excl_largest_over_N"
+    aspect: np.ndarray | None = None
+    periodic: np.ndarray | None = None
 
     def __post_init__(self):
         f = _check.array("f", self.f, np.float64, (None,))
@@ -197,3 +203,50 @@ class M2Table:
                 self, name, tuple(_check.array(f"{name}[{q}]", a, dtype, shape, finite=finite) for q, a in enumerate(value))
             )
         _check.choice("variant", self.variant, ("sum_excl_largest_over_N", "mean_s2_over_clusters"))
+        if self.aspect is not None:
+            aspect = _check.array("aspect", self.aspect, np.float64, (s,))
+            if np.any(aspect < 1.0):
+                raise InvalidInputError(f"aspect: expected long side / short side >= 1, got {float(aspect[aspect < 1.0][0])!r}")
+            object.__setattr__(self, "aspect", aspect)
+        if self.periodic is not None:
+            periodic = np.asarray(self.periodic)
+            flags = periodic.ravel().tolist()
+            bad = [v for v in flags if v not in (0, 1)] if periodic.dtype.kind in "biu" else flags
+            if bad:
+                raise InvalidInputError(f"periodic: expected True or False per size, got {bad[0]!r}")
+            object.__setattr__(self, "periodic", _check.array("periodic", periodic, np.bool_, (s,)))
+
+    def families(self) -> list[tuple[tuple, np.ndarray]]:
+        """The shape families, in order of first appearance: [((aspect, periodic), sizes)].
+
+        The key holds the aspect rounded to 2 decimals and the periodic flag (None where
+        unknown); sizes are the int64 indices of the family's sizes, increasing. A table without
+        shape information is the one family (None, None).
+        """
+        s = self.sizes.shape[0]
+        aspect = [None] * s if self.aspect is None else [round(float(a), 2) for a in self.aspect]
+        periodic = [None] * s if self.periodic is None else [bool(p) for p in self.periodic]
+        members = {}
+        for q, key in enumerate(zip(aspect, periodic)):
+            members.setdefault(key, []).append(q)
+        return [(key, np.array(qs, np.int64)) for key, qs in members.items()]
+
+
+def family_label(key) -> str:
+    """A readable name of an M2Table.families() key: 'periodic 1:1', 'open 2:1', 'unknown shape'."""
+    aspect, periodic = key
+    boundary = {True: "periodic", False: "open", None: None}[periodic]
+    ratio = None if aspect is None else f"{aspect:g}:1"
+    if ratio is None and boundary is None:
+        return "unknown shape"
+    if ratio is None:
+        return f"{boundary}, aspect unknown"
+    return ratio + ", boundary unknown" if boundary is None else f"{boundary} {ratio}"
+
+
+def box_aspect(box) -> float:
+    """Long side / short side of a sample box (lx, ly) with positive sides (M2Table.aspect)."""
+    lx, ly = (float(v) for v in box)
+    if not (lx > 0 and ly > 0 and np.isfinite(lx) and np.isfinite(ly)):
+        raise InvalidInputError(f"box: expected two positive finite side lengths, got {[lx, ly]}")
+    return max(lx, ly) / min(lx, ly)
