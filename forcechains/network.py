@@ -303,6 +303,8 @@ def ensemble_table(
     groups=None,
     set_name: str = "default",
     variant: str | None = None,
+    aspect=None,
+    periodic=None,
 ) -> M2Table:
     """Ensemble mean of m2 per size on a common grid, with standard errors: an M2Table.
 
@@ -314,6 +316,8 @@ def ensemble_table(
         each sample comes from; default: every sample its own unit
     set_name : the parameter set
     variant : m2 definition; default the variant of the sweeps (they must agree)
+    aspect, periodic : per size the samples' long / short side ratio and periodic flag
+        (M2Table.aspect, M2Table.periodic), or None (unknown)
 
     Notes
     -----
@@ -338,15 +342,17 @@ def ensemble_table(
     grids = [np.array([m2_on_grid(_with_variant(s, variant), f) for s in level]) for level in sweeps_per_size]
     n_bonds = [np.array([s.n_bonds for s in level]) for level in sweeps_per_size]
     f_span = [np.array([s.f_span for s in level]) for level in sweeps_per_size]
-    return table_from_grids(grids, n_bonds, f, groups=groups, f_span=f_span, set_name=set_name, variant=variant)
+    return table_from_grids(grids, n_bonds, f, groups=groups, f_span=f_span, set_name=set_name, variant=variant,
+                            aspect=aspect, periodic=periodic)
 
 
 def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=None, set_name="default",
-                     variant="sum_excl_largest_over_N") -> M2Table:
+                     variant="sum_excl_largest_over_N", aspect=None, periodic=None) -> M2Table:
     """The M2Table of per-sample m2 already on a common grid (see ensemble_table for the rules).
 
     m2_per_size : per size a (n_samples, k) array; n_bonds_per_size : per size (n_samples,) N;
-    f_span : per size (n_samples,) spanning thresholds or None. Lets a caller drop each Sweep
+    f_span : per size (n_samples,) spanning thresholds or None; aspect, periodic : per size a
+    float and a bool (M2Table.aspect, M2Table.periodic) or None. Lets a caller drop each Sweep
     as soon as it is on the grid (large ensembles), or combine chunks computed elsewhere.
     """
     f = _check.array("f_grid", f_grid, np.float64, (None,))
@@ -357,6 +363,13 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
         groups = [None] * n_sizes
     if f_span is None:
         f_span = [None] * n_sizes
+    shapes = {}
+    for name, value in (("aspect", aspect), ("periodic", periodic)):
+        if value is not None:
+            value = np.asarray(value)
+            if value.shape != (n_sizes,):
+                raise InvalidInputError(f"{name}: expected one value per size ({n_sizes}), got shape {value.shape}")
+            shapes[name] = value
     for name, value in (("groups", groups), ("f_span", f_span)):
         if len(value) != n_sizes:
             raise InvalidInputError(f"{name}: expected one array per size ({n_sizes}), got {len(value)}")
@@ -377,7 +390,7 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
             err = unit_means.std(axis=0, ddof=1) / np.sqrt(units.shape[0])
         else:
             err = np.zeros(f.shape[0])
-        rows.append((float(nb.mean()), samples.mean(axis=0), err, samples, g, span))
+        rows.append((float(nb.mean()), samples.mean(axis=0), err, samples, g, span, q))
     rows.sort(key=lambda r: r[0])
     sizes = np.array([r[0] for r in rows])
     if np.any(np.diff(sizes) <= 0):
@@ -391,6 +404,7 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
         groups=tuple(r[4] for r in rows),
         set_name=set_name,
         variant=variant,
+        **{name: value[[r[6] for r in rows]] for name, value in shapes.items()},
     )
     spans = tuple(r[5] for r in rows)
     if all(np.all(np.isfinite(a)) for a in spans):

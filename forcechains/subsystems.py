@@ -22,7 +22,7 @@ import numpy as np
 from . import _check
 from ._network_kernels import _wrap_kernel
 from .errors import InvalidInputError
-from .records import ContactNetwork
+from .records import ContactNetwork, box_aspect
 
 
 def _layout(network):
@@ -108,6 +108,20 @@ def halve(network: ContactNetwork, levels: int = 5) -> list[list[ContactNetwork]
             ))
         out.append(pieces)
     return out
+
+
+def level_shapes(box, periodic: bool, levels: int):
+    """Aspect (long / short side) and periodic flag of the samples of every level of halve().
+
+    box : (lx, ly) of the full cell; periodic : whether the full cell (level 0) is. Level k >= 1
+    pieces are open and of size box / (2^ceil(k/2), 2^floor(k/2)): a square cell gives 1:1, 2:1,
+    1:1, 2:1, ... Returns ((levels,) float64, (levels,) bool), as M2Table.aspect / .periodic.
+    """
+    levels = _check.integer("levels", levels, minimum=1, maximum=12)
+    box = _check.array("box", box, np.float64, (2,))
+    split = [np.array([2 ** ((k + 1) // 2), 2 ** (k // 2)]) for k in range(levels)]
+    aspect = np.array([box_aspect(box / n) for n in split])
+    return aspect, np.array([bool(periodic)] + [False] * (levels - 1))
 
 
 def _level_arrays(network, levels):

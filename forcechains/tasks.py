@@ -25,7 +25,7 @@ import numpy as np
 
 from . import _check
 from .errors import InvalidInputError
-from .records import M2Table
+from .records import M2Table, box_aspect
 from .spec import JobSpec, table_key  # noqa: F401  (table_key: part of this module's API)
 
 #: Row arrays every task result carries (one row per sample). Frictional packings add
@@ -268,15 +268,39 @@ def run_task(task: TaskSpec) -> TaskResult:
                       wall_s=time.perf_counter() - t0, cpu_s=time.thread_time() - c0)
 
 
-def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N") -> M2Table:
+def sample_shape(kind: str, params: dict, level: int = 0) -> tuple[float, bool]:
+    """(aspect, periodic) of a task's samples at `level`, as M2Table.aspect / .periodic.
+
+    packings: level `level` of halving a periodic square cell (forcechains.subsystems); percolation:
+    periodic, the aspect of the lattice's cell; snooker: open, the rack's RACK_ASPECT; q-model:
+    open (lateral wrap only), the aspect of width x height layers.
+    """
+    if kind == "packings":
+        from .subsystems import level_shapes
+
+        aspect, periodic = level_shapes((1.0, 1.0), True, level + 1)
+        return float(aspect[level]), bool(periodic[level])
+    if kind == "percolation":
+        from .sources.percolation import cell_box
+
+        return box_aspect(cell_box(params["lattice"], params["size"])), True
+    if kind == "snooker":
+        from .sources.snooker import RACK_ASPECT
+
+        return RACK_ASPECT, False
+    return box_aspect((params["width"], params["height"])), False
+
+
+def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N", aspect=None, periodic=None) -> M2Table:
     """An M2Table from per-sample rows grouped into sizes, by forcechains.network.table_from_grids.
 
     rows : list (one per size) of (m2 (n, k), n_bonds (n,), groups (n,), f_span (n,)); the error
         is the standard error of the mean over independent units (groups). Two sizes with the
         same mean N raise InvalidInputError (forcechains.spec rejects such specs up front).
+    aspect, periodic : per size (sample_shape), or None.
     """
     from .network import table_from_grids
 
     return table_from_grids([r[0] for r in rows], [np.asarray(r[1], np.float64) for r in rows], f_grid,
                             groups=[np.asarray(r[2], np.int64) for r in rows], f_span=[r[3] for r in rows],
-                            set_name=set_name, variant=variant)
+                            set_name=set_name, variant=variant, aspect=aspect, periodic=periodic)

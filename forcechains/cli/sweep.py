@@ -102,7 +102,7 @@ def _tables_from_packings(path, args, f_grid):
     from ..io.packings import read_packings
     from ..io.store import group_names, open_store
     from ..network import table_from_grids
-    from ..subsystems import sweep_levels_on_grid
+    from ..subsystems import level_shapes, sweep_levels_on_grid
 
     try:
         from ..contacts import find_contacts
@@ -123,8 +123,11 @@ def _tables_from_packings(path, args, f_grid):
             nbonds = [[] for _ in range(levels)]
             spans = [[] for _ in range(levels)]
             groups = [[] for _ in range(levels)]
+            shapes = None
             for _, index, packing in read_packings(f, set_):
                 network = find_contacts(packing)
+                if shapes is None:  # every packing is a periodic square cell: one shape per level
+                    shapes = level_shapes(network.box, network.periodic, levels)
                 for r in range(args.repeat):
                     net = _control(network, args, index, r)
                     by_level = sweep_levels_on_grid(net, levels, f_grid, variant=args.variant, force=args.force)
@@ -141,7 +144,8 @@ def _tables_from_packings(path, args, f_grid):
             keep = [k for k in range(levels) if grids[k]]
             tables.append(table_from_grids([np.array(grids[k]) for k in keep], [nbonds[k] for k in keep], f_grid,
                                            groups=[groups[k] for k in keep], f_span=[spans[k] for k in keep],
-                                           set_name=name, variant=args.variant))
+                                           set_name=name, variant=args.variant, aspect=shapes[0][keep],
+                                           periodic=shapes[1][keep]))
     return tables
 
 

@@ -59,7 +59,7 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
     from ..io.sweeps import write_table
     from ..network import DEFAULT_F_GRID, ensemble_table, sweep
     from ..packing import make_packing
-    from ..subsystems import halve
+    from ..subsystems import halve, level_shapes
 
     path = os.fspath(path)
     n_particles = _check.integer("n_particles", n_particles, minimum=2)
@@ -74,11 +74,14 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
             name = set_name(spec["law"], spec["pressure"], spec["polydispersity"], n_particles)
             per_size = [[] for _ in range(levels)]
             groups = [[] for _ in range(levels)]
+            shapes = None
             for k in range(count):
                 packing = make_packing(n_particles, spec["pressure"], spec["polydispersity"], law=spec["law"],
                                        seed=seed + 1000 * q + k)
                 write_packing(f, name, k, packing)
                 network = find_contacts(packing)
+                if shapes is None:  # periodic square cells: one shape per level
+                    shapes = level_shapes(network.box, network.periodic, levels)
                 pieces = halve(network, levels=levels) if levels > 1 else [[network]]
                 for level, level_pieces in enumerate(pieces):
                     size = levels - 1 - level  # sizes increase: the smallest pieces first
@@ -86,7 +89,8 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
                     groups[size].extend([k] * len(level_pieces))
                 if bar is not None:
                     bar.update(1)
-            table = ensemble_table(per_size, grid, groups=[np.asarray(g) for g in groups], set_name=name)
+            table = ensemble_table(per_size, grid, groups=[np.asarray(g) for g in groups], set_name=name,
+                                   aspect=shapes[0][::-1], periodic=shapes[1][::-1])
             write_table(f, table)
     if bar is not None:
         bar.close()

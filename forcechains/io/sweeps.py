@@ -2,11 +2,13 @@
 
 Units: f in units of each sample's own mean normal force; N = number of bonds (mean per size).
 
-HDF5 layout: /tables/<set>/ holds f (k,), sizes (s,), m2 and m2_err (s, k), and per size q the
-per-sample arrays samples_<q> (n_q, k), groups_<q> (n_q,), f_span_<q> (n_q,) when present;
-attributes set_name, variant, n_sizes, provenance (JSON).
+HDF5 layout: /tables/<set>/ holds f (k,), sizes (s,), m2 and m2_err (s, k), aspect (s,) float64
+and periodic (s,) bool when known, and per size q the per-sample arrays samples_<q> (n_q, k),
+groups_<q> (n_q,), f_span_<q> (n_q,) when present; attributes set_name, variant, n_sizes,
+provenance (JSON).
 CSV tables: header `N,f,m2,m2_err` (+ `set` when several sets, + `variant` naming the m2
-definition when it is not the default 'sum_excl_largest_over_N'), one row per size and threshold.
+definition when it is not the default 'sum_excl_largest_over_N', + `aspect`, `periodic` when
+known), one row per size and threshold.
 Bond lists: header with at least `i,j,force` (grain indices from 0; other columns ignored).
 """
 from __future__ import annotations
@@ -21,6 +23,7 @@ from ..records import ContactNetwork, M2Table
 from .store import group_names, read_group, write_group
 
 TABLE_COLUMNS = ("N", "f", "m2", "m2_err")
+SHAPE_COLUMNS = ("aspect", "periodic")
 BOND_COLUMNS = ("i", "j", "force")
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
@@ -33,6 +36,9 @@ def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool
     if not isinstance(table, M2Table):
         raise InvalidInputError(f"table: expected an M2Table, got {type(table).__name__}")
     arrays = {"f": table.f, "sizes": table.sizes, "m2": table.m2, "m2_err": table.m2_err}
+    for name in ("aspect", "periodic"):
+        if getattr(table, name) is not None:
+            arrays[name] = getattr(table, name)
     for name in ("samples", "groups", "f_span"):
         value = getattr(table, name)
         if value is not None:
@@ -64,6 +70,7 @@ def read_table(f, set_name: str) -> M2Table:
         f=arrays["f"], sizes=arrays["sizes"], m2=arrays["m2"], m2_err=arrays["m2_err"],
         samples=per_size("samples"), groups=per_size("groups"), f_span=per_size("f_span"),
         set_name=attrs.get("set_name", set_name), variant=attrs.get("variant", "sum_excl_largest_over_N"),
+        aspect=arrays.get("aspect"), periodic=arrays.get("periodic"),
     )
 
 
@@ -102,26 +109,35 @@ def write_m2_tables(path, tables, provenance: dict | None = None, replace: bool 
 
 
 def write_tables_csv(path, tables) -> None:
-    """CSV with header N,f,m2,m2_err (+ set for several tables, + variant if any is not the default).
+    """CSV with header N,f,m2,m2_err (+ set for several tables, + variant if any is not the default,
+    + aspect and periodic (1/0) if any table knows them; empty for a table that does not).
 
     Full float precision. The `variant` column keeps the m2 definition through the CSV round trip;
-    a default-only table keeps the plain four (or five) columns.
+    a default-only table without shape information keeps the plain four (or five) columns.
     """
     if isinstance(tables, M2Table):
         tables = [tables]
     multi = len(tables) > 1
     tagged = any(t.variant != DEFAULT_VARIANT for t in tables)
+    shaped = [c for c in SHAPE_COLUMNS if any(getattr(t, c) is not None for t in tables)]
     tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(list(TABLE_COLUMNS) + (["set"] if multi else []) + (["variant"] if tagged else []))
+        w.writerow(list(TABLE_COLUMNS) + (["set"] if multi else []) + (["variant"] if tagged else []) + shaped)
         for t in tables:
             extra = ([t.set_name] if multi else []) + ([t.variant] if tagged else [])
             for q, n in enumerate(t.sizes):
+                shape = [_shape_text(getattr(t, c), q) for c in shaped]
                 for k, fv in enumerate(t.f):
                     row = [repr(float(n)), repr(float(fv)), repr(float(t.m2[q, k])), repr(float(t.m2_err[q, k]))]
-                    w.writerow(row + extra)
+                    w.writerow(row + extra + shape)
     os.replace(tmp, path)
+
+
+def _shape_text(values, q):
+    if values is None:
+        return ""
+    return str(int(values[q])) if values.dtype == np.bool_ else repr(float(values[q]))
 
 
 def _rows(path, required):
@@ -192,12 +208,58 @@ def read_bonds_csv(path, n_nodes: int | None = None) -> ContactNetwork:
     return ContactNetwork(n_nodes=n, i=i, j=j, force=force, source=f"csv:{os.path.basename(path)}")
 
 
-def read_tables_csv(path) -> list[M2Table]:
-    """M2Tables from a CSV with header N,f,m2,m2_err (+ optional set, variant), one per set.
+_PERIODIC_TEXT = {"1": True, "true": True, "0": False, "false": False}
 
-    Every size of a set must list the same thresholds. The tables carry means and errors only.
-    Without a `variant` column m2 is the default definition; an unknown or, within one set,
-    mixed variant is refused with a one-line error.
+
+def _shape_values(path, header, rows, name):
+    """The aspect or periodic column as a list (None for an empty cell or a missing column)."""
+    if name not in header:
+        return [None] * len(rows)
+    c = header.index(name)
+    out = []
+    for line, row in rows:
+        text = row[c].strip() if c < len(row) else ""
+        if not text:
+            out.append(None)
+        elif name == "periodic":
+            if text.lower() not in _PERIODIC_TEXT:
+                raise InvalidInputError(f"{path} line {line}: periodic: expected 0, 1, true or false, got {text!r}")
+            out.append(_PERIODIC_TEXT[text.lower()])
+        else:
+            try:
+                value = float(text)
+            except ValueError:
+                value = float("nan")
+            if not (np.isfinite(value) and value >= 1.0):
+                raise InvalidInputError(f"{path} line {line}: aspect: expected a finite number >= 1 (long / short side), got {text!r}")
+            out.append(value)
+    return out
+
+
+def _per_size(path, name, set_name, values, N, sizes):
+    """One value of `name` per size of a set, or None when the set leaves the column empty."""
+    if all(v is None for v in values):
+        return None
+    out = []
+    for n in sizes:
+        seen = {values[r] for r in np.flatnonzero(N == n)}
+        if len(seen) > 1:
+            shown = ", ".join(sorted("empty" if v is None else str(v) for v in seen))
+            raise InvalidInputError(f"{path}: set {set_name!r}: {name}: expected one value per size, got {shown} at N = {n:g}")
+        if None in seen:
+            raise InvalidInputError(f"{path}: set {set_name!r}: {name}: expected a value for every size, got none at N = {n:g}")
+        out.append(seen.pop())
+    return out
+
+
+def read_tables_csv(path) -> list[M2Table]:
+    """M2Tables from a CSV with header N,f,m2,m2_err (+ optional set, variant, aspect, periodic).
+
+    One table per set. Every size of a set must list the same thresholds. The tables carry
+    means and errors only. Without a `variant` column m2 is the default definition; an unknown
+    or, within one set, mixed variant is refused with a one-line error. `aspect` (long / short
+    side, >= 1) and `periodic` (0/1 or true/false) hold one value per size, or are empty for a
+    set of unknown shape.
     """
     path, header, rows = _rows(path, TABLE_COLUMNS)
     if not rows:
@@ -225,6 +287,7 @@ def read_tables_csv(path) -> list[M2Table]:
                                     f"{', '.join(repr(v) for v in VARIANTS)}, got {str(variants[bad[0]])!r}")
     else:
         variants = np.full(len(rows), DEFAULT_VARIANT)
+    shapes = {c: _shape_values(path, header, rows, c) for c in SHAPE_COLUMNS}
     tables = []
     for name in dict.fromkeys(sets.tolist()):
         sel = sets == name
@@ -244,5 +307,7 @@ def read_tables_csv(path) -> list[M2Table]:
         kinds = np.unique(variants[sel])
         if kinds.size > 1:
             raise InvalidInputError(f"{path}: set {name!r}: expected one variant per set, got {', '.join(kinds.tolist())}")
-        tables.append(M2Table(f=grid, sizes=sizes, m2=M, m2_err=E, set_name=name, variant=str(kinds[0])))
+        shape = {c: _per_size(path, c, name, [v for v, keep in zip(shapes[c], sel) if keep], N, sizes)
+                 for c in SHAPE_COLUMNS}
+        tables.append(M2Table(f=grid, sizes=sizes, m2=M, m2_err=E, set_name=name, variant=str(kinds[0]), **shape))
     return tables

@@ -28,7 +28,7 @@ import os
 import numpy as np
 
 from ..errors import InvalidInputError, SchemaError
-from ..tasks import MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, m2_table, table_key
+from ..tasks import MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, m2_table, sample_shape, table_key
 from .packings import write_packing
 from .store import group_names, open_store, read_group, write_group
 
@@ -129,7 +129,8 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     subsystem levels (groups = packing index, shared by the pieces of one packing); sets of
     other kinds that differ only in system size form one table (groups = task index plus an
     offset per set, so no two sizes share a group). Failed tasks are left out. force='magnitude'
-    gives the |F| threshold tables of the frictional sets only.
+    gives the |F| threshold tables of the frictional sets only. Each size's aspect and periodic
+    flag come from its kind, parameters and level (forcechains.tasks.sample_shape).
     """
     column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
     if column is None:
@@ -142,6 +143,7 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     f_grid = f["job/f_grid"][()]
     sizes = {}  # table name -> {(set, level) -> list of (m2, n_bonds, group, f_span)}
     kinds = {}  # table name -> task kind
+    shapes = {}  # (table name, set, level) -> (aspect, periodic)
     for kind in group_names(f, "tasks"):
         for set_ in group_names(f, f"tasks/{kind}"):
             for index in group_names(f, f"tasks/{kind}/{set_}"):
@@ -153,6 +155,7 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
                 levels = arrays["level"]
                 for level in np.unique(levels):
                     rows = levels == level
+                    shapes.setdefault((key, set_, int(level)), sample_shape(kind, attrs["task"]["params"], int(level)))
                     sizes.setdefault(key, {}).setdefault((set_, int(level)), []).append(
                         (arrays[column + suffix][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)),
                          arrays["f_span" + suffix][rows])
@@ -167,7 +170,8 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
             for q, (m2, n_bonds, groups, f_span) in enumerate(rows):
                 rows[q] = (m2, n_bonds, groups + offset, f_span)
                 offset += int(groups.max()) + 1
-        tables[key] = m2_table(f_grid, rows, key, variant)
+        aspect, periodic = zip(*(shapes[(key, *size)] for size in per_size))
+        tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
     return tables
 
 

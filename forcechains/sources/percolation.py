@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import _check
 from ..errors import InvalidInputError
-from ..records import ContactNetwork
+from ..records import ContactNetwork, box_aspect
 
 LATTICES = ("triangular", "square")
 #: Exact bond-percolation thresholds (Sykes & Essam, J. Math. Phys. 5, 1117 (1964)).
@@ -45,6 +45,11 @@ def _rng(rng):
     raise InvalidInputError(f"rng: expected a numpy Generator or a seed >= 0, got {rng!r}")
 
 
+def cell_box(lattice: str, size: int) -> np.ndarray:
+    """(2,) extent of the periodic cell of an L x L lattice: (L, L) square, (L, L sqrt(3)/2) triangular."""
+    return np.array([size, size * (1.0 if lattice == "square" else math.sqrt(3.0) / 2.0)], float)
+
+
 @functools.lru_cache(maxsize=16)
 def _geometry(lattice, size):
     """i, j, image, positions, box of a periodic lattice (read-only arrays, cached)."""
@@ -54,7 +59,6 @@ def _geometry(lattice, size):
     if lattice == "square":
         steps = [(np.ones_like(x), np.zeros_like(y)), (np.zeros_like(x), np.ones_like(y))]
         pos = np.column_stack([x + 0.5, y + 0.5])
-        box = np.array([L, L], float)
     else:
         odd = y % 2
         # right neighbour; above: (x, y+1) and (x-1, y+1) from even rows, (x, y+1), (x+1, y+1) from odd rows
@@ -62,7 +66,7 @@ def _geometry(lattice, size):
                  (2 * odd - 1, np.ones_like(y))]
         h = math.sqrt(3.0) / 2.0
         pos = np.column_stack([x + 0.5 * odd + 0.25, (y + 0.5) * h])
-        box = np.array([L, L * h])
+    box = cell_box(lattice, L)
     ii, jj, im = [], [], []
     for dx, dy in steps:
         xn, yn = x + dx, y + dy
@@ -168,6 +172,7 @@ def percolation_samples(lattice, size, samples, seed=0, f_grid=None, variant="su
 def percolation_table(lattice, sizes, samples, seed=0, f_grid=None, variant="sum_excl_largest_over_N", progress=None):
     """The M2Table of bond percolation on `lattice` at linear sizes `sizes` (N = bonds per size).
 
+    Every size is periodic with the aspect of its cell (square 1, triangular 2/sqrt(3)).
     progress : optional callable(size, done) for a progress display.
     """
     from ..network import DEFAULT_F_GRID, table_from_grids
@@ -185,4 +190,6 @@ def percolation_table(lattice, sizes, samples, seed=0, f_grid=None, variant="sum
         spans.append(span)
         if progress is not None:
             progress(L, samples)
-    return table_from_grids(grids, nbonds, f, f_span=spans, set_name=f"percolation_{lattice}", variant=variant)
+    n = len(sizes)
+    return table_from_grids(grids, nbonds, f, f_span=spans, set_name=f"percolation_{lattice}", variant=variant,
+                            aspect=[box_aspect(cell_box(lattice, L)) for L in sorted(sizes)], periodic=[True] * n)

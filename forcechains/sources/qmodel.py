@@ -21,7 +21,7 @@ import numpy as np
 from .. import _check
 from .._numba import njit
 from ..errors import InvalidInputError
-from ..records import ContactNetwork
+from ..records import ContactNetwork, box_aspect
 
 VARIANTS = ("weightless", "weighted")
 
@@ -119,7 +119,8 @@ def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", tran
     """m2(f, N) table of the q-model over `widths` (height = round(aspect * width)), streamed.
 
     Sample s of width W is seeded by SeedSequence(seed, spawn_key=(W, s)); every sample is its
-    own independent unit. The set name records the variant and aspect ratio.
+    own independent unit. The set name records the variant and aspect ratio; every size is open
+    (periodic False: lateral wrap, open top and bottom) with M2Table.aspect max(aspect, 1/aspect).
     """
     from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
 
@@ -146,4 +147,5 @@ def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", tran
         if progress is not None:
             progress(w, n_samples)
     return table_from_grids(m2s, nbs, grid, f_span=spans, set_name=f"qmodel_{variant}_aspect{aspect:g}",
-                            variant=sweep_variant)
+                            variant=sweep_variant, aspect=[box_aspect((1.0, aspect))] * len(widths),
+                            periodic=[False] * len(widths))

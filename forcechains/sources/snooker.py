@@ -35,6 +35,10 @@ from ._snooker_kernels import _rebuild_kernel, _wheel_moves_kernel
 WALL_FORCE = float(np.sqrt(3.0))
 """Force of every wall contact: with all internal forces 1 it balances every boundary disk."""
 
+RACK_ASPECT = 1.0
+"""M2Table.aspect of a rack: a label of the shape (an equilateral triangle at every size), not the
+ratio of its bounding box; racks are open (periodic False)."""
+
 _SQ3 = np.sqrt(3.0)
 # Outward normals of the left, right and bottom walls; a wall pushes a disk along -normal.
 _WALL_NORMALS = np.array([[-_SQ3 / 2, 0.5], [_SQ3 / 2, 0.5], [0.0, -1.0]])
@@ -385,7 +389,8 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     chain form one unit of the error estimate (batch means); unit ids differ between sizes
     (independent chains), so the collapse bootstrap resamples each size on its own. shuffle=True also returns the table
     of the same forces randomly permuted over the bonds ('snooker_shuffled': percolation on the
-    same geometry with the same force distribution). Returns [table] or [table, shuffled].
+    same geometry with the same force distribution). Returns [table] or [table, shuffled];
+    every size is open with aspect RACK_ASPECT.
     """
     from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
     from .percolation import shuffled_forces
@@ -430,5 +435,6 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     for k in kinds:
         m2, nb, groups, spans = data[k]
         name = "snooker" if k == "plain" else "snooker_shuffled"
-        out.append(table_from_grids(m2, nb, grid, groups=groups, f_span=spans, set_name=name, variant=variant))
+        out.append(table_from_grids(m2, nb, grid, groups=groups, f_span=spans, set_name=name, variant=variant,
+                                    aspect=[RACK_ASPECT] * len(sizes), periodic=[False] * len(sizes)))
     return out
