@@ -74,7 +74,7 @@ def test_tables_round_trip_hdf5_and_csv(tmp_path):
     with open_store(tmp_path / "t.h5") as h:
         back = read_table(h, t.set_name)
         assert list(read_tables(h)) == [t.set_name]
-    for name in ("f", "sizes", "m2", "m2_err"):
+    for name in ("f", "sizes", "m2", "m2_err", "aspect", "periodic"):
         np.testing.assert_array_equal(getattr(back, name), getattr(t, name))
     for q in range(2):
         np.testing.assert_array_equal(back.samples[q], t.samples[q])
@@ -83,8 +83,11 @@ def test_tables_round_trip_hdf5_and_csv(tmp_path):
     other = ensemble_table([[sweep(lattice_network("square", 4, 9))], [sweep(lattice_network("square", 8, 9))]],
                            f, set_name="other")
     write_tables_csv(tmp_path / "t.csv", [t, other])
-    assert (tmp_path / "t.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set"
+    # the percolation table knows its shape, `other` does not: its cells stay empty
+    assert (tmp_path / "t.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set,aspect,periodic"
     a, b = read_tables_csv(tmp_path / "t.csv")
+    assert a.aspect.tolist() == [1.0, 1.0] and a.periodic.tolist() == [True, True]
+    assert b.aspect is None and b.periodic is None
     assert (a.set_name, b.set_name) == (t.set_name, "other")
     np.testing.assert_array_equal(a.m2, t.m2)
     np.testing.assert_array_equal(a.m2_err, t.m2_err)
@@ -97,7 +100,7 @@ def test_table_csv_keeps_the_m2_variant(tmp_path):
     t = percolation_table("square", [4, 6], 5, seed=1, f_grid=f)
     s2 = M2Table(f=t.f, sizes=t.sizes, m2=t.m2, m2_err=t.m2_err, variant="mean_s2_over_clusters", set_name="s2")
     write_tables_csv(tmp_path / "v.csv", [t, s2])
-    assert (tmp_path / "v.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set,variant"
+    assert (tmp_path / "v.csv").read_text().splitlines()[0] == "N,f,m2,m2_err,set,variant,aspect,periodic"
     a, b = read_tables_csv(tmp_path / "v.csv")
     assert (a.variant, b.variant) == ("sum_excl_largest_over_N", "mean_s2_over_clusters")
     np.testing.assert_array_equal(b.m2, t.m2)
