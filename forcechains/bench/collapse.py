@@ -155,7 +155,9 @@ def _subsample(table, n_units, drop):
         if table.f_span is not None:
             spans.append(table.f_span[q][keep])
     return M2Table(f=table.f, sizes=table.sizes[drop:], m2=np.array(m2), m2_err=np.array(err), samples=tuple(samples),
-                   groups=tuple(groups), f_span=tuple(spans) if spans else None, set_name=table.set_name)
+                   groups=tuple(groups), f_span=tuple(spans) if spans else None, set_name=table.set_name,
+                   aspect=None if table.aspect is None else table.aspect[drop:],
+                   periodic=None if table.periodic is None else table.periodic[drop:])
 
 
 def _percolation_samples(table):
