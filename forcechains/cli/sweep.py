@@ -22,7 +22,7 @@ SIZE_GAP = 1.25
 def add_table_options(p):
     """--out, --csv, --grid, --variant: shared with `forcechains percolation`."""
     p.add_argument("--out", metavar="OUT.h5", help="write the tables into this forcechains HDF5 file (/tables/<set>)")
-    p.add_argument("--csv", metavar="PATH", help="also write a CSV table N,f,m2,m2_err[,set]")
+    p.add_argument("--csv", metavar="PATH", help="also write a CSV table N,f,m2,m2_err[,set][,variant][,aspect,periodic]")
     p.add_argument("--grid", nargs=3, type=float, metavar=("FMIN", "FMAX", "NPOINTS"),
                    help="common threshold grid in units of <F> (default 0 4 401)")
     p.add_argument("--variant", default="sum_excl_largest_over_N",
