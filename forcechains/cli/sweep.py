@@ -22,7 +22,7 @@ SIZE_GAP = 1.25
 def add_table_options(p):
     """--out, --csv, --grid, --variant: shared with `forcechains percolation`."""
     p.add_argument("--out", metavar="OUT.h5", help="write the tables into this forcechains HDF5 file (/tables/<set>)")
-    p.add_argument("--csv", metavar="PATH", help="also write a CSV table N,f,m2,m2_err[,set]")
+    p.add_argument("--csv", metavar="PATH", help="also write a CSV table N,f,m2,m2_err[,set][,variant][,aspect,periodic]")
     p.add_argument("--grid", nargs=3, type=float, metavar=("FMIN", "FMAX", "NPOINTS"),
                    help="common threshold grid in units of <F> (default 0 4 401)")
     p.add_argument("--variant", default="sum_excl_largest_over_N",
@@ -102,7 +102,7 @@ def _tables_from_packings(path, args, f_grid):
     from ..io.packings import read_packings
     from ..io.store import group_names, open_store
     from ..network import table_from_grids
-    from ..subsystems import sweep_levels_on_grid
+    from ..subsystems import level_shapes, sweep_levels_on_grid
 
     try:
         from ..contacts import find_contacts
@@ -123,8 +123,11 @@ def _tables_from_packings(path, args, f_grid):
             nbonds = [[] for _ in range(levels)]
             spans = [[] for _ in range(levels)]
             groups = [[] for _ in range(levels)]
+            shapes = None
             for _, index, packing in read_packings(f, set_):
                 network = find_contacts(packing)
+                if shapes is None:  # every packing is a periodic square cell: one shape per level
+                    shapes = level_shapes(network.box, network.periodic, levels)
                 for r in range(args.repeat):
                     net = _control(network, args, index, r)
                     by_level = sweep_levels_on_grid(net, levels, f_grid, variant=args.variant, force=args.force)
@@ -141,7 +144,8 @@ def _tables_from_packings(path, args, f_grid):
             keep = [k for k in range(levels) if grids[k]]
             tables.append(table_from_grids([np.array(grids[k]) for k in keep], [nbonds[k] for k in keep], f_grid,
                                            groups=[groups[k] for k in keep], f_span=[spans[k] for k in keep],
-                                           set_name=name, variant=args.variant))
+                                           set_name=name, variant=args.variant, aspect=shapes[0][keep],
+                                           periodic=shapes[1][keep]))
     return tables
 
 
