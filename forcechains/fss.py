@@ -37,7 +37,7 @@ from scipy.stats import chi2 as chi2_dist
 
 from . import _check, scaling
 from .errors import InvalidInputError
-from .records import M2Table
+from .records import M2Table, family_label
 
 #: correction-to-scaling exponents profiled in the cross-check fits (N^{-omega/2} = L^{-omega}).
 OMEGAS = (0.5, 1.0, 1.5, 2.0, 3.0)
@@ -178,27 +178,9 @@ def subset(table: M2Table, index) -> M2Table:
     return dataclasses.replace(table, **changes)
 
 
-def families(table: M2Table):
-    """[(label, size indices)] of the table's shape families (one unknown family without shape data)."""
-    fam = getattr(table, "families", None)
-    if fam is None:
-        return [("unknown shape", np.arange(table.sizes.shape[0]))]
-    out = []
-    for key, idx in fam():
-        aspect, periodic = key
-        if aspect is None and periodic is None:
-            label = "unknown shape"
-        else:
-            label = f"{'periodic' if periodic else 'open'} {_ratio(aspect)}"
-        out.append((label, np.asarray(idx, dtype=np.int64)))
-    return out
-
-
-def _ratio(aspect):
-    if aspect is None:
-        return "?"
-    frac = Fraction(float(aspect)).limit_denominator(4)
-    return f"{frac.numerator}:{frac.denominator}" if abs(float(frac) - aspect) < 0.01 else f"{aspect:.3g}:1"
+def _families(table: M2Table):
+    """[(label, size indices)] of the table's shape families (records.M2Table.families)."""
+    return [(family_label(key), idx) for key, idx in table.families()]
 
 
 def _weights(table, count, rng):
@@ -671,20 +653,28 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     refs = [parse_reference(c) for c in compare]
     if table.sizes.shape[0] < 2:
         raise InvalidInputError(f"table: expected at least 2 sizes, got {table.sizes.shape[0]} size(s) {table.sizes.tolist()}")
-    diagnostics = []
-    fams = families(table)
+    diagnostics, notes = [], []
+    fams = _families(table)
     usable = [(lab, idx) for lab, idx in fams if idx.size >= 2]
     if not usable:
-        raise InvalidInputError("table: expected at least 2 sizes of one shape family, got families "
-                                + ", ".join(f"{lab} ({idx.size})" for lab, idx in fams))
-    lab, idx = max(usable, key=lambda li: (li[1].size, table.sizes[li[1]].max()))
-    notes = []
-    if len(fams) > 1:
-        notes.append(f"the table mixes {len(fams)} shape families ({', '.join(f'{a}: {i.size} sizes' for a, i in fams)}); "
-                           f"the analysis uses the {lab} family only")
-    work = subset(table, idx) if len(fams) > 1 else table
+        raise InvalidInputError("table: expected at least 2 sizes of one shape family, got "
+                                + ", ".join(f"{lab}: {idx.size} size(s)" for lab, idx in fams))
+    # The estimators fit every family with >= 2 sizes, with common exponents and an amplitude per
+    # family; the collapse uses the family with the most sizes (the largest N on a tie).
+    keep = np.sort(np.concatenate([idx for _, idx in usable]))
+    work = subset(table, keep) if keep.size < table.sizes.shape[0] else table
     fam = np.zeros(work.sizes.shape[0], dtype=np.int64)
-
+    for k, (_, idx) in enumerate(usable):
+        fam[np.searchsorted(keep, idx)] = k
+    lab, idx = max(usable, key=lambda li: (li[1].size, table.sizes[li[1]].max()))
+    collapse_idx = np.searchsorted(keep, idx)
+    if len(fams) > 1:
+        dropped = [f"{lab_}" for lab_, idx_ in fams if idx_.size < 2]
+        notes.append(f"{len(fams)} shape families ({', '.join(f'{a}: {i.size} sizes' for a, i in fams)}): the estimators "
+                     f"fit {len(usable)} of them with common exponents and one amplitude each"
+                     + (f" ({', '.join(dropped)} left out: one size)" if dropped else "")
+                     + f"; the collapse uses the {lab} family")
+    family = lab if len(usable) == 1 else " + ".join(lab_ for lab_, _ in usable)
     kwargs = dict(x_max=x_max, height=height)
     spans, span_reason = _spans(work)
     weights = _weights(work, bootstrap, rng) if work.samples is not None and bootstrap else []
@@ -718,7 +708,9 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     else:
         estimates.append(_crossing_estimate(work, central, reps, fam))
     cb = max(bootstrap // 10, 2) if collapse_bootstrap is None else _check.integer("collapse_bootstrap", collapse_bootstrap, minimum=0)
-    col, fit, drift = _collapse_estimates(work, weights[:cb], kwargs, OMEGAS if corrections else (), bootstrap, rng)
+    cw = [[w[q] for q in collapse_idx] for w in weights[:cb]]
+    col, fit, drift = _collapse_estimates(subset(work, collapse_idx), cw, kwargs, OMEGAS if corrections else (),
+                                          bootstrap, rng)
     estimates.extend(col)
     if fit.quality > S_BAD:
         diagnostics.append(f"the collapse is poor: S = {fit.quality:.1f} > {S_BAD:g} in its window")
@@ -757,5 +749,5 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
         phi_stat=result["phi"][1], nu_stat=nu_stat, fc_stat=result["fc"][1],
         phi_sys=result["phi"][2], nu_sys=nu_sys, fc_sys=result["fc"][2],
         converged=not diagnostics, diagnostics=tuple(diagnostics), estimates=tuple(estimates), collapse=fit,
-        drift=tuple(drift), family=lab, n_bootstrap=bootstrap, compare=tuple(compare_rows), notes=tuple(notes),
+        drift=tuple(drift), family=family, n_bootstrap=bootstrap, compare=tuple(compare_rows), notes=tuple(notes),
     )

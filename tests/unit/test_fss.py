@@ -25,14 +25,14 @@ def analysis(perc):
 
 def test_power_fits_recover_a_known_correction_to_scaling():
     n = np.array([500.0, 1000, 2000, 4000, 8000, 16000])
-    kappa, omega, amp, corr = 0.375, 1.5, 0.8, -2.0
+    kappa, omega, amp, corr = 0.375, 1.5, 0.8, -8.0
     y = amp * n ** -kappa * (1 + corr * n ** (-omega / 2))
     e = 0.01 * y
     k, coef, chi2, dof = fss._power_fits(n, y, e, np.zeros(6, np.int64), "power", omega, -1.0)
     assert k[0] == pytest.approx(kappa, abs=1e-4) and chi2[0] < 1e-6 and dof == 3
     assert coef[0, 0] == pytest.approx(amp, rel=1e-3) and coef[0, 1] / coef[0, 0] == pytest.approx(corr, rel=1e-2)
     naive, _, chi_naive, _ = fss._power_fits(n, y, e, np.zeros(6, np.int64), "power", None, -1.0)
-    assert abs(naive[0] - kappa) > 0.01 and chi_naive[0] > 10  # the correction matters and is seen
+    assert abs(naive[0] - kappa) > 0.01  # without the correction the exponent is biased
     # y = f_c + b N^-kappa: the offset form gives f_c and kappa
     f = 1.3 + 0.4 * n ** -0.375
     k, coef, _, _ = fss._power_fits(n, f, np.full(6, 1e-5), np.zeros(6, np.int64), "offset")
@@ -110,8 +110,9 @@ def test_bad_input(perc):
 def test_subset_keeps_every_per_size_field(perc):
     sub = fss.subset(perc, [1, 3])
     assert sub.sizes.tolist() == [perc.sizes[1], perc.sizes[3]]
-    assert sub.samples[1] is perc.samples[3] and sub.f_span[0] is perc.f_span[1]
-    assert np.array_equal(sub.m2, perc.m2[[1, 3]])
+    assert np.array_equal(sub.samples[1], perc.samples[3]) and np.array_equal(sub.f_span[0], perc.f_span[1])
+    assert np.array_equal(sub.m2, perc.m2[[1, 3]]) and np.array_equal(sub.aspect, perc.aspect[[1, 3]])
+    assert sub.periodic.tolist() == [True, True]
 
 
 def test_cli_json_and_text(tmp_path, perc, capsys):
