@@ -39,6 +39,7 @@ l: r_min is several diameters by default and the range sensitivity is part of th
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -538,7 +539,7 @@ def default_method(periodic: bool) -> str:
     return DEFAULT_METHOD if periodic else "block"
 
 
-def decay_exponent(samples, method=None, r_min=None, r_max=None, shuffled_control=False) -> CorrelationFit:
+def decay_exponent(samples, method=None, r_min=None, r_max=None, shuffled_control=False, groups=None) -> CorrelationFit:
     """Fit the decay exponent a of C(r) ~ r^(-a) over independent samples.
 
     samples : ForceFields or ContactNetworks (with positions), independent of each other (the
@@ -547,6 +548,9 @@ def decay_exponent(samples, method=None, r_min=None, r_max=None, shuffled_contro
         on periodic cells, 'block' on open samples (default_method)
     r_min, r_max : fit range in mean grain diameters (default r_min = 3; r_max = L/2 for block
         (2 x 2 blocks), L for sk (the smallest wavevector), half the region's smaller side open)
+
+    groups : optional (n_samples,) ints: samples sharing a group (e.g. one Markov chain) are
+        averaged into one independent unit before the jackknife; n_samples then counts units
 
     Needs at least 3 scales in the range (InvalidInputError names the range otherwise).
     """
@@ -569,7 +573,11 @@ def decay_exponent(samples, method=None, r_min=None, r_max=None, shuffled_contro
                                 f"[{r_min:g}, {r_max:g}] diameters (cell {float(np.min(fields[0].box)):.3g})")
     if np.any(y_s <= 0):
         raise InvalidInputError("force: expected fluctuating forces, got a sample whose block variance is 0")
-    n = len(fields)
+    if groups is not None:
+        g = _check.array("groups", groups, np.int64, (len(fields),))
+        units = np.unique(g)
+        y_s = np.array([y_s[g == u].mean(axis=0) for u in units])
+    n = y_s.shape[0]
     all_sel = np.ones(scales.size, dtype=bool)
     ybar = np.log(y_s.mean(axis=0))
     a = _fit_a(model, ybar, all_sel)
@@ -717,3 +725,112 @@ def synthetic_field(a, size, rng, density=3.0, sigma=0.5, lattice=False, noise=0
     if noise:
         f = f * (1.0 + noise * rng.uniform(-1.0, 1.0, f.size))
     return make_field(pts, f, box=L, source=f"synthetic:a={a:g}")
+
+
+# --- inputs ------------------------------------------------------------------------------------
+
+CSV_COLUMNS = ("x", "y", "force")
+
+
+def read_csv_fields(path, box=None, diameter=1.0) -> list[ForceField]:
+    """ForceFields from a CSV with header `x,y,force` (bond midpoints), optional `sample` column.
+
+    One sample per distinct `sample` value (in order of first appearance), else one sample.
+    box : periodic square cell side L (CSV units; points are wrapped into [0, L)), or None: an
+    open sample in the bounding box of its points. diameter : the mean grain diameter in CSV
+    units (scales are reported in diameters). One-line errors name the bad value and its line.
+    """
+    from .io.sweeps import _column, _rows
+
+    diameter = _check.real("diameter", diameter, low=0.0, low_open=True)
+    if box is not None:
+        box = _check.real("box", box, low=0.0, low_open=True)
+    path, header, rows = _rows(path, CSV_COLUMNS)
+    if not rows:
+        raise InvalidInputError(f"{path}: expected at least one bond midpoint, got none")
+    cols = {c: _column(path, header, rows, c, "number") for c in CSV_COLUMNS}
+    for c, v in cols.items():
+        bad = np.flatnonzero(~np.isfinite(v) | ((v < 0) if c == "force" else False))
+        if bad.size:
+            want = "a finite number >= 0" if c == "force" else "a finite number"
+            raise InvalidInputError(f"{path} line {rows[bad[0]][0]}: {c}: expected {want}, got {float(v[bad[0]])!r}")
+    if "sample" in header:
+        c = header.index("sample")
+        labels = [row[c].strip() if c < len(row) else "" for _, row in rows]
+        order = list(dict.fromkeys(labels))
+    else:
+        labels, order = None, [None]
+    pts = np.column_stack([cols["x"], cols["y"]])
+    out = []
+    for lab in order:
+        sel = np.ones(len(rows), bool) if lab is None else np.array([x == lab for x in labels])
+        name = os.path.basename(path) + ("" if lab is None else f"#{lab}")
+        if sel.sum() < 2:
+            raise InvalidInputError(f"{path}: sample: expected >= 2 bonds per sample, got {int(sel.sum())} in sample {lab!r}")
+        try:
+            out.append(make_field(pts[sel], cols["force"][sel], box=box, unit=diameter, source=f"csv:{name}"))
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{path} sample {lab!r}: {exc}") from None
+    return out
+
+
+def read_hdf5_fields(path, set_=None) -> list[ForceField]:
+    """ForceFields of the packings in a forcechains HDF5 file (`forcechains pack` output or an
+    ensemble job file): /packings/<set>/<index>, contact networks by forcechains.contacts.
+
+    A file with several packing sets needs `set_`; one without packings is refused.
+    """
+    from .contacts import find_contacts
+    from .io import group_names, open_store, read_packings
+
+    with open_store(path, "r") as f:
+        sets = group_names(f, "packings") if "packings" in f else []
+        if not sets:
+            content = ", ".join(sorted(k for k in f.keys() if not k.startswith("_"))) or "nothing"
+            raise InvalidInputError(f"{path}: expected packings (/packings/<set>), got a file holding {content} "
+                                    f"(sweep and snooker tables keep no positions)")
+        if set_ is None:
+            if len(sets) > 1:
+                raise InvalidInputError(f"set: expected one of {', '.join(sets)} for a file of {len(sets)} packing sets, got none")
+            set_ = sets[0]
+        elif set_ not in sets:
+            raise InvalidInputError(f"set: expected one of {', '.join(sets)}, got {set_!r}")
+        packings = [p for _, _, p in read_packings(f, set_)]
+    return [force_field(find_contacts(p)) for p in packings]
+
+
+def snooker_fields(n_rows, n_chains, n_samples, thin, burn_in, seed=0):
+    """Samples of the snooker flat ensemble as open ForceFields inside the rack triangle.
+
+    Chain c is seeded by SeedSequence(seed, spawn_key=(n_rows, c)) (forcechains.sources.snooker
+    convention); per chain `burn_in` sweeps, then `n_samples` samples `thin` sweeps apart.
+    Returns (fields, groups): groups = chain index, the independent unit of the jackknife.
+    """
+    from .sources.snooker import SnookerChain
+
+    n_chains = _check.integer("chains", n_chains, minimum=1)
+    n_samples = _check.integer("samples", n_samples, minimum=1)
+    thin = _check.integer("thin", thin, minimum=1)
+    burn_in = _check.integer("burn_in", burn_in, minimum=0)
+    seed = _check.integer("seed", seed, minimum=0)
+    n = _check.integer("rows", n_rows, minimum=4)
+    region = snooker_region(n)
+    fields, groups = [], []
+    for c in range(n_chains):
+        chain = SnookerChain(n, np.random.SeedSequence(seed, spawn_key=(n, c)))
+        chain.sweep(burn_in)
+        for _ in range(n_samples):
+            chain.sweep(thin)
+            fields.append(force_field(chain.network(), region=region))
+            groups.append(c)
+    return fields, np.array(groups, dtype=np.int64)
+
+
+def is_hdf5(path) -> bool:
+    from .io.sweeps import HDF5_MAGIC
+
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(8) == HDF5_MAGIC
+    except OSError:
+        return False

@@ -20,6 +20,7 @@ COMMANDS = (
     "percolation",
     "snooker",
     "qmodel",
+    "correlations",
 )
 
 
