@@ -425,10 +425,15 @@ def structure_factor(fields, r_min=DEFAULT_R_MIN, r_max=None):
         w = fld.force - 1.0
         p = fld.points
         # rescale each sample's wavevectors to its own cell (same n, slightly different L)
-        ex = np.exp(1j * np.outer(p[:, 0], 2 * math.pi * nx / fld.box[0]))  # (m, 2Kx+1)
-        ey = np.exp(1j * np.outer(p[:, 1], 2 * math.pi * ny / fld.box[1]))  # (m, Ky+1)
-        amp = np.ascontiguousarray((ey * w[:, None]).T) @ ex  # (Ky+1, 2Kx+1); contiguous: 15x faster
-        power = (amp.real ** 2 + amp.imag ** 2).ravel() / fld.n_bonds
+        # sum_b w_b exp(i (kx x_b + ky y_b)) by separable real products (m, Ky+1)^T (m, 2Kx+1)
+        ax = np.outer(p[:, 0], 2 * math.pi * nx / fld.box[0])
+        ay = np.outer(p[:, 1], 2 * math.pi * ny / fld.box[1])
+        cx, sx = np.cos(ax), np.sin(ax)
+        cy = np.ascontiguousarray((np.cos(ay) * w[:, None]).T)
+        sy = np.ascontiguousarray((np.sin(ay) * w[:, None]).T)
+        re = cy @ cx - sy @ sx
+        im = cy @ sx + sy @ cx
+        power = (re * re + im * im).ravel() / fld.n_bonds
         S[s] = np.bincount(flat[sel], weights=power[sel], minlength=nsh)
     good = n_modes > 0
     S = S[:, good] / n_modes[good]
