@@ -88,7 +88,7 @@ class Estimate:
 
     @property
     def ok(self) -> bool:
-        return not self.reason and np.isfinite(self.value) and np.isfinite(self.total)
+        return bool(not self.reason and np.isfinite(self.value) and np.isfinite(self.total))
 
     def to_dict(self) -> dict:
         return _clean(dict(name=self.name, quantity=self.quantity, value=self.value, error=self.total, stat=self.stat,
@@ -155,6 +155,8 @@ def _clean(v):
         return float(v) if np.isfinite(v) else None
     if isinstance(v, np.integer):
         return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
     return v
 
 
