@@ -6,6 +6,8 @@ because this machine is shared and noisy.
 import json
 import time
 
+from .._text import print_table  # noqa: F401  (the benches print their tables with it)
+
 
 def median_time(fn, repeats=5):
     """Median wall time of `fn()` over `repeats` calls, and its last result."""
@@ -17,20 +19,6 @@ def median_time(fn, repeats=5):
         times.append(time.perf_counter() - t0)
     times.sort()
     return times[len(times) // 2], result
-
-
-def print_table(rows, columns, file=None):
-    """Print dict rows as an aligned text table."""
-    widths = {c: max(len(c), *(len(_fmt(r.get(c))) for r in rows)) if rows else len(c) for c in columns}
-    print("  ".join(c.rjust(widths[c]) for c in columns), file=file)
-    for r in rows:
-        print("  ".join(_fmt(r.get(c)).rjust(widths[c]) for c in columns), file=file)
-
-
-def _fmt(v):
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return "" if v is None else str(v)
 
 
 def write_json(path, payload):

@@ -1,14 +1,141 @@
 """`forcechains bench app`: slider change -> finished browser redraw of the explorer.
 
-A thin entry to apps/bench_redraw.py (headless Debian chromium via playwright): medians of the
-time from a key press on the threshold slider (10,000-grain packing, ~23,000 bonds) and on the
-phi slider of the collapse (5 sizes x 200 thresholds) to the end of the paint, split into the
-server callback, the arrival of the data in the browser and the paint.
+In headless Debian chromium via playwright. Builds (once, cached in the user cache dir) an
+ensemble of 10,000-grain packings (~23,000 bonds) with five sizes on a 200-point threshold
+grid, serves it with `forcechains app` and FORCECHAINS_APP_TIMING=1, and for each backend
+presses ArrowRight on (a) the threshold slider of the packing view and (b) the phi slider of the
+collapse view. For every press it records, in the page (epoch ms): the keydown, the arrival of
+the new data in the figure's sources, the end of the paint that follows, and the server-side
+callback time printed by the app. Medians are printed; what dominates is the split
+server / transfer+decode / paint.
 """
 from __future__ import annotations
 
+import json
+import os
+import re
+import socket
+import statistics
+import subprocess
 import sys
+import threading
+import time
+import urllib.request
 from pathlib import Path
+
+from .. import _check
+from ..errors import InvalidInputError
+
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync"]
+
+PROBE = r"""([figName, srcNames]) => {
+  const doc = Bokeh.documents[0], now = () => performance.timeOrigin + performance.now();
+  const models = [...doc.all_models];
+  const fig = models.find(m => m.name == figName);
+  const srcs = [...new Set(fig.renderers.filter(r => r.data_source && srcNames.includes(r.data_source.name))
+                                 .map(r => r.data_source))];
+  const M = window.__m = {n_sources: srcs.length};
+  M.reset = () => { M.keydown = null; M.data = {}; M.paints = []; };
+  M.reset();
+  document.addEventListener('keydown', () => { M.keydown = now(); }, true);
+  for (const s of srcs) {
+    const mark = () => { M.data[s.id] = now(); };
+    s.properties.data.change.connect(mark);
+    s.patching.connect(mark); s.streaming.connect(mark);
+  }
+  const pv = Bokeh.index.find_one(fig), paint = pv._actual_paint.bind(pv);
+  pv._actual_paint = (...a) => { const r = paint(...a); M.paints.push(now()); return r; };
+  M.done = (need) => {
+    const ts = Object.values(M.data);
+    if (M.keydown == null || ts.length < need) return false;
+    const last = Math.max(...ts), p = M.paints.find(t => t >= last);
+    return p == null ? false : {data_ms: last - M.keydown, paint_ms: p - M.keydown, keydown: M.keydown};
+  };
+  return {backend: fig.output_backend, sources: srcs.map(s => [s.name, s.get_length()])};
+}"""
+
+
+def bench_ensemble(n_particles, count=4):
+    """Path of the cached benchmark ensemble (built on first use with the library)."""
+    import numpy as np
+
+    from ..data import build_ensemble, cache_dir
+
+    path = cache_dir() / f"bench_app_n{n_particles}_c{count}.h5"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.h5")
+        if tmp.exists():
+            tmp.unlink()
+        build_ensemble(tmp, sets=({"law": "hertz", "pressure": 1e-3, "polydispersity": 0.2},), n_particles=n_particles,
+                       count=count, levels=5, seed=77, f_grid=np.linspace(0.0, 4.0, 200), progress=True)
+        os.replace(tmp, path)
+    return path
+
+
+class Server:
+    """`forcechains app FILE` in a subprocess with FORCECHAINS_APP_TIMING=1, its timing lines collected."""
+
+    def __init__(self, path):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        env = dict(os.environ, FORCECHAINS_APP_TIMING="1", PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "forcechains", "app", str(path), "--no-show", "--port", str(self.port)],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.timings, self.lines = [], []
+
+        def pump():
+            for line in self.proc.stdout:
+                self.lines.append(line)
+                m = re.match(r"APP_TIMING (\w+) ([\d.]+) ms ([\d.]+)", line)
+                if m:
+                    self.timings.append((m.group(1), float(m.group(2)), float(m.group(3)) * 1000))
+        threading.Thread(target=pump, daemon=True).start()
+        deadline = time.monotonic() + 120
+        while not self._live():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("forcechains app did not start:\n" + "".join(self.lines))
+            time.sleep(0.2)
+
+    def _live(self):
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/liveness", timeout=2) as r:
+                return r.status == 200
+        except OSError:
+            return False
+
+    def callback_ms(self, what, t0, t1):
+        return [ms for w, ms, t in self.timings if w == what and t0 - 50 <= t <= t1 + 50]
+
+    def stop(self):
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def run_slider(page, server, handle_css, fig, sources, what, presses):
+    meta = page.evaluate(PROBE, [fig, sources])
+    page.locator(f"{handle_css} .noUi-handle").focus()
+    rows = []
+    for _ in range(presses):
+        page.evaluate("window.__m.reset()")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("n => window.__m.done(n)", arg=len(sources), timeout=60_000, polling=10)
+        m = page.evaluate(f"window.__m.done({len(sources)})")
+        page.wait_for_timeout(250)
+        cb = server.callback_ms(what, m["keydown"], m["keydown"] + m["paint_ms"])
+        rows.append({"data_ms": m["data_ms"], "paint_ms": m["paint_ms"], "server_ms": cb[-1] if cb else None})
+    med = {k: round(statistics.median([r[k] for r in rows if r[k] is not None]), 1) for k in rows[0]
+           if any(r[k] is not None for r in rows)}
+    return {"meta": meta, "median": med, "presses": rows}
+
 
 
 def register(topics):
@@ -21,13 +148,52 @@ def register(topics):
     p.set_defaults(run=run)
 
 
-def run(args):
-    root = Path(__file__).resolve().parents[2]
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    from apps.bench_redraw import main
+def run(a):
+    presses = _check.integer("--presses", a.presses, minimum=1)
+    n = _check.integer("--n", a.n, minimum=16)
+    count = _check.integer("--count", a.count, minimum=1)
+    backends = a.backends.split(",")
+    for b in backends:
+        _check.choice("--backends", b, ("canvas", "webgl"))
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise InvalidInputError("bench app: expected playwright (pip install \"forcechains[test]\"), got none") from None
+    if not Path(CHROMIUM).exists():
+        raise InvalidInputError(f"bench app: expected chromium at {CHROMIUM} (apt-get install chromium), got none")
 
-    argv = ["--presses", str(args.presses), "--n", str(args.n), "--count", str(args.count), "--backends", args.backends]
-    if args.json_out:
-        argv += ["--json-out", args.json_out]
-    return main(argv)
+    path = bench_ensemble(n, count)
+    server = Server(path)
+    results = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            for backend in backends:
+                page = browser.new_page(viewport={"width": 1320, "height": 900})
+                t0 = time.perf_counter()
+                page.goto(f"http://127.0.0.1:{server.port}/explorer?backend={backend}")
+                page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0 && Bokeh.documents[0].is_idle",
+                                       timeout=300_000)
+                load_s = time.perf_counter() - t0
+                thr = run_slider(page, server, ".f-slider", "packing", ["bonds"], "threshold", presses)
+                page.get_by_text("Collapse", exact=True).click()
+                page.wait_for_timeout(1000)
+                names = ["collapse_points", "collapse_lines"]
+                col = run_slider(page, server, ".phi-slider", "collapse", names, "collapse", presses)
+                results.append({"backend": backend, "load_s": round(load_s, 2), "threshold": thr, "collapse": col})
+                page.close()
+            browser.close()
+    finally:
+        server.stop()
+    print(f"ensemble: {path}")
+    print(f"{'backend':8} {'view':10} {'sizes':>22} {'server ms':>10} {'data ms':>8} {'painted ms':>10}  (medians of {presses} presses)")
+    for r in results:
+        for view in ("threshold", "collapse"):
+            m = r[view]["median"]
+            sizes = ",".join(str(n) for _, n in r[view]["meta"]["sources"])
+            print(f"{r['backend']:8} {view:10} {sizes[:22]:>22} {m.get('server_ms', float('nan')):>10} "
+                  f"{m['data_ms']:>8} {m['paint_ms']:>10}")
+    if a.json_out:
+        with open(a.json_out, "w") as fh:
+            json.dump(results, fh, indent=1)
+    return 0

@@ -124,10 +124,9 @@ def _errors(replicas):
 
 
 def _percolation(path):
-    from ..cli.collapse import read_tables
     from ..scaling import fit_collapse
 
-    table = read_tables(path)[0]
+    table = _read_tables(path)[0]
     rows = []
     for drop in range(0, table.sizes.shape[0] - 1):
         for window in (dict(x_max=1.0), dict(x_max=1.5), dict(x_max=2.0), dict(x_max=3.0), dict(height=0.5)):
@@ -138,6 +137,16 @@ def _percolation(path):
                              phi=fit.phi, phi_err=fit.phi_err, nu=fit.nu, nu_err=fit.nu_err, fc=fit.f_c,
                              fc_err=fit.f_c_err, S=fit.quality, seconds=time.perf_counter() - t0))
     return rows
+
+
+def _read_tables(path):
+    """The M2Tables of a table file (forcechains.io.sweeps), refusing a file without any."""
+    from ..io.sweeps import read_m2_tables
+
+    tables = list(read_m2_tables(path))
+    if not tables:
+        raise InvalidInputError(f"--percolation: expected m2 tables in {path!r}, got none")
+    return tables
 
 
 def _subsample(table, n_units, drop):
@@ -192,13 +201,11 @@ def run(args):
     print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
     payload = dict(speed=speed, errors=errors)
     if args.percolation:
-        from ..cli.collapse import read_tables
-
         perc = _percolation(args.percolation)
         print("\npercolation table: estimates against the window and the smallest size used")
         print_table(perc, ["smallest_N", "sizes", "window", "phi", "phi_err", "nu", "nu_err", "fc", "fc_err", "S", "seconds"])
         payload["percolation"] = perc
-        table = read_tables(args.percolation)[0]
+        table = _read_tables(args.percolation)[0]
         if table.samples is not None:
             sub = _percolation_samples(table)
             print("\npercolation table: nu and its error against samples and sizes (|x| <= 2, 40 refits)")

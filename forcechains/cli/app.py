@@ -1,20 +1,18 @@
-"""`forcechains app [FILE]`: serve the Panel explorer (apps/explorer.py) on localhost.
+"""`forcechains app [FILE]`: serve the Panel explorer (forcechains.explorer) on localhost.
 
 With no FILE the default ensemble shipped with the package is opened (if it is missing, one is
-built once into the user cache directory, with a progress bar, and reused). A FILE that cannot be read is reported here on the terminal and in
-the page, and the server keeps serving: another file can be opened from the page.
+built once into the user cache directory, with a progress bar, and reused). A FILE that cannot
+be read is reported here on the terminal and in the page, and the server keeps serving: another
+file can be opened from the page.
 """
 from __future__ import annotations
 
 import os
 import socket
 import sys
-from pathlib import Path
 
 from .. import _check
-from ..errors import ForceChainsError, InvalidInputError
-
-EXPLORER = Path(__file__).resolve().parents[2] / "apps" / "explorer.py"
+from ..errors import ForceChainsError
 
 
 def register(sub):
@@ -36,17 +34,6 @@ def _free_port(address):
         return s.getsockname()[1]
 
 
-def _import_explorer():
-    if not EXPLORER.exists():
-        raise InvalidInputError(f"app: expected the explorer at {EXPLORER}, got no such file (use an editable install)")
-    root = str(EXPLORER.parents[1])
-    if root not in sys.path:
-        sys.path.insert(0, root)
-    from apps import explorer
-
-    return explorer
-
-
 def run(args):
     port = _check.integer("--port", args.port, minimum=0, maximum=65535)
     path = args.file
@@ -56,12 +43,12 @@ def run(args):
         path = default_ensemble(progress=True)
     else:
         path = os.path.abspath(path)
-    explorer = _import_explorer()
+    from ..explorer import app as explorer
+    from ..explorer.ensemble import load
+
     if args.check:
         return _check_app(explorer, path, args.backend)
     try:  # report a bad file on the terminal now; the page shows it too and the server stays up
-        from apps.ensemble import load
-
         load(path)
     except ForceChainsError as exc:
         print(f"forcechains app: error: {exc} (serving anyway: open another file in the page)", file=sys.stderr)

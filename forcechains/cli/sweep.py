@@ -64,7 +64,7 @@ def write_outputs(args, tables, provenance):
 
 def print_summary(tables, file=None):
     """Per size: N, samples, the peak of m2 and where it is, the mean spanning threshold."""
-    from ..bench import print_table
+    from .._text import print_table
 
     rows = []
     for t in tables:

@@ -28,7 +28,7 @@ def _network(path, level=0, piece=0):
 
 
 def _table(path):
-    from apps.ensemble import load
+    from forcechains.explorer.ensemble import load
 
     ens = load(path)
     return ens.tables[next(iter(ens.packing_sets))]
@@ -54,7 +54,7 @@ def test_loads_with_library_numbers(page, served, ensemble_file, console, artifa
 
 
 def test_threshold_slider_recolours_to_library_clusters(page, served, ensemble_file, console, artifacts):
-    from apps.views import cluster_colours
+    from forcechains.explorer.colours import cluster_colours
     from forcechains.network import LabelIndex
 
     goto_app(page, served.url)

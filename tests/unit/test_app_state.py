@@ -5,8 +5,9 @@ import h5py
 import numpy as np
 import pytest
 
-from apps.state import ExplorerState
-from apps.views import PALETTE, bond_columns, cluster_colours, collapse_data, step_columns
+from forcechains.explorer.colours import PALETTE, cluster_colours
+from forcechains.explorer.state import ExplorerState
+from forcechains.explorer.views import bond_columns, collapse_data, step_columns
 from forcechains.records import ContactNetwork
 
 
@@ -165,7 +166,7 @@ def test_force_histograms_of_a_set():
 
 
 def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
-    from apps.explorer import Explorer
+    from forcechains.explorer.app import Explorer
 
     app = Explorer(str(small_ensemble))
     assert app.bonds is not None and app.packing_pane.visible
@@ -181,7 +182,7 @@ def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
 
 
 def test_fit_is_forgotten_on_load_and_a_stale_result_dropped(small_ensemble):
-    from apps.explorer import Explorer
+    from forcechains.explorer.app import Explorer
     from forcechains.data import default_ensemble
 
     app = Explorer(str(default_ensemble(progress=False)))
@@ -209,7 +210,7 @@ def test_fit_is_forgotten_on_load_and_a_stale_result_dropped(small_ensemble):
 def test_unexpected_error_in_a_fit_thread_is_shown(small_ensemble, capsys):
     import threading
 
-    from apps.explorer import Explorer
+    from forcechains.explorer.app import Explorer
 
     app = Explorer(str(small_ensemble))
     finished = threading.Event()

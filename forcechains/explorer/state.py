@@ -14,15 +14,15 @@ import math
 import numpy as np
 import param
 
-from forcechains.errors import ForceChainsError
+from ..errors import ForceChainsError
 
 from . import ensemble as _ensemble
-from .views import cluster_colours
+from .colours import cluster_colours
 
 
 def _default_x_max():
     """The library's default fit window, so the app's auto-fit equals `forcechains collapse`."""
-    from forcechains.scaling import DEFAULT_X_MAX
+    from ..scaling import DEFAULT_X_MAX
 
     return float(DEFAULT_X_MAX)
 
@@ -160,7 +160,7 @@ class ExplorerState(param.Parameterized):
         li = self.label_index()
         if getattr(li, "sweep", None) is not None:
             return li.sweep
-        from forcechains.network import sweep
+        from ..network import sweep
 
         return sweep(self.network())
 
@@ -181,13 +181,13 @@ class ExplorerState(param.Parameterized):
 
     def collapsed(self):
         """(x, y, dy, size index) of the set's table at the current phi, nu, f_c (library)."""
-        from forcechains.scaling import collapsed
+        from ..scaling import collapsed
 
         return collapsed(self.table(), self.phi, self.nu, self.f_c)
 
     def quality(self):
         """Houdayer-Hartmann S at the current parameters, or nan with the reason."""
-        from forcechains.scaling import quality
+        from ..scaling import quality
 
         try:
             return float(quality(self.table(), self.phi, self.nu, self.f_c, x_max=self.x_max)), ""
@@ -205,7 +205,7 @@ class ExplorerState(param.Parameterized):
 
     def run_fit(self, bootstrap=0, seed=0, request=None):
         """The library's fit_collapse on a request's table (blocking: the app runs it in a thread)."""
-        from forcechains.scaling import fit_collapse
+        from ..scaling import fit_collapse
 
         _, _, table, x_max = self.fit_request() if request is None else request
         return fit_collapse(table, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
@@ -234,7 +234,7 @@ class ExplorerState(param.Parameterized):
 
     def universal_points(self):
         """Per selected table: (x, y, dy, size index) of B N^-phi m2 against A (f - f_c) N^(1/(2 nu))."""
-        from forcechains.scaling import collapsed
+        from ..scaling import collapsed
 
         out = []
         for name in self.universal_sets:
@@ -249,7 +249,7 @@ class ExplorerState(param.Parameterized):
         (B rescales values and errors alike and leaves S unchanged.) The joint S over all tables is
         the universal fit's `quality`.
         """
-        from forcechains.scaling import quality
+        from ..scaling import quality
 
         out = {}
         for name in self.universal_sets:
@@ -272,7 +272,7 @@ class ExplorerState(param.Parameterized):
 
     def run_universal_fit(self, bootstrap=0, seed=0, request=None):
         """The library's fit_universal on a request's tables (blocking: run it in a thread)."""
-        from forcechains.scaling import fit_universal
+        from ..scaling import fit_universal
 
         _, _, tables, x_max = self.universal_request() if request is None else request
         return fit_universal(tables, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forcechains.errors import ForceChainsError, InvalidInputError, SchemaError
-from forcechains.io import group_names, open_store, read_packing
+from ..errors import ForceChainsError, InvalidInputError, SchemaError
+from ..io import group_names, open_store, read_packing
 
 MIN_PIECE_GRAINS = 40  # halving stops before a piece holds fewer grains than this
 MAX_LEVELS = 5  # the paper's five sizes
@@ -36,14 +36,14 @@ class Sample:
 
 def _read_tables(f):
     """{set name: M2Table} of the tables under /tables (written by `forcechains sweep`)."""
-    from forcechains.io.sweeps import read_tables
+    from ..io.sweeps import read_tables
 
     return {t.set_name: t for t in read_tables(f).values()}
 
 
 def _job_tables(path):
     """{set name: M2Table} assembled from the task groups of an MPI ensemble job file."""
-    from forcechains.io.tasks import read_tables
+    from ..io.tasks import read_tables
 
     return {t.set_name: t for t in read_tables(path).values()}
 
@@ -111,8 +111,8 @@ class Ensemble:
                 self._order.remove(key)
                 self._order.append(key)
                 return self._samples[key]
-        from forcechains.contacts import find_contacts
-        from forcechains.subsystems import halve
+        from ..contacts import find_contacts
+        from ..subsystems import halve
 
         network = find_contacts(self.packing(set_name, index))
         if levels is None:
@@ -140,7 +140,7 @@ class Ensemble:
 
     def label_index(self, set_name, index, level, piece):
         """The library's LabelIndex of one piece: labels and summary at any f without a new sweep."""
-        from forcechains.network import LabelIndex
+        from ..network import LabelIndex
 
         key = (set_name, int(index), int(level), int(piece))
         with self._lock:
@@ -160,8 +160,8 @@ class Ensemble:
         key = (set_name, component, tuple(np.asarray(bins, float).tolist()))
         if key in self._hist:
             return self._hist[key]
-        from forcechains.contacts import find_contacts
-        from forcechains.network import force_histogram
+        from ..contacts import find_contacts
+        from ..network import force_histogram
 
         indices = self.packing_sets.get(set_name, [])[:HIST_PACKINGS]
         if set_name not in self._hist_networks:

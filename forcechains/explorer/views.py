@@ -2,7 +2,7 @@
 
 The figures are built once per selection; a slider step then replaces only the columns that
 change (the bond colour index for the threshold, x/y for the collapse), which is what keeps the
-browser redraw cheap (measured in apps/bench_redraw.py). No Panel import here.
+browser redraw cheap (measured by `forcechains bench app`). No Panel import here.
 
 Units: lengths in the mean radius R (axes x/R, y/R); thresholds and forces in units of the
 sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers of bonds).
@@ -14,13 +14,8 @@ from bokeh.models import (BoxAnnotation, CDSView, ColumnDataSource, IndexFilter,
                           Range1d, Span)
 from bokeh.plotting import figure
 
-BELOW = "#d4d4d4"  # bonds with F <= f
-LARGEST = "#111111"  # the largest cluster
-CLUSTER_COLOURS = [  # qualitative, no grey or black (those mean "below f" and "largest")
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
-    "#bcbd22", "#17becf", "#3b4cc0", "#f5a623", "#00a087",
-]
-PALETTE = [BELOW, LARGEST] + CLUSTER_COLOURS
+from .colours import BELOW, PALETTE
+
 SIZE_COLOURS = ["#440154", "#3b528b", "#21918c", "#5ec962", "#e5a000", "#d62728", "#8c564b", "#7f7f7f"]
 TOOLS = "pan,wheel_zoom,box_zoom,reset,save"
 
@@ -33,24 +28,6 @@ def _figure(name, **kw):
     fig.select_one(SaveTool).filename = f"forcechains_{name}"
     fig.toolbar.logo = None
     return fig
-
-
-def cluster_colours(labels) -> np.ndarray:
-    """Colour index per bond from the library's cluster labels (-1 = below the threshold).
-
-    0 below the threshold, 1 the largest cluster (most bonds; the lowest label on a tie),
-    2.. one of CLUSTER_COLOURS, fixed per label so a cluster keeps its colour while f moves.
-    """
-    labels = np.asarray(labels, dtype=np.int64)
-    out = np.zeros(labels.shape[0], dtype=np.int32)
-    kept = labels >= 0
-    if not kept.any():
-        return out
-    counts = np.bincount(labels[kept])
-    largest = int(np.argmax(counts))
-    out[kept] = 2 + (labels[kept] * 7919 % len(CLUSTER_COLOURS)).astype(np.int32)
-    out[labels == largest] = 1
-    return out
 
 
 def bond_width_scale(network, plot_width) -> float:
@@ -88,7 +65,7 @@ class PackingFigure:
     """The packing view: one figure whose sources are refilled when the selected network changes.
 
     Disks at their true radii (rattlers white), the cell or piece outline dashed, bonds as
-    segments of width proportional to F / <F>, coloured by the column `c` (see cluster_colours).
+    segments of width proportional to F / <F>, coloured by the column `c` (see colours.cluster_colours).
     """
 
     def __init__(self, width=620, backend="canvas"):
@@ -114,7 +91,7 @@ class PackingFigure:
         cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
         # The bonds with F > f are drawn on the overlay layer through an index filter: a threshold
         # step then sends the colour column and the kept indices and repaints only that layer, not
-        # the disks and grey bonds of the primary layer (measured in apps/bench_redraw.py).
+        # the disks and grey bonds of the primary layer (measured by `forcechains bench app`).
         self.cmap = cmap
         self.coloured = self._coloured_renderer(self.bonds, self.kept)
 

@@ -1,0 +1,611 @@
+"""The explorer page: Panel widgets, layout and callbacks over `state` and `views`.
+
+`forcechains app [FILE]` serves `create_app` with Panel's server (cli/app.py);
+`panel serve apps/explorer.py --args FILE` runs `serve_session` once per browser session. With
+no FILE it opens the default ensemble shipped in forcechains/data/default_ensemble.h5 (rebuilt
+once into the user cache only if that file is missing). Query arguments: `?backend=webgl` draws
+with WebGL instead of the canvas (faster on a real GPU, slower on a headless box).
+
+Three views share the controls on the left: the packing (disks at their radii, bonds of width
+proportional to F, bonds with F > f coloured by cluster, the largest black), m2(f) with P(F),
+and the finite-size-scaling collapse with the Houdayer-Hartmann quality S and an auto-fit.
+Units: f, f_c in units of the sample's own mean normal force <F>; lengths in the mean radius.
+"""
+from __future__ import annotations
+
+import io
+import math
+import os
+import sys
+import threading
+import time
+import traceback
+
+import numpy as np
+import panel as pn
+
+from ..errors import ForceChainsError
+from . import views
+from .state import ExplorerState
+
+pn.extension(notifications=False)
+
+TIMING = os.environ.get("FORCECHAINS_APP_TIMING") == "1"  # `forcechains bench app` reads these lines
+DEFAULT_BOOTSTRAP = 20
+
+
+def _log_error(message):
+    print(f"forcechains app: error: {message}", file=sys.stderr, flush=True)
+
+
+def _timing(what, t0):
+    if TIMING:
+        print(f"APP_TIMING {what} {1000 * (time.perf_counter() - t0):.2f} ms {time.time():.3f}", flush=True)
+
+
+class Explorer:
+    """One browser session: the state, its widgets, figures and callbacks."""
+
+    def __init__(self, path=None, backend="canvas"):
+        self.backend = backend
+        self.state = ExplorerState()
+        s = self.state
+        self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
+                                   sizing_mode="stretch_width")
+        self.file_input = pn.widgets.TextInput(label="Ensemble file (HDF5)", value=str(path or ""), width=280,
+                                               css_classes=["file-input"])
+        self.open_button = pn.widgets.Button(label="Open", button_type="primary", width=80)
+        self.open_button.on_click(self._on_open)
+
+        self.set_select = pn.widgets.Select.from_param(s.param.set_name, label="Parameter set", width=280)
+        self.sample_select = pn.widgets.Select.from_param(s.param.sample, label="Sample (packing)", width=280)
+        self.level_select = pn.widgets.Select.from_param(s.param.level, label="Subsystem level (2^level open pieces)",
+                                                         width=280, css_classes=["level-select"])
+        self.piece_select = pn.widgets.Select.from_param(s.param.piece, label="Piece", width=280,
+                                                         css_classes=["piece-select"])
+        self.f_slider = pn.widgets.FloatSlider.from_param(s.param.threshold, label="f / ⟨F⟩ (keep F > f)",
+                                                          start=0.0, end=4.0, step=0.01, width=280,
+                                                          css_classes=["f-slider"])
+        self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
+        self.info = pn.pane.HTML("", css_classes=["info"], width=640, min_height=44)
+        self.packing = views.PackingFigure(backend=backend)
+        self.packing_pane = pn.pane.Bokeh(self.packing.fig, css_classes=["packing-pane"], visible=False)
+        self.bonds = None
+        self._bonds_of = None
+
+        self.m2_fig, self.m2_src, self.m2_marker = views.m2_figure(backend=backend)
+        self.pf_fig, self.pf_src, self.pf_marker = views.hist_figure(backend=backend)
+        self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], width=520)
+        self.m2_pane = pn.pane.Bokeh(self.m2_fig)
+        self.pf_pane = pn.pane.Bokeh(self.pf_fig)
+
+        self.phi_slider = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ", start=0.0, end=2.0, step=0.005,
+                                                            width=240, css_classes=["phi-slider"])
+        self.nu_slider = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν", start=0.3, end=5.0, step=0.01,
+                                                           width=240, css_classes=["nu-slider"])
+        self.fc_slider = pn.widgets.FloatSlider.from_param(s.param.f_c, label="f_c / ⟨F⟩", start=0.0, end=4.0,
+                                                           step=0.005, width=240, css_classes=["fc-slider"])
+        self.xmax_slider = pn.widgets.FloatSlider.from_param(s.param.x_max, label="window |x| ≤ x_max", start=0.1,
+                                                             end=max(10.0, s.x_max), step=0.05, width=240,
+                                                             css_classes=["xmax-slider"])
+        self.quality_pane = pn.pane.HTML("", css_classes=["quality"], width=620)
+        self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
+                                            css_classes=["fit-button"], width=260)
+        self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+                                             width=140, css_classes=["bootstrap-input"])
+        self.fit_button.on_click(self._start_fit)
+        self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
+        self.csv_download = pn.widgets.FileDownload(callback=self._collapsed_csv, filename="collapse.csv",
+                                                    label="Download collapsed table (CSV)", button_type="default",
+                                                    width=260, css_classes=["csv-download"])
+        self.collapse_pane = pn.pane.Bokeh(None, css_classes=["collapse-pane"])
+        self.collapse_src = []
+        self.collapse_window = None
+        self.collapse_note = pn.pane.HTML("", width=620, css_classes=["collapse-note"])
+
+        self._build_universal_widgets()
+
+        s.param.watch(self._on_selection, ["set_name", "sample", "level", "piece"])
+        s.param.watch(self._on_universal, ["phi", "nu", "f_c", "x_max", "amplitudes"])
+        s.param.watch(self._rebuild_universal, ["universal_sets"])
+        s.param.watch(self._on_threshold, ["threshold"])
+        s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
+        s.param.watch(self._on_message, ["message"])
+        s.param.watch(self._on_fit_reset, ["fit"])
+        if path:
+            self.open(path)
+
+    # ------------------------------------------------------------------ file
+    def _on_open(self, event):
+        # Button events run outside the Bokeh document lock; the redraw touches raw Bokeh models,
+        # so it is scheduled as a document callback (which holds the lock).
+        doc = pn.state.curdoc
+        path = self.file_input.value
+        if doc is None:
+            self.open(path)
+        else:
+            doc.add_next_tick_callback(lambda: self.open(path))
+
+    def open(self, path):
+        t0 = time.perf_counter()
+        try:
+            ok = self.state.load(path)
+        except ForceChainsError as exc:  # e.g. a piece of the file that cannot be read
+            self.state.clear(str(exc))
+            ok = False
+        with pn.io.hold():  # on failure this empties the views: nothing of the previous file stays
+            self._rebuild_all()
+        if not ok:
+            self.state.message = self.state.message or "input: the file could not be opened"
+        _timing("open", t0)
+
+    def _on_message(self, *events):
+        msg = self.state.message
+        self.alert.object = msg
+        self.alert.visible = bool(msg)
+        if msg:
+            _log_error(msg)
+
+    def _guard(self, fn, *args):
+        """Run a redraw; a library error becomes a message in the page and the terminal."""
+        try:
+            return fn(*args)
+        except ForceChainsError as exc:
+            self.state.message = str(exc)
+
+    def _rebuild_all(self):
+        self._guard(self._rebuild_packing)
+        self._guard(self._rebuild_m2)
+        self._guard(self._rebuild_collapse)
+        self._guard(self._rebuild_universal)
+
+    # ------------------------------------------------------------------ packing view
+    def _on_selection(self, *events):
+        if self.state.ensemble is None:
+            return
+        t0 = time.perf_counter()
+        with pn.io.hold():
+            self._guard(self._rebuild_packing)
+            self._guard(self._rebuild_m2)
+            if any(e.name == "set_name" for e in events):
+                self._guard(self._rebuild_collapse)
+        _timing("selection", t0)
+
+    def _rebuild_packing(self):
+        s = self.state
+        if not s.has_packing:
+            self.packing_pane.visible = False
+            self.size_note.object = ""
+            self.info.object = ("<i>no file open</i>" if s.ensemble is None else
+                                "<i>no packings for this set in the file (m2 tables only): see the other views</i>")
+            self.bonds = None
+            return
+        network = s.network()
+        colours, _, _ = s.clusters_at()
+        self.packing.show(network, colours, f"{s.set_name} · packing {s.sample} · level {s.level} piece {s.piece}")
+        self.bonds = self.packing.bonds
+        self._bonds_of = self._selection_key()
+        mean = float(network.force.mean()) if network.n_contacts else 1.0
+        top = float(network.force.max() / mean) if network.n_contacts else 1.0
+        self.f_slider.end = round(max(1.0, min(top, 8.0)), 2)
+        kind = "periodic cell" if network.periodic else "open piece"
+        self.size_note.object = (f"<small>this sample: {kind}, {network.n_nodes} grains, N = {network.n_contacts} bonds,"
+                                 f" ⟨F⟩ = {mean:.4g} (force units of the file)</small>")
+        self.packing_pane.visible = True
+        self._on_threshold()
+
+    def _selection_key(self):
+        s = self.state
+        return (s.path, s.set_name, s.sample, s.level, s.piece)
+
+    def _on_threshold(self, *events):
+        s = self.state
+        if self.bonds is None or not s.has_packing or self._bonds_of != self._selection_key():
+            return  # nothing drawn, or drawn for another piece whose redraw is on its way
+        t0 = time.perf_counter()
+        try:
+            colours, summary, kept = s.clusters_at()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        network = s.network()
+        with pn.io.hold():
+            self.packing.set_colours(colours)
+            self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
+                                               self._f_span())
+            self.m2_marker.location = s.threshold
+            self.pf_marker.location = s.threshold
+        _timing("threshold", t0)
+
+    def _f_span(self):
+        return float(self.state.sample_sweep().f_span)
+
+    # ------------------------------------------------------------------ m2 and P(F)
+    def _rebuild_m2(self):
+        s = self.state
+        notes = []
+        self._sweep = None
+        if s.has_packing:
+            self._sweep = s.sample_sweep()
+            self.m2_src["sample"].data = views.step_columns(self._sweep.thresholds, self._sweep.observable())
+        else:
+            self.m2_src["sample"].data = {"f": [], "m2": []}
+        table = s.table()
+        if table is None:
+            self.m2_src["mean"].data = {"f": [], "m2": []}
+            self.m2_src["band"].data = {"f": [], "lo": [], "hi": []}
+            notes.append(s.ensemble.no_sweeps_message if s.ensemble is not None else "")
+        else:
+            q = s.size_index()
+            q = len(table.sizes) - 1 if q is None else q
+            m, e = table.m2[q], table.m2_err[q]
+            self.m2_src["mean"].data = {"f": table.f, "m2": m}
+            self.m2_src["band"].data = {"f": table.f, "lo": m - e, "hi": m + e}
+            n_samples = "?" if table.samples is None else table.samples[q].shape[0]
+            notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
+        self.m2_fig.title.text = f"m₂(f) · {s.set_name or ''}"
+        if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
+            bins = np.linspace(0.0, 6.0, 61)
+            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, bins)
+            self.pf_src["normal"].data = views.hist_columns(edges, density)
+            tangential = s.ensemble.force_histogram(s.set_name, bins, component="tangential")
+            self.pf_src["tangential"].data = (views.hist_columns(tangential[0], tangential[1]) if tangential is not None
+                                              else {"left": [], "right": [], "top": [], "bottom": []})
+            self.pf_fig.title.text = f"P(F/⟨F⟩) · {s.set_name} · {n_pack} packings"
+        else:
+            for src in self.pf_src.values():
+                src.data = {"left": [], "right": [], "top": [], "bottom": []}
+        self.m2_note.object = "<br>".join(notes)
+
+    # ------------------------------------------------------------------ the collapse
+    def _rebuild_collapse(self):
+        s = self.state
+        table = s.table()
+        if table is None:
+            self.collapse_pane.object = None
+            self.collapse_src = []
+            self.collapse_note.object = s.ensemble.no_sweeps_message if s.ensemble else ""
+            self.quality_pane.object = ""
+            return
+        fig, points, lines, self.collapse_window = views.collapse_figure(table.sizes, backend=self.backend)
+        self.collapse_src = [points, lines]
+        fig.title.text = f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
+        self.collapse_note.object = ""
+        self.collapse_pane.object = fig
+        self._on_collapse()
+
+    def _on_collapse(self, *events):
+        s = self.state
+        if not self.collapse_src or s.table() is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            x, y, dy, idx = s.collapsed()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        points, lines = views.collapse_data(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(idx),
+                                            len(s.table().sizes))
+        quality, why = s.quality()
+        with pn.io.hold():
+            src_points, src_lines = self.collapse_src
+            if events and len(src_points.data["x"]) == len(points["x"]):  # same table: colours stay
+                src_points.data.update(x=points["x"], y=points["y"], lo=points["lo"], hi=points["hi"])
+                src_lines.data.update(xs=lines["xs"], ys=lines["ys"])
+            else:
+                src_points.data = points
+                src_lines.data = lines
+            self.collapse_window.left = -s.x_max
+            self.collapse_window.right = s.x_max
+            self._collapse_ranges(points, s.x_max, events)
+            text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
+            self.quality_pane.object = (
+                f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
+                f" S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, f_c = {s.f_c:.4f} ⟨F⟩"
+            )
+        _timing("collapse", t0)
+
+    def _collapse_ranges(self, points, x_max, events):
+        """Follow the window in x and the points inside it in y; a phi step only moves y."""
+        x0, x1, y0, y1 = views.collapse_view_range(points, x_max)
+        fig = self.collapse_pane.object
+        if not events or any(e.name == "x_max" for e in events) or fig.x_range.start != x0:
+            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
+        fig.y_range.update(start=y0, end=y1)
+
+    def _start_fit(self, event):
+        s = self.state
+        if s.table() is None:
+            self.fit_pane.object = "no table to fit"
+            return
+        doc = pn.state.curdoc
+        k = int(self.bootstrap.value or 0)
+        self.fit_button.disabled = True
+        self.fit_pane.object = f"<i class='fit-running'>fitting φ, ν, f_c with {k} bootstrap resamples…</i>"
+        request = s.fit_request()  # the file, set and table of this click, whatever is selected later
+        _in_background("forcechains-fit", doc, lambda: s.run_fit(bootstrap=k, request=request),
+                       lambda fit, err, wall: self._finish_fit(request, fit, err, k, wall))
+
+    def _finish_fit(self, request, fit, err, bootstrap, wall):
+        """Show a finished fit, unless the file or set changed while it ran (then drop it)."""
+        s = self.state
+        self.fit_button.disabled = False
+        if not s.is_current(request):
+            self.fit_pane.object = (f"<i>auto-fit of set {request[1]} dropped: the file or set changed while it ran</i>")
+            return
+        if err:
+            self.fit_pane.object = f"fit failed: {err}"
+            _log_error(err)
+            return
+        for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.f_c)):
+            if value > slider.end:  # keep the result on the slider's track
+                slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+            if value < slider.start:
+                slider.start = float(np.floor(value * 10) / 10)
+        s.apply_fit(fit)
+        self.fit_pane.object = _fit_html(fit, bootstrap, wall)
+
+    def _on_fit_reset(self, *events):
+        if self.state.fit is None and "fit-running" not in str(self.fit_pane.object):
+            self.fit_pane.object = ""
+
+    # ------------------------------------------------------------------ the universal collapse
+    def _build_universal_widgets(self):
+        s = self.state
+        self.u_sets = pn.widgets.MultiChoice.from_param(s.param.universal_sets, label="Tables in the universal collapse",
+                                                        width=600, css_classes=["u-sets"])
+        self.u_phi = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ (common)", start=0.0, end=2.0, step=0.005,
+                                                       width=240, css_classes=["uphi-slider"])
+        self.u_nu = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν (common)", start=0.3, end=5.0, step=0.01,
+                                                      width=240, css_classes=["unu-slider"])
+        self.u_adjust = pn.widgets.Select(label="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
+        self.u_fc = pn.widgets.FloatSlider(label="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
+                                           css_classes=["ufc-slider"])
+        self.u_a = pn.widgets.FloatSlider(label="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                                          css_classes=["ua-slider"])
+        self.u_b = pn.widgets.FloatSlider(label="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                                          css_classes=["ub-slider"])
+        self.u_fit_button = pn.widgets.Button(label="Universal fit (library, background)", button_type="success",
+                                              width=280, css_classes=["ufit-button"])
+        self.u_fit_button.on_click(self._start_universal_fit)
+        self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+                                               width=140, css_classes=["ubootstrap-input"])
+        self.u_quality = pn.pane.HTML("", width=620, css_classes=["u-quality"])
+        self.u_fit_pane = pn.pane.HTML("", width=620, css_classes=["ufit-result"])
+        self.u_note = pn.pane.HTML("", width=620, css_classes=["u-note"])
+        self.u_pane = pn.pane.Bokeh(None, css_classes=["universal-pane"])
+        self.u_src = None
+        self._u_syncing = False
+        self.u_adjust.param.watch(lambda e: self._sync_amplitude_sliders(), "value")
+        for w, key in ((self.u_fc, "f_c"), (self.u_a, "A"), (self.u_b, "B")):
+            w.param.watch(lambda e, key=key: self._on_amplitude_slider(key, e.new), "value")
+
+    def _sync_amplitude_sliders(self):
+        name = self.u_adjust.value
+        if not name:
+            return
+        f_c, a, b = self.state.amplitude(name)
+        self._u_syncing = True
+        try:
+            for w, v in ((self.u_fc, f_c), (self.u_a, a), (self.u_b, b)):
+                if v > w.end:
+                    w.end = float(np.ceil(v * 1.25 * 10) / 10)
+                if v < w.start:
+                    w.start = float(np.floor(v * 10) / 10)
+                w.value = float(v)
+        finally:
+            self._u_syncing = False
+
+    def _on_amplitude_slider(self, key, value):
+        if self._u_syncing or not self.u_adjust.value:
+            return
+        self.state.set_amplitude(self.u_adjust.value, **{key: float(value)})
+
+    def _rebuild_universal(self, *events):
+        s = self.state
+        names = list(s.universal_sets)
+        self.u_adjust.options = names
+        if names and self.u_adjust.value not in names:
+            self.u_adjust.value = names[0]
+        if len(names) < 2:
+            self.u_pane.visible = False
+            self.u_src = None
+            self.u_note.object = ("choose at least two tables (parameter sets or other sources in the file) "
+                                  "for the universal collapse")
+            self.u_quality.object = ""
+            return
+        self.u_src = views.universal_figure(names, backend=self.backend)
+        fig = self.u_src[0]
+        self.u_note.object = ""
+        self.u_pane.object = fig
+        self.u_pane.visible = True
+        self._sync_amplitude_sliders()
+        self._on_universal()
+
+    def _on_universal(self, *events):
+        s = self.state
+        if self.u_src is None or s.ensemble is None:
+            return
+        t0 = time.perf_counter()
+        fig, sources, window = self.u_src
+        try:
+            per_table = s.universal_points()
+            q = s.universal_quality()
+        except ForceChainsError as exc:
+            s.message = str(exc)
+            return
+        all_x, all_lo, all_hi = [], [], []
+        with pn.io.hold():
+            for (points_src, lines_src), (x, y, dy, idx), table in zip(sources, per_table, s.universal_tables()):
+                points, lines = views.collapse_data(x, y, dy, idx, len(table.sizes))
+                points_src.data = {k: points[k] for k in ("x", "y", "lo", "hi")}
+                lines_src.data = {"xs": lines["xs"], "ys": lines["ys"]}
+                all_x.append(points["x"])
+                all_lo.append(points["lo"])
+                all_hi.append(points["hi"])
+            window.left, window.right = -s.x_max, s.x_max
+            merged = {"x": np.concatenate(all_x), "lo": np.concatenate(all_lo), "hi": np.concatenate(all_hi)}
+            x0, x1, y0, y1 = views.collapse_view_range(merged, s.x_max)
+            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
+            fig.y_range.update(start=y0, end=y1, reset_start=y0, reset_end=y1)
+            joint = s.universal_fit.quality if s.universal_fit is not None else math.nan
+            self.u_quality.object = (
+                "live S per table (its own window |x| ≤ x_max / A): "
+                + ", ".join(f"{n}: <b>{v:.4g}</b>" for n, v in q.items())
+                + (f"<br>joint S of the last universal fit: <b class='u-joint'>{joint:.4g}</b>" if math.isfinite(joint) else "")
+            )
+        _timing("universal", t0)
+
+    def _start_universal_fit(self, event):
+        s = self.state
+        if len(s.universal_sets) < 2:
+            self.u_fit_pane.object = "choose at least two tables"
+            return
+        doc = pn.state.curdoc
+        k = int(self.u_bootstrap.value or 0)
+        self.u_fit_button.disabled = True
+        self.u_fit_pane.object = f"<i class='ufit-running'>fitting common φ, ν and per-table f_c, A, B ({k} bootstrap)…</i>"
+        request = s.universal_request()
+
+        def done(fit, err, wall):
+            self.u_fit_button.disabled = False
+            if not s.is_current_universal(request):
+                self.u_fit_pane.object = "<i>universal fit dropped: the file or tables changed while it ran</i>"
+                return
+            if err:
+                self.u_fit_pane.object = f"fit failed: {err}"
+                _log_error(err)
+                return
+            for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
+                if value > slider.end:
+                    slider.end = float(np.ceil(value * 1.25 * 10) / 10)
+            s.apply_universal(fit)
+            self._sync_amplitude_sliders()
+            rows = "".join(
+                f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td></tr>"
+                for q, n in enumerate(fit.set_names))
+            self.u_fit_pane.object = (
+                f"<span class='ufit-done'>universal fit ({k} bootstrap, {wall:.1f} s):</span> "
+                f"φ = <b>{fit.phi:.4f}</b>, ν = <b>{fit.nu:.4f}</b>, joint S = {fit.quality:.3g}"
+                f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th></tr>{rows}</table>")
+
+        _in_background("forcechains-universal-fit", doc, lambda: s.run_universal_fit(bootstrap=k, request=request),
+                       done)
+
+    def _collapsed_csv(self):
+        s = self.state
+        buf = io.StringIO()
+        table = s.table()
+        if table is None:
+            return buf
+        x, y, dy, idx = (np.asarray(a) for a in s.collapsed())
+        k = len(table.f)
+        f = np.tile(table.f, len(table.sizes))[: len(x)] if len(x) == k * len(table.sizes) else np.full(len(x), np.nan)
+        buf.write(f"# set={table.set_name} phi={s.phi:.6g} nu={s.nu:.6g} f_c={s.f_c:.6g} x_max={s.x_max:.6g}\n")
+        buf.write("N,f,x,y,dy\n")
+        for q, xv, yv, dv, fv in zip(idx, x, y, dy, f):
+            buf.write(f"{table.sizes[int(q)]:.6g},{fv:.6g},{xv:.10g},{yv:.10g},{dv:.6g}\n")
+        buf.seek(0)
+        return buf
+
+    # ------------------------------------------------------------------ layout
+    def layout(self):
+        controls = pn.Column(
+            "### forcechains explorer",
+            self.file_input, self.open_button,
+            self.set_select, self.sample_select, self.level_select, self.piece_select,
+            pn.layout.Divider(), self.f_slider, self.size_note,
+            width=320,
+        )
+        packing_tab = pn.Column(self.info, self.packing_pane, name="Packing")
+        m2_tab = pn.Column(self.m2_note, self.m2_pane, self.pf_pane, name="m2(f) and P(F)")
+        collapse_tab = pn.Column(
+            pn.Row(pn.Column(self.phi_slider, self.nu_slider), pn.Column(self.fc_slider, self.xmax_slider)),
+            self.quality_pane,
+            pn.Row(self.fit_button, self.bootstrap, self.csv_download),
+            self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse",
+        )
+        universal_tab = pn.Column(
+            self.u_sets,
+            pn.Row(pn.Column(self.u_phi, self.u_nu), pn.Column(self.u_adjust, self.u_fc),
+                   pn.Column(self.u_a, self.u_b)),
+            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_pane,
+            name="Universal collapse",
+        )
+        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False)
+        return pn.Column(self.alert, pn.Row(controls, tabs))
+
+
+def _in_background(name, doc, run, finish):
+    """Run `run()` in a daemon thread, then `finish(result, error message or None, wall seconds)`.
+
+    Any exception becomes a one-line message (an unexpected one is logged with its traceback to
+    the terminal); `finish` is always scheduled on the session's document (which holds the Bokeh
+    lock), or called directly without one. A session closed meanwhile is only logged.
+    """
+    def work():
+        t0 = time.perf_counter()
+        try:
+            result, err = run(), None
+        except ForceChainsError as exc:
+            result, err = None, str(exc)
+        except Exception as exc:  # a bug must not leave the button disabled and the page silent
+            traceback.print_exc(file=sys.stderr)
+            result, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+        wall = time.perf_counter() - t0
+        try:
+            if doc is None:
+                finish(result, err, wall)
+            else:
+                doc.add_next_tick_callback(lambda: finish(result, err, wall))
+        except Exception as exc:
+            _log_error(f"{name}: result not shown ({type(exc).__name__}: {exc})")
+
+    threading.Thread(target=work, daemon=True, name=name).start()
+
+
+def _fit_html(fit, bootstrap, wall):
+    def pm(name, value, err):
+        e = "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
+        return f"{name} = <b>{value:.4f}</b>{e}"
+
+    return (
+        f"<span class='fit-done'>auto-fit ({bootstrap} bootstrap resamples, {wall:.1f} s):</span> "
+        + ", ".join([pm("φ", fit.phi, getattr(fit, "phi_err", None)), pm("ν", fit.nu, getattr(fit, "nu_err", None)),
+                     pm("f_c", fit.f_c, getattr(fit, "f_c_err", None))])
+        + f", S = {fit.quality:.3g}; systematic (windows, sizes): "
+        + ", ".join(f"{n} ± {getattr(fit, a):.3f}" for n, a in (("φ", "phi_sys"), ("ν", "nu_sys"), ("f_c", "f_c_sys"))
+                    if np.isfinite(getattr(fit, a, np.nan)))
+    )
+
+
+def default_path():
+    """The embedded default ensemble (generated and cached on first use)."""
+    from ..data import default_ensemble
+
+    return default_ensemble()
+
+
+def create_app(path=None, backend="canvas"):
+    """The explorer for `path` (None: the default ensemble), as a Panel layout."""
+    if path is None:
+        try:
+            path = default_path()
+        except ForceChainsError as exc:
+            _log_error(exc)
+            path = ""
+    return Explorer(path, backend=backend).layout()
+
+
+def _session_args():
+    """(FILE or None, backend) of a `panel serve ... --args FILE` session and its `?backend=` query."""
+    args = [a for a in sys.argv[1:] if a]
+    q = pn.state.session_args or {}
+    backend = q.get("backend", [b"canvas"])[0].decode()
+    return (args[0] if args else None), (backend if backend in ("canvas", "webgl", "svg") else "canvas")
+
+
+def serve_session():
+    """Make this browser session's explorer servable: the body of a `panel serve` script."""
+    path, backend = _session_args()
+    create_app(path, backend=backend).servable(title="forcechains explorer")
