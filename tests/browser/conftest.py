@@ -1,9 +1,10 @@
 """Browser tests of the explorer: Debian's chromium driven by pytest-playwright.
 
 A session fixture builds a tiny test ensemble with the library itself (forcechains.data); a
-module fixture serves apps/explorer.py exactly as shipped (`panel serve`) on a free loopback
-port. Without chromium the tests skip locally (install it with `apt-get install chromium`); under
-CI (CI=true) they fail instead, because .ci/run installs it.
+module fixture serves the explorer through its `panel serve apps/explorer.py` entry point on a
+free loopback port (test_bad_input.py serves it with `forcechains app`). Without chromium the
+tests skip locally (install it with `apt-get install chromium`); under CI (CI=true) they fail
+instead, because .ci/run installs it.
 """
 from __future__ import annotations
 
@@ -136,7 +137,7 @@ def percolation_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def served(ensemble_file):
-    """`panel serve apps/explorer.py --args FILE`, the app exactly as shipped."""
+    """`panel serve apps/explorer.py --args FILE`: the entry point over forcechains.explorer."""
     port = free_port()
     server = Server([sys.executable, "-m", "panel", "serve", "apps/explorer.py", "--port", str(port),
                      "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
