@@ -14,8 +14,12 @@ def _fail(name, expected, got):
 def array(name, value, dtype, shape=None, finite=True, copy=True):
     """Return an owned, read-only, C-contiguous array of `dtype`.
 
-    `shape` is a tuple whose entries are ints or None (any length).
+    `shape` is a tuple whose entries are ints or None (any length). For an integer `dtype`,
+    floating-point input must hold integral values (2.0 is taken as 2; 1.7, nan, inf and values
+    outside the dtype's range are refused), because casting would silently truncate them.
     """
+    if np.dtype(dtype).kind in "iu":
+        _integral(name, value, np.dtype(dtype))
     try:
         arr = np.array(value, dtype=dtype, copy=copy, order="C")
     except (TypeError, ValueError) as exc:
@@ -28,6 +32,23 @@ def array(name, value, dtype, shape=None, finite=True, copy=True):
         _fail(name, "finite values", "NaN or inf")
     arr.setflags(write=False)
     return arr
+
+
+def _integral(name, value, dtype):
+    """Refuse floating-point values that an integer cast would truncate or wrap."""
+    try:
+        src = np.asarray(value)
+    except (TypeError, ValueError):
+        return  # array() reports what cannot be converted
+    if src.dtype.kind != "f" or src.size == 0:
+        return
+    info = np.iinfo(dtype)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(src) | (src != np.trunc(src)) | (src < info.min) | (src > info.max)
+    if bad.any():
+        where = tuple(int(k) for k in np.argwhere(bad)[0])
+        at = f" at index {where[0] if len(where) == 1 else where}" if where else ""
+        _fail(name, f"integer values ({dtype.name})", f"{float(src[bad].flat[0])!r}{at}")
 
 
 def integer(name, value, minimum=None, maximum=None):
