@@ -4,6 +4,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
 python3 -m venv "$tmp/venv"
 (cd "$root" && "$tmp/venv/bin/pip" install -q .)
 cd "$tmp"  # away from the checkout: only the installed package is importable

@@ -41,12 +41,12 @@ def components(n_nodes, i, j, keep, image=None):
 
 def brute_sweep(n_nodes, i, j, force, boundary=None, image=None):
     """Per distinct threshold (decreasing, in units of the mean): m2, m2_clusters, s_max,
-    n_clusters, spans; and f_span (nan if never). Bonds with F >= threshold are kept."""
+    n_clusters, spans; and f_span (nan if never), n_bonds. Bonds with F >= threshold are kept."""
     force = np.asarray(force, float)
     if force.size == 0:
         return dict(thresholds=np.empty(0), m2=np.empty(0), m2_clusters=np.empty(0),
                     s_max=np.empty(0, int), n_clusters=np.empty(0, int), spans=np.empty(0, bool),
-                    f_span=float("nan"))
+                    f_span=float("nan"), n_bonds=0)
     mean = force.sum() / force.size
     rows = []
     for t in sorted(set(force.tolist()), reverse=True):
@@ -70,7 +70,7 @@ def brute_sweep(n_nodes, i, j, force, boundary=None, image=None):
     th = np.array(cols[0])
     return dict(thresholds=th, m2=np.array(cols[1]), m2_clusters=np.array(cols[2]),
                 s_max=np.array(cols[3]), n_clusters=np.array(cols[4]), spans=spans,
-                f_span=float(th[np.argmax(spans)]) if spans.any() else float("nan"))
+                f_span=float(th[np.argmax(spans)]) if spans.any() else float("nan"), n_bonds=int(force.size))
 
 
 def brute_labels(n_nodes, i, j, force, f):

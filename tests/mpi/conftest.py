@@ -7,7 +7,7 @@ from mpi_helpers import SLOW_TASKS, write_spec
 @pytest.fixture
 def tiny_spec(tmp_path):
     """A cheap real job with every task kind: flat-ensemble chains, percolation and q-model
-    batches, and tiny packings (when the packing code is installed)."""
+    batches, and tiny packings."""
     text = """
     seed = 4242
     [grid]
@@ -28,9 +28,6 @@ def tiny_spec(tmp_path):
     height = 8
     samples = 2
     count = 2
-    """
-    if _have_packings():
-        text += """
     [[packings]]
     law = "hertz"
     pressure = 1e-2
@@ -39,16 +36,6 @@ def tiny_spec(tmp_path):
     levels = 2
     """
     return write_spec(tmp_path / "tiny.toml", text)
-
-
-def _have_packings():
-    try:
-        from forcechains.packing import make_packing  # noqa: F401
-        from forcechains.contacts import find_contacts  # noqa: F401
-        from forcechains.subsystems import halve  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 @pytest.fixture(scope="module")

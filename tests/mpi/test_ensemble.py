@@ -42,6 +42,8 @@ def test_one_and_two_ranks_and_plain_python_give_identical_arrays(tiny_spec, tmp
     assert tables["snooker"].samples[0].shape == (3 * 6, 81)
     assert tables["qmodel_weightless_aspect1"].samples[0].shape == (2 * 2, 81)
     assert tables["percolation_triangular"].samples[0].shape == (3 * 4, 81)
+    packings = tables["hertz_p1e-02_d0.20_n64"]  # 2 periodic cells and their 2 x 2 halves
+    assert sorted(s.shape for s in packings.samples) == [(2, 81), (4, 81)]
 
 
 def _start(spec, out, ranks=2):

@@ -25,7 +25,7 @@ def graphs(draw, max_nodes=12, max_bonds=24):
 
 
 def _compare(s, ref):
-    assert s.n_bonds == len(ref["m2"]) or s.n_bonds >= len(ref["m2"])
+    assert s.n_bonds == ref["n_bonds"]
     np.testing.assert_allclose(s.thresholds, ref["thresholds"], rtol=1e-12)
     np.testing.assert_array_equal(s.m2, ref["m2"])
     np.testing.assert_allclose(s.m2_clusters, ref["m2_clusters"], rtol=1e-14)
@@ -81,7 +81,10 @@ def test_monotone(g):
     assert np.all(s.m2 >= 0) and np.all(s.m2_clusters >= 0)
     assert len(s.thresholds) == len(set(force.tolist()))
     if len(i):
-        assert s.s_max[-1] + s.m2[-1] * len(i) <= len(i) ** 2
+        # at the lowest threshold every bond is in a cluster: the clusters other than the largest
+        # hold rest = N - s_max bonds, and N m2 (their sum of squared sizes) lies in [rest, rest^2]
+        rest = len(i) - int(s.s_max[-1])
+        assert rest - 1e-9 <= s.m2[-1] * len(i) <= rest**2 + 1e-9
 
 
 @settings(max_examples=100, deadline=None)

@@ -182,9 +182,9 @@ def test_exit_code_of_the_real_command(tmp_path):
 
 
 def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
-    make_packing = pytest.importorskip("forcechains.packing").make_packing
     from forcechains.contacts import find_contacts
     from forcechains.io import write_packing
+    from forcechains.packing import make_packing
     from forcechains.sources.percolation import shuffled_forces
     from forcechains.subsystems import sweep_levels
 

@@ -116,12 +116,26 @@ def test_bad_input(kwargs, match):
         make_packing(**args)
 
 
-def test_frictional_law_is_dispatched():
-    dem = pytest.importorskip("forcechains.packing.dem")
-    # the DEM module's own validation answers, which proves the dispatch without a DEM run
-    with pytest.raises(InvalidInputError):
+def test_frictional_law_is_dispatched(monkeypatch):
+    import functools
+
+    from forcechains.packing import dem
+
+    # the DEM module's own validation answers (not a fallback message of make_packing)
+    with pytest.raises(InvalidInputError, match=r"^n_particles: expected an integer >= 16, got 4$"):
         make_packing(4, 1e-3, law="hertz-mindlin")
-    assert callable(dem.make_frictional_packing)
+    # and the call reaches dem.make_frictional_packing with the checked arguments, without a DEM run
+    calls = []
+
+    @functools.wraps(dem.make_frictional_packing)  # the same signature, which _frictional inspects
+    def spy(*args, **kwargs):
+        calls.append((args, kwargs))
+        return "the DEM packing"
+
+    monkeypatch.setattr(dem, "make_frictional_packing", spy)
+    assert make_packing(64, 1e-3, 0.1, "hertz-mindlin", 7, friction=0.3) == "the DEM packing"
+    [(args, kwargs)] = calls
+    assert args == (64, 1e-3, 0.1, 7) and kwargs["friction"] == 0.3
 
 
 def test_bit_identical_in_a_fresh_process():

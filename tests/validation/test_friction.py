@@ -114,20 +114,11 @@ def test_tangential_forces_small_and_m2_same_for_normal_and_magnitude():
 
 
 def _minimiser_packing(n, pressure, d, seed):
-    """The frictionless enthalpy minimiser (FIRE) from a random dilute start."""
-    try:
-        from forcechains.packing import make_packing
-    except ImportError:
-        make_packing = None
-    if make_packing is not None:
-        pk = make_packing(n, pressure, polydispersity=d, law="hertz", seed=seed)
-        return pk.positions, pk.radii, pk.box_length
-    fire = pytest.importorskip("forcechains.packing.fire")
-    rng = np.random.default_rng(seed)
-    radii = rng.uniform(1 - d, 1 + d, n)
-    length = math.sqrt(math.pi * np.sum(radii**2) / 0.5)
-    positions, length, _ = fire.minimize_enthalpy(rng.uniform(0, length, (n, 2)), radii, length, "hertz", pressure)
-    return positions, radii, length
+    """The frictionless enthalpy minimiser (FIRE, through make_packing) from a random dilute start."""
+    from forcechains.packing import make_packing
+
+    pk = make_packing(n, pressure, polydispersity=d, law="hertz", seed=seed)
+    return pk.positions, pk.radii, pk.box_length
 
 
 def _contacts(positions, radii, length):
