@@ -7,7 +7,9 @@ the cleanup of a failed job (mpiexec kills every rank with SIGKILL when one dies
 in the middle of a write: when rank 0 disappears the pipe closes, the writer commits what it has
 received, closes the file and exits. SIGTERM and SIGINT are ignored for the same reason (the
 end of the pipe is the only stop signal). A message cut short by the death of rank 0 is dropped:
-that task was in flight and is redone by the next run.
+that task was in flight and is redone by the next run. When rank 0 is gone (killed, or killed by
+mpiexec with a failed rank), the writer says so in one line on stderr, with what it saved and
+that rerunning the same command resumes, and exits with code 1.
 
 Protocol on stdin: messages of 8-byte little-endian length + pickle of a tuple,
 ('job', spec_json, f_grid) | ('run', dict) | ('task', TaskResult, rank, host).
@@ -155,11 +157,26 @@ def main(argv) -> int:
         with _store(out) as f:
             stats["tables"] = write_tables(f, {"tasks_written_by_this_run": stats["tasks"]})
         stats["tables_s"] = time.perf_counter() - t0
+    stats["dropped_partial"] = int(bool(reader.buf))
+    try:
+        print(json.dumps(stats), flush=True)
+    except BrokenPipeError:  # rank 0 is gone: it was killed, or mpiexec killed it with the job
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        _say(f"rank 0 ended before the job did (a rank was killed?); the {stats['tasks']} tasks it had sent are "
+             f"saved in {out}{', a task in flight was dropped' if reader.buf else ''}; "
+             "rerun the same command to resume")
+        return 1
     if reader.buf:
-        stats["dropped_partial"] = 1
-        print("ensemble writer: dropped a partially received task (rank 0 stopped while sending it)", file=sys.stderr)
-    print(json.dumps(stats), flush=True)
+        _say("dropped a partially received task (rank 0 stopped while sending it)")
     return 0
+
+
+def _say(message):
+    """One line on stderr (which may be gone too: then nothing is said)."""
+    try:
+        print(f"ensemble writer: {message}", file=sys.stderr, flush=True)
+    except OSError:
+        pass
 
 
 if __name__ == "__main__":

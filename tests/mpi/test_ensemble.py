@@ -1,6 +1,7 @@
 """Real `mpiexec -n 2` runs of mpi_jobs/ensemble.py: rank-count independence, resume after
 kills, failures that cannot hang the job, and one-line refusals of bad specs and outputs."""
 import os
+import re
 import signal
 import subprocess
 import time
@@ -125,6 +126,13 @@ def test_killed_job_resumes_to_the_uninterrupted_result(slow_job, tmp_path, how)
     states = _check_complete_groups(out)
     total = SLOW_TASKS
     assert 3 <= len(states) < total and all(states.values())
+    assert "Traceback" not in err, err
+    if how != "sigterm":  # rank 0 was killed: the writer, which outlives it, says what happened
+        said = [line for line in err.splitlines() if line.startswith("ensemble writer: ")]
+        assert len(said) == 1 and re.fullmatch(
+            rf"ensemble writer: rank 0 ended before the job did \(a rank was killed\?\); the {len(states)} tasks it "
+            rf"had sent are saved in {re.escape(str(out))}(, a task in flight was dropped)?; rerun the same command "
+            "to resume", said[0]), err
     if how == "sigterm":
         # Rank 0 saw the signal and stopped handing out tasks. The closing "interrupted: rerun ..."
         # line comes after the writer's last commit and was seen missing under heavy load (hydra
