@@ -3,7 +3,9 @@
 With no FILE the default ensemble shipped with the package is opened (if it is missing, one is
 built once into the user cache directory, with a progress bar, and reused). A FILE that cannot
 be read is reported here on the terminal and in the page, and the server keeps serving: another
-file can be opened from the page.
+file can be opened from the page, but only one under the data directory (--data-dir; by default
+FILE's directory, else the current directory), so that whoever reaches the server cannot probe
+or open other files of its machine. FILE and the default ensemble open wherever they are.
 """
 from __future__ import annotations
 
@@ -18,6 +20,9 @@ from ..errors import ForceChainsError
 def register(sub):
     p = sub.add_parser("app", help="serve the interactive explorer (Panel) on localhost", description=__doc__)
     p.add_argument("file", nargs="?", default=None, help="ensemble HDF5 file (default: the embedded ensemble)")
+    p.add_argument("--data-dir", default=None, metavar="DIR",
+                   help="the page opens only files under DIR, after resolving .. and symlinks "
+                        "(default: FILE's directory, else the current directory)")
     p.add_argument("--port", type=int, default=5006, help="TCP port, 0 = any free port (default 5006)")
     p.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1, localhost only)")
     p.add_argument("--no-show", action="store_true", help="do not open a browser tab")
@@ -37,14 +42,17 @@ def _free_port(address):
 def run(args):
     port = _check.integer("--port", args.port, minimum=0, maximum=65535)
     path = args.file
+    from ..explorer import app as explorer
+    from ..explorer.ensemble import load
+
+    root = explorer.data_root(path, args.data_dir)  # before the default ensemble fills in: no FILE, root = cwd
     if path is None:
         from ..data import default_ensemble
 
         path = default_ensemble(progress=True)
     else:
         path = os.path.abspath(path)
-    from ..explorer import app as explorer
-    from ..explorer.ensemble import load
+    root.allowed.add(os.path.realpath(path))
 
     if args.check:
         return _check_app(explorer, path, args.backend)
@@ -57,10 +65,11 @@ def run(args):
     if port == 0:
         port = _free_port(args.address)
     origins = [f"{args.address}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]
-    print(f"forcechains app: serving {path} at http://{args.address}:{port}/explorer", file=sys.stderr, flush=True)
+    print(f"forcechains app: serving {path} at http://{args.address}:{port}/explorer (the page opens files under "
+          f"{root.root})", file=sys.stderr, flush=True)
 
     def session():
-        return explorer.create_app(path, backend=args.backend)
+        return explorer.create_app(path, backend=args.backend, root=root)
 
     pn.serve({"explorer": session}, port=port, address=args.address, websocket_origin=origins,
              show=not args.no_show, title="forcechains explorer", liveness=True)

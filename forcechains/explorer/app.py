@@ -1,7 +1,8 @@
 """The explorer page: Panel widgets, layout and callbacks over `state` and `views`.
 
 `forcechains app [FILE]` serves `create_app` with Panel's server (cli/app.py);
-`panel serve apps/explorer.py --args FILE` runs `serve_session` once per browser session. With
+`panel serve apps/explorer.py --args FILE [--data-dir DIR]` runs `serve_session` once per browser
+session. The page's file box opens only files under the data directory (access.DataRoot). With
 no FILE it opens the default ensemble shipped in forcechains/data/default_ensemble.h5 (rebuilt
 once into the user cache only if that file is missing). Query arguments: `?backend=webgl` draws
 with WebGL instead of the canvas (faster on a real GPU, slower on a headless box).
@@ -24,8 +25,9 @@ import traceback
 import numpy as np
 import panel as pn
 
-from ..errors import ForceChainsError
+from ..errors import ForceChainsError, InvalidInputError
 from . import views
+from .access import DataRoot
 from .state import ExplorerState
 
 pn.extension(notifications=False)
@@ -46,9 +48,9 @@ def _timing(what, t0):
 class Explorer:
     """One browser session: the state, its widgets, figures and callbacks."""
 
-    def __init__(self, path=None, backend="canvas"):
+    def __init__(self, path=None, backend="canvas", root=None):
         self.backend = backend
-        self.state = ExplorerState()
+        self.state = ExplorerState(root=root)
         s = self.state
         self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
                                    sizing_mode="stretch_width")
@@ -586,26 +588,42 @@ def default_path():
     return default_ensemble()
 
 
-def create_app(path=None, backend="canvas"):
-    """The explorer for `path` (None: the default ensemble), as a Panel layout."""
+def data_root(path=None, data_dir=None):
+    """The page's DataRoot: `data_dir`, else FILE's directory, else the cwd; FILE and the shipped ensemble open too."""
+    from ..data import SHIPPED
+
+    return DataRoot.for_file(path, data_dir, allowed=(SHIPPED,))
+
+
+def create_app(path=None, backend="canvas", root=None):
+    """The explorer for `path` (None: the default ensemble), as a Panel layout; the page opens files under `root`."""
+    root = data_root(path) if root is None else root
     if path is None:
         try:
             path = default_path()
+            root.allowed.add(os.path.realpath(path))
         except ForceChainsError as exc:
             _log_error(exc)
             path = ""
-    return Explorer(path, backend=backend).layout()
+    return Explorer(path, backend=backend, root=root).layout()
 
 
 def _session_args():
-    """(FILE or None, backend) of a `panel serve ... --args FILE` session and its `?backend=` query."""
+    """(FILE or None, --data-dir or None, backend) of `panel serve ... --args [FILE] [--data-dir DIR]` and `?backend=`."""
     args = [a for a in sys.argv[1:] if a]
+    data_dir = None
+    if "--data-dir" in args:
+        k = args.index("--data-dir")
+        if k + 1 >= len(args):
+            raise InvalidInputError("--data-dir: expected a directory, got none")
+        data_dir = args.pop(k + 1)
+        args.pop(k)
     q = pn.state.session_args or {}
     backend = q.get("backend", [b"canvas"])[0].decode()
-    return (args[0] if args else None), (backend if backend in ("canvas", "webgl", "svg") else "canvas")
+    return (args[0] if args else None), data_dir, (backend if backend in ("canvas", "webgl", "svg") else "canvas")
 
 
 def serve_session():
     """Make this browser session's explorer servable: the body of a `panel serve` script."""
-    path, backend = _session_args()
-    create_app(path, backend=backend).servable(title="forcechains explorer")
+    path, data_dir, backend = _session_args()
+    create_app(path, backend=backend, root=data_root(path, data_dir)).servable(title="forcechains explorer")

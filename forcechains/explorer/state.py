@@ -47,18 +47,21 @@ class ExplorerState(param.Parameterized):
     amplitudes = param.Dict(default={}, doc="per table: f_c, A (x scale), B (y scale) of the universal collapse")
     universal_fit = param.Parameter(default=None, doc="the last UniversalFit")
 
-    def __init__(self, path="", **params):
+    def __init__(self, path="", root=None, **params):
         params.setdefault("x_max", _default_x_max())
         super().__init__(**params)
         self.ensemble = None
+        self.root = root  # an access.DataRoot: the files `load` may open (None: any file)
         if path:
             self.load(path)
 
     # ------------------------------------------------------------------ file and selection
     def load(self, path):
-        """Open `path`; on failure keep serving and put the one-line reason in `message`."""
+        """Open `path` (if `root` allows it); on failure keep serving and put the one-line reason in `message`."""
         self.path = str(path)
         try:
+            if self.root is not None:
+                path = self.path = self.root.resolve(path)
             ens = _ensemble.load(path)
         except ForceChainsError as exc:
             self.clear(str(exc))

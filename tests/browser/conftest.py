@@ -136,12 +136,12 @@ def percolation_file(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def served(ensemble_file):
-    """`panel serve apps/explorer.py --args FILE`: the entry point over forcechains.explorer."""
+def served(ensemble_file, tmp_path_factory):
+    """`panel serve apps/explorer.py --args FILE --data-dir TMP`: the entry point over forcechains.explorer."""
     port = free_port()
     server = Server([sys.executable, "-m", "panel", "serve", "apps/explorer.py", "--port", str(port),
                      "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
-                     "--args", str(ensemble_file)], port, "explorer")
+                     "--args", str(ensemble_file), "--data-dir", str(tmp_path_factory.getbasetemp())], port, "explorer")
     yield server
     server.stop()
     if "Traceback" in server.output:

@@ -35,11 +35,11 @@ def bad_files(ensemble_file, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cli_server(bad_files):
-    """`forcechains app MISSING --no-show` through the real CLI."""
+def cli_server(bad_files, tmp_path_factory):
+    """`forcechains app MISSING --no-show` through the real CLI; the data root holds every test file."""
     port = free_port()
     server = Server([sys.executable, "-m", "forcechains", "app", str(bad_files["missing"]), "--no-show",
-                     "--port", str(port)], port, "explorer")
+                     "--port", str(port), "--data-dir", str(tmp_path_factory.getbasetemp())], port, "explorer")
     yield server
     server.stop()
 
@@ -72,4 +72,27 @@ def test_bad_files_keep_serving(page, cli_server, bad_files, ensemble_file, cons
     assert "does_not_exist.h5" in out and "hoomd" in out and "corrupt.h5" in out, out
     assert "Traceback" not in out, out
     assert cli_server.alive()
+    assert not js_errors(console), console
+
+
+def test_paths_outside_the_data_root_are_refused(page, cli_server, ensemble_file, tmp_path_factory, console):
+    """Outside --data-dir (directly, by `..` or through a symlink) the page gets one message, existing or not."""
+    base = tmp_path_factory.getbasetemp()
+    links = tmp_path_factory.mktemp("links")
+    (links / "passwd.h5").symlink_to("/etc/passwd")
+    (links / "nowhere.h5").symlink_to("/nonexistent/nowhere.h5")
+    goto_app(page, cli_server.url)
+    alert = page.locator(".fc-error")
+    seen = set()
+    for path in ("/etc/passwd", "/nonexistent/nowhere.h5", "/".join([str(base), *[".."] * len(base.parts), "etc/passwd"]), links / "passwd.h5",
+                 links / "nowhere.h5"):
+        _open(page, path)
+        expect(alert).to_contain_text(f"expected a file inside the data directory {base.resolve()}, got '{path}'")
+        seen.add(alert.inner_text().replace(str(path), "P"))
+        assert cli_server.alive()
+    assert len(seen) == 1, seen  # the same words whether the path exists, is a file, or not
+    _open(page, ensemble_file)  # inside the root: opens
+    expect(alert).to_be_hidden()
+    expect(page.locator(".n-clusters")).to_be_visible()
+    assert "Traceback" not in cli_server.output
     assert not js_errors(console), console
