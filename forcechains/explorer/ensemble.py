@@ -23,6 +23,9 @@ from ..io import group_names, open_store, read_packing
 MIN_PIECE_GRAINS = 40  # halving stops before a piece holds fewer grains than this
 MAX_LEVELS = 5  # the paper's five sizes
 HIST_PACKINGS = 20  # P(F) of a set uses at most this many packings (each needs a contact search)
+# Samples kept per file (shared by the sessions); `forcechains bench app --cache` lowers it so that
+# sample switches miss the cache, as they do on an ensemble of many packings.
+SAMPLE_CACHE = max(1, int(os.environ.get("FORCECHAINS_APP_CACHE", "4")))
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,7 @@ class Ensemble:
             return read_packing(f, f"packings/{set_name}/{index:06d}")
 
     def sample(self, set_name, index, levels=None) -> Sample:
-        """Contacts and subsystem pieces of one packing (cached, at most 4 samples)."""
+        """Contacts and subsystem pieces of one packing (cached, at most SAMPLE_CACHE samples)."""
         key = (set_name, int(index))
         with self._lock:
             if key in self._samples:
@@ -122,7 +125,7 @@ class Ensemble:
         with self._lock:
             self._samples[key] = sample
             self._order.append(key)
-            while len(self._order) > 4:
+            while len(self._order) > SAMPLE_CACHE:
                 old = self._order.pop(0)
                 del self._samples[old]
                 self._label_index = {k: v for k, v in self._label_index.items() if k[:2] != old}
