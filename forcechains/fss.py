@@ -13,26 +13,25 @@ this module read the same samples differently (docs/fss.md):
 - ``peak_position``: its position, f_c + b N^{-1/(2 nu)};
 - ``collapse``: the collapse of m2(f, N) itself (scaling.fit_collapse).
 
-Every estimator is fitted again with the smallest sizes dropped one by one (the drift), and its
-value is the drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) through the two largest
-L_min; the systematic error is the distance of that extrapolation from the last fit, i.e. the
-size of the correction that was removed. Fits with a correction to scaling (exponent omega
-profiled over OMEGAS, in the amplitude and, for the collapse, in the scaling variable) are
-reported beside it as a cross-check. Statistical errors come from one bootstrap over the table's
-independent units, shared by all estimators. The estimators are not independent (same samples),
-so the combination is an inverse-variance mean whose error is never below the best single total
-error, and is widened by the Birge ratio when they disagree.
+Every estimator is fitted again with the smallest sizes dropped one by one (the drift). Its value
+is the fit on the largest sizes that still leave a degree of freedom to test it; its systematic
+error is the largest change to a neighbouring drift row together with that change's own
+uncertainty. The drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) and fits with a
+correction to scaling (exponent omega profiled over OMEGAS, in the amplitude and, for the
+collapse, in the scaling variable) are reported beside it as cross-checks. Statistical errors come
+from one bootstrap over the table's independent units, shared by all estimators. The estimators
+are not independent (same samples), so the combination is an inverse-variance mean whose error is
+never below the best single total error, and is widened by the Birge ratio when they disagree.
 
 Units: f in units of each sample's own mean force, N in bonds, L = sqrt(N) in the drift.
 """
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 from scipy.stats import chi2 as chi2_dist
 
 from . import _check, scaling
@@ -103,7 +102,8 @@ class Analysis:
 
     phi, nu, fc and *_stat, *_sys, *_total_err : the combination (see the module docstring)
     converged : False when any diagnostic fired; diagnostics : the reasons, in words
-    estimates : every Estimate (available or not); collapse : the central scaling.CollapseFit
+    estimates : every Estimate (available or not); collapse : the central scaling.CollapseFit, or
+        None where the collapse found no window (its Estimates say why)
     drift : the collapse refitted on every contiguous size range (rows of dicts)
     family : which shape family was used; compare : rows {quantity, value, sigma}
     """
@@ -131,9 +131,9 @@ class Analysis:
         return float(np.hypot(getattr(self, f"{q}_stat"), np.nan_to_num(getattr(self, f"{q}_sys"))))
 
     def to_dict(self) -> dict:
-        out = {"collapse": self.collapse.to_dict()}
+        out = {"collapse": None if self.collapse is None else self.collapse.to_dict()}
         # The collapse's own keys stay available at the top level under their old names ...
-        out.update({k: v for k, v in out["collapse"].items() if k not in ("phi", "nu", "fc")})
+        out.update({k: v for k, v in (out["collapse"] or {}).items() if k not in ("phi", "nu", "fc")})
         # ... but phi, nu, fc and their errors are now the combined estimate.
         for q in QUANTITIES:
             out[q] = getattr(self, q)
@@ -251,7 +251,7 @@ def _peak(f, m2):
 class _Observables:
     """Per-size observables of one (re)weighting of the samples."""
 
-    def __init__(self, table, spans, weights=None, bandwidth=None, f_star=None):
+    def __init__(self, table, spans, weights=None, bandwidth=None):
         s = table.sizes.shape[0]
         w = weights if weights is not None else [np.ones(table.samples[q].shape[0]) if table.samples is not None
                                                  else None for q in range(s)]
@@ -261,9 +261,7 @@ class _Observables:
             curves = list(table.m2)
         peaks = np.array([_peak(table.f, c) for c in curves])
         self.peak_height, self.peak_position = peaks[:, 0], peaks[:, 1]
-        self.curves = curves
-        self.spans = spans is not None
-        if not self.spans:
+        if spans is None:
             return
         ms = [_wmean_std(table.f_span[q][spans[q]], w[q][spans[q]]) for q in range(s)]
         self.span_mean = np.array([m for m, _ in ms])
@@ -272,15 +270,15 @@ class _Observables:
         self._w = [w[q][spans[q]] for q in range(s)]
         self._n = [w[q].sum() for q in range(s)]
         self.bandwidth = self.span_width * SLOPE_BANDWIDTH if bandwidth is None else bandwidth
-        self.f_star = f_star
 
     def probability(self, q, f):
         """Spanning probability of size q at thresholds f: the weighted fraction with f_span >= f,
         linear between the order statistics (so that two sizes' curves cross at one point)."""
         order = np.argsort(self._f[q])
         fs, ws = self._f[q][order], self._w[q][order]
+        spanning = float(ws.sum() / self._n[q])  # samples that never span never count
         below = (np.cumsum(ws) - 0.5 * ws) / self._n[q]
-        return 1.0 - np.interp(f, fs, below, left=0.0, right=float(ws.sum() / self._n[q]))
+        return spanning - np.interp(f, fs, below, left=0.0, right=spanning)
 
     def span_slope(self, f_star):
         """-dP/df at f_star of every size: the weighted fraction of f_span within f_star +- h over 2h."""
@@ -468,8 +466,11 @@ def _run_spec(spec, table, fam, central, replicas):
                             accepted=bool(np.isfinite(v[q]) and size <= MAX_CORRECTION))
                        for om, v, r, c2, dof, size in corr]
         value, stat = rows[use]["value"], rows[use]["stat"]
-        others = [rows[i]["value"] for i in (use - 1, use + 1) if 0 <= i < len(rows)]
-        sys = abs(value - others[0]) if others else np.nan
+        # The drift to the neighbouring rows (one size more, one fewer) and its own uncertainty:
+        # a small change between two noisy rows is no proof of convergence.
+        steps = [float(np.hypot(value - rows[i]["value"], _half_width(drift[use][2][q] - drift[i][2][q])))
+                 for i in (use - 1, use + 1) if 0 <= i < len(rows)]
+        sys = max(steps) if steps else np.nan
         nmins = [r["n_min"] for r in rows]
         extrap = _extrapolate(nmins, [r["value"] for r in rows])
         extrap_stat = _half_width([_extrapolate(nmins, [d[2][q][i] for d in drift]) for i in range(len(replicas))])
@@ -560,7 +561,7 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
     use = max([q0 for q0, _ in base if s - q0 >= 3], default=0)
     fit = scaling.fit_collapse(subset(table, np.arange(use, s)), bootstrap=bootstrap, rng=rng,
                                start=None, **kwargs)
-    prev = [r for q0, r in base if q0 == use - 1] or [r for q0, r in base if q0 == use + 1]
+    neighbours = [r for q0, r in base if q0 in (use - 1, use + 1)]
     corr = []
     for om in omegas:
         try:
@@ -576,7 +577,11 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
         value = getattr(fit, name)
         stat = getattr(fit, f"{name}_err")
         spread = [c[qn] - value for c in corr if c["accepted"]]
-        sys_parts = [getattr(fit, f"{name}_sys_window"), abs(prev[0][qn] - value) if prev else np.nan,
+        # The drift to the neighbouring size ranges and its uncertainty (nested ranges: the
+        # variance of the difference is about the difference of the variances).
+        steps = [float(np.hypot(r[qn] - value, np.sqrt(abs(stat ** 2 - np.nan_to_num(r[f"{qn}_err"]) ** 2))))
+                 for r in neighbours]
+        sys_parts = [getattr(fit, f"{name}_sys_window"), max(steps) if steps else np.nan,
                      float(np.sqrt(np.mean(np.square(spread)))) if spread else np.nan]
         sys = float(np.sqrt(np.nansum(np.square(sys_parts)))) if np.any(np.isfinite(sys_parts)) else np.nan
         drift = [dict(n_min=r["n_min"], n_max=r["n_max"], value=r.get(qn), stat=r.get(f"{qn}_err"),
@@ -685,12 +690,11 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     # spanning probabilities (the collapse's f_c without spanning data).
     f_star = np.nan
     if spans is not None:
-        f_star = central.crossing(work.sizes.shape[0] - 2, work.sizes.shape[0] - 1, central.span_mean[-1],
-                                  central.span_width[-2])
+        r = work.sizes.shape[0] - 1
+        q = int(np.nonzero(fam[:r] == fam[r])[0].max())  # the largest size of the same shape family
+        f_star = central.crossing(q, r, central.span_mean[r], central.span_width[q])
     if not np.isfinite(f_star):
         f_star = scaling.fit_collapse(work, systematics=False, **kwargs).f_c
-    if spans is not None:
-        central.f_star = f_star
     reps = [_Observables(work, spans, w, central.bandwidth if spans is not None else None) for w in weights]
     estimates = []
     for spec in _specs(f_star):
@@ -711,10 +715,16 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
         estimates.append(_crossing_estimate(work, central, reps, fam))
     cb = max(bootstrap // 10, 2) if collapse_bootstrap is None else _check.integer("collapse_bootstrap", collapse_bootstrap, minimum=0)
     cw = [[w[q] for q in collapse_idx] for w in weights[:cb]]
-    col, fit, drift = _collapse_estimates(subset(work, collapse_idx), cw, kwargs, OMEGAS if corrections else (),
-                                          bootstrap, rng)
+    try:
+        col, fit, drift = _collapse_estimates(subset(work, collapse_idx), cw, kwargs, OMEGAS if corrections else (),
+                                              bootstrap, rng)
+    except InvalidInputError as exc:
+        col, fit, drift = [Estimate("collapse", q, reason=str(exc)) for q in QUANTITIES], None, ()
     estimates.extend(col)
-    if fit.quality > S_BAD:
+    if not any(e.ok for e in estimates):
+        raise InvalidInputError("table: expected data that some estimator can use, got none: "
+                                + "; ".join(sorted({f"{e.name}: {e.reason}" for e in estimates})))
+    if fit is not None and fit.quality > S_BAD:
         diagnostics.append(f"the collapse is poor: S = {fit.quality:.1f} > {S_BAD:g} in its window")
     if work.samples is None:
         diagnostics.append("no per-sample data: only the collapse could run, and its parametric bootstrap ignores the "

@@ -15,7 +15,7 @@ from forcechains.sources.percolation import percolation_table
 
 @pytest.fixture(scope="module")
 def perc():
-    return percolation_table("triangular", (8, 12, 16, 24), 150, seed=5)
+    return percolation_table("triangular", (8, 12, 16, 24), 150, seed=5, f_grid=np.linspace(0.8, 1.9, 111))
 
 
 @pytest.fixture(scope="module")

@@ -5,10 +5,9 @@ Exact values: phi = gamma / (2 nu) = (43/18) / (8/3) = 43/48 = 0.8958 and nu = 4
 1979; Nienhuis 1982), p_c = 2 sin(pi/18) = 0.347296 (Sykes & Essam 1964), so with U(0,1) forces
 f_c = 2 (1 - p_c) = 1.3054 in units of the mean force.
 
-Sizes and window follow the evidence in docs/collapse.md: L = 16 biases nu by about +0.1 (the
-known naive-collapse bias), so the default-suite control uses L = 32, 64, 128; at these sizes phi
-is still biased by about +0.015 (0.895-0.899 with L = 48 ... 256), which the reported systematic
-error (dropping the smallest size) covers. The slow test uses L = 64, 128, 256.
+`forcechains collapse` runs the full analysis (docs/fss.md): the collapse, the spanning and peak
+estimators and their size drift, combined. The default-suite control uses L = 32, 64, 128, the
+slow test L = 64, 128, 256.
 """
 import json
 import math
@@ -28,23 +27,29 @@ def _control(tmp_path, capsys, sizes, samples, extra=()):
             "--grid", "0.9", "1.7", "321", "--out", out]
     assert main(argv) == 0
     capsys.readouterr()
-    assert main(["collapse", out, "--json", "--bootstrap", "40", *extra]) == 0
+    assert main(["collapse", out, "--json", "--bootstrap", "40", "--compare", "4/3", "1.6", *extra]) == 0
     return json.loads(capsys.readouterr().out)
 
 
 def _check(fit, phi_tol):
+    """The combined estimate (forcechains.fss) is near the exact values, and its total error covers them."""
     pc = 1 - fit["fc"] / 2
-    pc_err = fit["fc_err"] / 2
-    report = (f"phi={fit['phi']:.4f}+-{fit['phi_err']:.4f}+-{fit['phi_sys']:.4f} nu={fit['nu']:.3f}+-{fit['nu_err']:.3f}"
-              f"+-{fit['nu_sys']:.3f} p_c={pc:.4f}+-{pc_err:.4f} S={fit['quality']:.2f}")
+    report = (f"phi={fit['phi']:.4f}+-{fit['phi_total_err']:.4f} nu={fit['nu']:.3f}+-{fit['nu_total_err']:.3f} "
+              f"p_c={pc:.4f}+-{fit['fc_total_err'] / 2:.4f} converged={fit['converged']} {fit['diagnostics']}")
     print(report)
+    assert fit["phi_total_err"] == pytest.approx(math.hypot(fit["phi_err"], fit["phi_sys"]))
     assert abs(fit["nu"] - NU) <= 0.1, report
-    assert abs(pc - P_C) <= 0.01, report
-    assert abs(pc - P_C) <= 3 * math.hypot(pc_err, fit["fc_sys"] / 2) + 1e-3, report
+    assert abs(pc - P_C) <= 0.002, report
     assert abs(fit["phi"] - PHI) <= phi_tol, report
-    # the truth lies within the reported total (statistical + systematic) error
-    assert abs(fit["phi"] - PHI) <= 2 * math.hypot(fit["phi_err"], fit["phi_sys"]), report
-    assert abs(fit["nu"] - NU) <= 2 * math.hypot(fit["nu_err"], fit["nu_sys"]), report
+    # the truth lies within twice the reported total (statistical + systematic) error
+    for q, exact in (("phi", PHI), ("nu", NU), ("fc", 2 * (1 - P_C))):
+        assert abs(fit[q] - exact) <= 2 * fit[f"{q}_total_err"], report
+    # the estimators that need per-sample spanning data ran
+    ran = {(e["name"], e["quantity"]) for e in fit["estimators"] if e["available"]}
+    assert {("span_width", "nu"), ("span_crossing", "fc"), ("peak_height", "phi"), ("collapse", "nu")} <= ran, ran
+    # 4/3 and 1.6 are told apart: 1.6 lies further from the estimate, in total sigma
+    sig = {round(c["reference"], 3): c["sigma"] for c in fit["compare"]}
+    assert sig[1.6] > sig[1.333] + 1, sig
 
 
 @pytest.mark.timeout(300)
