@@ -251,14 +251,13 @@ def _peak(f, m2):
 class _Observables:
     """Per-size observables of one (re)weighting of the samples."""
 
-    def __init__(self, table, spans, weights=None, bandwidth=None):
+    def __init__(self, table, spans, weights=None, bandwidth=None, curves=None):
         s = table.sizes.shape[0]
         w = weights if weights is not None else [np.ones(table.samples[q].shape[0]) if table.samples is not None
                                                  else None for q in range(s)]
-        if table.samples is not None:
-            curves = [w[q] @ table.samples[q] / w[q].sum() for q in range(s)]
-        else:
-            curves = list(table.m2)
+        if curves is None:
+            curves = [w[q] @ table.samples[q] / w[q].sum() for q in range(s)] if table.samples is not None \
+                else list(table.m2)
         peaks = np.array([_peak(table.f, c) for c in curves])
         self.peak_height, self.peak_position = peaks[:, 0], peaks[:, 1]
         if spans is None:
@@ -695,12 +694,14 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
         f_star = central.crossing(q, r, central.span_mean[r], central.span_width[q])
     if not np.isfinite(f_star):
         f_star = scaling.fit_collapse(work, systematics=False, **kwargs).f_c
-    reps = [_Observables(work, spans, w, central.bandwidth if spans is not None else None) for w in weights]
+    if work.samples is not None:
+        reps = [_Observables(work, spans, w, central.bandwidth if spans is not None else None) for w in weights]
+    else:  # means only: parametric replicas of each curve (thresholds independent)
+        reps = [_Observables(work, None, curves=work.m2 + work.m2_err * rng.standard_normal(work.m2.shape))
+                for _ in range(bootstrap)]
     estimates = []
     for spec in _specs(f_star):
-        if work.samples is None:
-            reason = "the table has no per-sample data (e.g. a CSV of means)"
-        elif spec.uses_spans and spans is None:
+        if spec.uses_spans and spans is None:
             reason = span_reason
         elif not reps:
             reason = "needs a bootstrap (bootstrap >= 2)"
@@ -727,8 +728,8 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     if fit is not None and fit.quality > S_BAD:
         diagnostics.append(f"the collapse is poor: S = {fit.quality:.1f} > {S_BAD:g} in its window")
     if work.samples is None:
-        diagnostics.append("no per-sample data: only the collapse could run, and its parametric bootstrap ignores the "
-                           "correlation of m2 between thresholds")
+        diagnostics.append("no per-sample data: the spanning estimators could not run, and the parametric bootstrap "
+                           "of the others ignores the correlation of m2 between thresholds")
 
     result = {}
     for q in QUANTITIES:

@@ -92,11 +92,12 @@ def test_table_without_spanning_data_says_why(perc):
     assert any(e.ok for e in a.estimates if e.name == "peak_height")
 
 
-def test_table_of_means_runs_the_collapse_only_and_is_not_converged(perc):
+def test_table_of_means_is_never_converged(perc):
     means = M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err)
     a = fss.analyse(means, bootstrap=6, corrections=False)
     assert not a.converged and any("per-sample" in m for m in a.diagnostics)
-    assert all(e.ok == (e.name == "collapse") for e in a.estimates)
+    ok = {(e.name, e.quantity) for e in a.estimates if e.ok}
+    assert {("peak_height", "phi"), ("collapse", "nu")} <= ok and not any(n.startswith("span_") for n, _ in ok)
 
 
 def test_bad_input(perc):
