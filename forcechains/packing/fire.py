@@ -25,7 +25,11 @@ periodic square cell.
    factorisation is reused while each step cuts that norm a hundredfold. Newton works on the
    absolute positions that are stored, so the residual a user recomputes from the file is the
    one reached here. Finally the rattlers (fewer than 3 contacts, iteratively) are moved
-   straight out of their last tiny overlaps, which only lowers H.
+   straight out of their last tiny overlaps, which only lowers H. A rattler that cannot be
+   moved out on its own (caged: squeezed between two load-bearing grains by nearly opposite
+   contacts, a third neighbour just out of reach) still pushes on the network, so Newton's
+   state is discarded and FIRE, which moves every grain, goes on until the contacts settle
+   (counted in info["rattler_restarts"]).
 """
 from __future__ import annotations
 
@@ -99,6 +103,7 @@ def minimize_enthalpy(
     x = None
     newton_iterations = 0
     newton_tries = 0
+    rattler_restarts = 0
     next_newton = newton_below
     polished = at_floor = False
     stall_from = -1
@@ -124,17 +129,18 @@ def minimize_enthalpy(
             newton_tries += 1
             t1, c1 = time.perf_counter(), time.process_time()
             x = _absolute(s, float(fstate[0]))
-            box, its, polished, at_floor = _newton_polish(x, radii, float(fstate[0]), code, target, c, skin,
-                                                          residual_tol, pressure_tol)
+            box, its, polished, at_floor, caged = _newton_polish(x, radii, float(fstate[0]), code, target, c,
+                                                                 skin, residual_tol, pressure_tol)
             newton_iterations += its
+            rattler_restarts += caged
             newton_s += time.perf_counter() - t1
             newton_cpu += time.process_time() - c1
             if polished or at_floor:
                 # at the float64 floor FIRE cannot do better either: keep Newton's state
                 fstate[0] = box
                 break
-            # Newton could not finish (an unstable state, or a rattler it cannot free): its steps
-            # are discarded and FIRE goes on from where it was
+            # Newton could not finish (an unstable state, or a caged rattler it cannot free): its
+            # steps are discarded and FIRE goes on from where it was
             x = None
             if out[0] == 1.0:
                 break
@@ -157,6 +163,7 @@ def minimize_enthalpy(
         "newton_attempts": newton_tries,
         "newton_converged": bool(polished),
         "newton_at_floor": bool(at_floor),
+        "rattler_restarts": rattler_restarts,
         "wall_s": wall,
         "fire_s": fire_s,
         "newton_s": newton_s,
@@ -234,6 +241,19 @@ def _gradient(st, n, box, target, c):
     st["merit"] = float(np.sum(net[live] ** 2) + st["g_u"] ** 2)
 
 
+def _residual_all_contacts(st, n):
+    """packing_stats' residual: max |net force, every touching pair counted| over non-rattlers
+    / <F> over the bonds of the load-bearing network."""
+    touch = st["force"] > 0.0
+    if not st["bond"].any():
+        return math.inf
+    fvec = st["force"][touch, None] * st["normal"][touch]
+    net = _scatter(n, st["pi"][touch], st["pj"][touch], fvec)
+    live = ~st["rattler"]
+    fmax = float(np.hypot(net[live, 0], net[live, 1]).max()) if live.any() else 0.0
+    return fmax / float(st["force"][st["bond"]].mean())
+
+
 def _factor(st, n, box, target, c):
     """Factorise the Hessian of the enthalpy on the load-bearing grains, or None if unstable.
 
@@ -306,7 +326,9 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     """Newton iterations on the load-bearing network, then rattlers moved out of contact.
 
     Works on absolute positions x (modified in place); returns (box, iterations, success,
-    at_floor), at_floor meaning that it stopped in rounding noise short of the tolerances.
+    at_floor, caged), at_floor meaning that it stopped in rounding noise short of the
+    tolerances, caged that it stopped there but a rattler it could not move out of contact
+    pushes the network by more than residual_tol (then at_floor is False: not a floor).
     A factorisation is reused (chord steps) while each step still cuts the squared gradient
     norm a hundredfold, and redone otherwise or when the rattlers change. Each step is damped
     (halved up to 6 times) until the squared gradient norm decreases, and kept below skin / 4
@@ -318,7 +340,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
     it = 0
     success = False
     solver = None
-    at_floor = False
+    at_floor = caged = False
     while it < max_iter:
         # the margin covers the summation order of contacts.packing_stats (1e-16 relative)
         if st["residual"] <= 0.9 * residual_tol and abs(st["pressure_error"]) <= 0.9 * pressure_tol:
@@ -358,8 +380,13 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
                 mean_overlap = float(np.mean(st["rsum"][b] - st["length"][b])) if b.any() else 0.0
                 floor = 3.0 * (1.0 if code == 0 else 1.5) * float(np.spacing(box)) / max(mean_overlap, 1e-300)
                 at_floor = st["residual"] <= 30.0 * floor
-                if at_floor:
-                    _clear_rattlers(x, box, st)
+                if at_floor and not _clear_rattlers(x, box, st):
+                    # the residual above leaves out the rattlers' contacts; a caged rattler keeps
+                    # one and pushes its load-bearing neighbour (the 1e-6 slack keeps every state
+                    # that make_packing would accept)
+                    st = _backbone(x, radii, box, code, target, c, skin)
+                    caged = _residual_all_contacts(st, n) > (1.0 + 1e-6) * residual_tol
+                    at_floor = not caged
                 break
             solver = None
             continue
@@ -368,4 +395,4 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
         x[:] = x_try
         box = box_try
         st = _backbone(x, radii, box, code, target, c, skin)
-    return box, it, success, at_floor
+    return box, it, success, at_floor, caged
