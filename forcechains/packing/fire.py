@@ -384,7 +384,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
                     # the residual above leaves out the rattlers' contacts; a caged rattler keeps
                     # one and pushes its load-bearing neighbour (the 1e-6 slack keeps every state
                     # that make_packing would accept)
-                    st = _backbone(x, radii, box, code, target, c, skin)
+                    st = _backbone(x.copy(), radii, box, code, target, c, skin)
                     caged = _residual_all_contacts(st, n) > (1.0 + 1e-6) * residual_tol
                     at_floor = not caged
                 break
