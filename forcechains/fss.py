@@ -357,7 +357,9 @@ def _power_fits(n, ys, e, fam, form="power", omega=None, sign=1.0):
         coefs.append(coef)
         chis.append(float(res @ res))
     dof = n.shape[0] - A.shape[1] - 1
-    kappa = np.where(good, kappa, np.nan)
+    # an exponent on the edge of its search range is no estimate
+    edge = (kappa <= _KAPPAS[1]) | (kappa >= _KAPPAS[-2])
+    kappa = np.where(good & ~edge, kappa, np.nan)
     return kappa, np.array(coefs), np.where(good, chis, np.nan), dof
 
 
@@ -411,7 +413,7 @@ def _specs(f_star):
 def _fit_values(spec, n, ys, e, fam, omega=None):
     """Fits of spec's model to every row of ys: ({quantity: (R,) values}, chi2 (R,), dof, correction sizes (R,))."""
     k, coef, c2, dof = _power_fits(n, ys, e, fam, spec.form, omega, spec.sign)
-    values = {"nu": 0.5 / k, "phi": k, "fc": coef[:, 0]}
+    values = {"nu": 0.5 / k, "phi": k, "fc": np.where(np.isfinite(k), coef[:, 0], np.nan)}
     size = np.array([_correction_size(n, fam, c, spec.form, omega, kk) for c, kk in zip(coef, k)]) \
         if omega is not None else np.zeros(k.shape[0])
     return {q: values[q] for q in spec.quantities}, c2, dof, size
@@ -454,9 +456,10 @@ def _run_spec(spec, table, fam, central, replicas):
 
     drift = [(q0,) + fit_all(np.arange(q0, s)) for q0 in range(0, s - spec.min_sizes + 1)]
     corr = [(om,) + fit_all(np.arange(s), om) for om in OMEGAS] if s >= spec.min_sizes + 2 else []
-    # The estimate: the fit on the largest sizes that still leave a degree of freedom to test it;
-    # its systematic error is the change caused by the last size dropped.
+    # The estimate: the fit on the largest sizes that still leave a degree of freedom to test it.
     use = max([i for i, d in enumerate(drift) if d[4] >= 1], default=0)
+    # The same number of sizes one size further down: how much the window itself still moves.
+    slide = fit_all(np.arange(use - 1, s - 1)) if use >= 1 else None
     out = []
     for q in spec.quantities:
         rows = [dict(n_min=float(n[q0]), n_max=float(n[-1]), value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof,
@@ -469,14 +472,20 @@ def _run_spec(spec, table, fam, central, replicas):
         # a small change between two noisy rows is no proof of convergence.
         steps = [float(np.hypot(value - rows[i]["value"], _half_width(drift[use][2][q] - drift[i][2][q])))
                  for i in (use - 1, use + 1) if 0 <= i < len(rows)]
+        if slide is not None:
+            steps.append(float(np.hypot(value - slide[0][q], _half_width(drift[use][2][q] - slide[1][q]))))
         sys = max(steps) if steps else np.nan
         nmins = [r["n_min"] for r in rows]
         extrap = _extrapolate(nmins, [r["value"] for r in rows])
         extrap_stat = _half_width([_extrapolate(nmins, [d[2][q][i] for d in drift]) for i in range(len(replicas))])
         rows.append(dict(n_min=None, n_max=float(n[-1]), value=extrap, stat=extrap_stat, form="extrapolated 1/L_min -> 0"))
+        if slide is not None:
+            rows.append(dict(n_min=float(n[use - 1]), n_max=float(n[-2]), value=slide[0][q], stat=_half_width(slide[1][q]),
+                             chi2=slide[2], dof=slide[3], form="power law, window one size down"))
         total = float(np.hypot(stat, sys)) if np.isfinite(stat) and np.isfinite(sys) else np.nan
         reason = "" if np.isfinite(value) and np.isfinite(total) else (
-            "no error: too few sizes for a drift" if np.isfinite(value) else "the fit did not converge")
+            "no error: too few sizes for a drift" if np.isfinite(value)
+            else "no fit: the exponent lies on the edge of its search range")
         out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(s_ for s_ in n[rows[use]["n_min"] <= n].tolist()),
                             tuple(rows), tuple(corrections), reason, "drift"))
     return out
@@ -539,6 +548,8 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
 
     rows, fits = [], {}
     ranges = [(q0, s) for q0 in range(0, s - 1)] + [(0, q1) for q1 in range(s - 1, 1, -1)]
+    if s > 3 and (s - 4, s - 1) not in ranges:  # the estimate's window slid one size down
+        ranges.append((s - 4, s - 1))
     for q0, q1 in ranges:
         idx = np.arange(q0, q1)
         row = dict(n_min=float(n[q0]), n_max=float(n[q1 - 1]))
@@ -560,7 +571,9 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
     use = max([q0 for q0, _ in base if s - q0 >= 3], default=0)
     fit = scaling.fit_collapse(subset(table, np.arange(use, s)), bootstrap=bootstrap, rng=rng,
                                start=None, **kwargs)
-    neighbours = [r for q0, r in base if q0 in (use - 1, use + 1)]
+    # the neighbouring size ranges: one size more, one fewer, and the window slid one size down
+    neighbours = [(r, True) for q0, r in base if q0 in (use - 1, use + 1)]
+    neighbours += [(r, False) for (q0, q1), r in zip(ranges, rows) if (q0, q1) == (use - 1, s - 1) and "phi" in r]
     corr = []
     for om in omegas:
         try:
@@ -570,16 +583,21 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
                              shift=c.shift, accepted=bool(c.quality <= scaling.SYS_MAX_QUALITY * max(fit.quality, 1.0))))
         except InvalidInputError as exc:
             corr.append(dict(omega=om, error=str(exc), accepted=False))
+    edges = [scaling.PHI_BOX[0], scaling.PHI_BOX[1]], [scaling.NU_BOX[0], scaling.NU_BOX[1]]
+    at_edge = any(abs(v - e) <= 0.01 * abs(e) for v, es in ((fit.phi, edges[0]), (fit.nu, edges[1])) for e in es)
     estimates = []
     for k, qn in enumerate(QUANTITIES):
         name = {"fc": "f_c"}.get(qn, qn)
         value = getattr(fit, name)
         stat = getattr(fit, f"{name}_err")
         spread = [c[qn] - value for c in corr if c["accepted"]]
-        # The drift to the neighbouring size ranges and its uncertainty (nested ranges: the
-        # variance of the difference is about the difference of the variances).
-        steps = [float(np.hypot(r[qn] - value, np.sqrt(abs(stat ** 2 - np.nan_to_num(r[f"{qn}_err"]) ** 2))))
-                 for r in neighbours]
+        # The drift to the neighbouring size ranges and its uncertainty: for nested ranges the
+        # variance of the difference is about the difference of the variances; the slid window
+        # shares only some sizes, so its variances are added.
+        steps = []
+        for r, nested in neighbours:
+            e2 = np.nan_to_num(r[f"{qn}_err"]) ** 2
+            steps.append(float(np.hypot(r[qn] - value, np.sqrt(abs(stat ** 2 - e2) if nested else stat ** 2 + e2))))
         sys_parts = [getattr(fit, f"{name}_sys_window"), max(steps) if steps else np.nan,
                      float(np.sqrt(np.mean(np.square(spread)))) if spread else np.nan]
         sys = float(np.sqrt(np.nansum(np.square(sys_parts)))) if np.any(np.isfinite(sys_parts)) else np.nan
@@ -597,6 +615,8 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
                             shift=c.get("shift"), accepted=c["accepted"], error=c.get("error")) for c in corr]
         total = float(np.hypot(stat, np.nan_to_num(sys))) if np.isfinite(stat) else np.nan
         reason = "" if np.isfinite(total) else "no error: needs a bootstrap"
+        if at_edge:
+            reason = f"the collapse fit lies on the edge of its search box (phi {fit.phi:.3g}, nu {fit.nu:.3g})"
         estimates.append(Estimate("collapse", qn, value, stat, sys, total, tuple(n[use:].tolist()), tuple(drift),
                                   tuple(corrections), reason, "collapse"))
     for r in rows:
@@ -686,14 +706,17 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     weights = _weights(work, bootstrap, rng) if work.samples is not None and bootstrap else []
     central = _Observables(work, spans)
     # The slope of the spanning probability is read at the crossing of the two largest sizes'
-    # spanning probabilities (the collapse's f_c without spanning data).
+    # spanning probabilities (else the collapse's f_c, else the largest size's mean f_span).
     f_star = np.nan
     if spans is not None:
         r = work.sizes.shape[0] - 1
         q = int(np.nonzero(fam[:r] == fam[r])[0].max())  # the largest size of the same shape family
         f_star = central.crossing(q, r, central.span_mean[r], central.span_width[q])
-    if not np.isfinite(f_star):
-        f_star = scaling.fit_collapse(work, systematics=False, **kwargs).f_c
+    if spans is not None and not np.isfinite(f_star):
+        try:
+            f_star = scaling.fit_collapse(work, systematics=False, **kwargs).f_c
+        except InvalidInputError:
+            f_star = float(central.span_mean[-1])
     if work.samples is not None:
         reps = [_Observables(work, spans, w, central.bandwidth if spans is not None else None) for w in weights]
     else:  # means only: parametric replicas of each curve (thresholds independent)

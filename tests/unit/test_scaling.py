@@ -219,9 +219,15 @@ def test_cli_bad_tables_exit_2(tmp_path, capsys, content, message):
 
 def test_cli_window_without_data_exit_2(tmp_path, exact, capsys):
     path = _write_csv(tmp_path / "t.csv", [exact])
-    assert main(["collapse", path, "--window", "1e-6", "--bootstrap", "0"]) == 2
+    assert main(["collapse", path, "--window", "1e-6", "--bootstrap", "0", "--collapse-only"]) == 2
     err = capsys.readouterr().err
     assert "window" in err and err.count("\n") == 1
+    # the full analysis runs what it can and says why the collapse could not
+    assert main(["collapse", path, "--window", "1e-6", "--bootstrap", "8", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    col = [e for e in out["estimators"] if e["name"] == "collapse"]
+    assert col and all(not e["available"] and "window" in e["reason"] for e in col)
+    assert out["converged"] is False and out["collapse"] is None
     assert main(["collapse", str(tmp_path / "nope.csv")]) == 2
     assert "expected an existing file, got" in capsys.readouterr().err
 
