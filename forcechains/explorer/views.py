@@ -10,6 +10,7 @@ sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers 
 from __future__ import annotations
 
 import numpy as np
+from bokeh.core.property.validation import without_property_validation
 from bokeh.models import (BoxAnnotation, CDSView, ColumnDataSource, IndexFilter, Legend, LegendItem, LinearColorMapper,
                           Range1d, Span)
 from bokeh.plotting import figure
@@ -99,6 +100,9 @@ class PackingFigure:
         return self.fig.segment("x0", "y0", "x1", "y1", source=source, view=CDSView(filter=kept), line_width="w",
                                 line_cap="round", line_color={"field": "c", "transform": self.cmap}, level="overlay")
 
+    # Bokeh checks a list property item by item in Python (~40 ms for 20k kept-bond indices, with
+    # the GIL held, stalling every session); the arrays set here are int32/float numpy by construction.
+    @without_property_validation
     def show(self, network, colours, title=""):
         """Refill every source for `network`, with the bond colours (network order) already set.
 
@@ -129,6 +133,7 @@ class PackingFigure:
         self.fig.renderers = [r for r in self.fig.renderers if r is not old]
         self.fig.title.text = title
 
+    @without_property_validation
     def set_colours(self, colours):
         """Send only the colour column and the kept indices (`colours` per bond, network order; 0 = F <= f)."""
         c = np.asarray(colours, np.int32)[self.bonds.data["bond"]]
