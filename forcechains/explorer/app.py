@@ -28,6 +28,7 @@ import panel as pn
 from ..errors import ForceChainsError, InvalidInputError
 from . import views
 from .access import DataRoot
+from .ensemble import HIST_BINS
 from .state import ExplorerState
 
 pn.extension(notifications=False)
@@ -50,8 +51,10 @@ class Explorer:
 
     def __init__(self, path=None, backend="canvas", root=None):
         self.backend = backend
-        self.state = ExplorerState(root=root)
+        self._doc = pn.state.curdoc  # this session's document: background results are applied on it
+        self.state = ExplorerState(root=root, preparer=self._prepare_in_background)
         s = self.state
+        self._drawn = None  # the selection the packing and m2 views show
         self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
                                    sizing_mode="stretch_width")
         self.file_input = pn.widgets.TextInput(label="Ensemble file (HDF5)", value=str(path or ""), width=280,
@@ -69,6 +72,7 @@ class Explorer:
                                                           start=0.0, end=4.0, step=0.01, width=280,
                                                           css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
+        self.preparing = pn.pane.HTML("", width=280, height=22, css_classes=["fc-preparing"])
         self.info = pn.pane.HTML("", css_classes=["info"], width=640, min_height=44)
         self.packing = views.PackingFigure(backend=backend)
         self.packing_pane = pn.pane.Bokeh(self.packing.fig, css_classes=["packing-pane"], visible=False)
@@ -114,6 +118,7 @@ class Explorer:
         s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
         s.param.watch(self._on_message, ["message"])
         s.param.watch(self._on_fit_reset, ["fit"])
+        s.param.watch(self._on_ready, ["ready"])
         if path:
             self.open(path)
 
@@ -130,6 +135,7 @@ class Explorer:
 
     def open(self, path):
         t0 = time.perf_counter()
+        self._drawn = None
         try:
             ok = self.state.load(path)
         except ForceChainsError as exc:  # e.g. a piece of the file that cannot be read
@@ -146,6 +152,7 @@ class Explorer:
         self.alert.object = msg
         self.alert.visible = bool(msg)
         if msg:
+            self._set_loading(False)
             _log_error(msg)
 
     def _guard(self, fn, *args):
@@ -156,22 +163,62 @@ class Explorer:
             self.state.message = str(exc)
 
     def _rebuild_all(self):
-        self._guard(self._rebuild_packing)
-        self._guard(self._rebuild_m2)
+        self._draw_selection()
         self._guard(self._rebuild_collapse)
         self._guard(self._rebuild_universal)
+
+    # ------------------------------------------------------------------ background preparation
+    def _prepare_in_background(self, work, done):
+        """The state's preparer: `work()` in a thread, `done(result, error)` on this session's document.
+
+        A sample's contacts, pieces and LabelIndex take ~0.5 s at 10,000 grains; off the event
+        loop they stall neither this session's other controls nor any other session.
+        """
+        if self._doc is None:  # no server (--check, unit tests): here and now
+            try:
+                result, err = work(), None
+            except ForceChainsError as exc:
+                result, err = None, str(exc)
+            done(result, err)
+            return
+        self._set_loading(True)
+        _in_background("forcechains-prepare", self._doc, work, lambda result, err, wall: done(result, err))
+
+    def _set_loading(self, on):
+        # A line of text of fixed size: `loading` on the Bokeh panes, or showing a hidden spinner,
+        # re-lays out the page and its 10,000-disk figure in the browser (seconds per switch, measured).
+        self.preparing.object = "<i class='fc-preparing-on'>⏳ preparing the sample…</i>" if on else ""
+
+    def _on_ready(self, *events):
+        if self.state.ready:
+            self._draw_selection()
+
+    def _draw_selection(self):
+        """Redraw the packing and m2 views for the selection once it is prepared (else show it loading)."""
+        s = self.state
+        if not s.prepared:
+            self._set_loading(True)
+            return
+        key = self._selection_key()
+        if key == self._drawn:
+            self._set_loading(False)
+            return
+        t0 = time.perf_counter()
+        with pn.io.hold(self._doc):
+            self._drawn = key
+            self._guard(self._rebuild_packing)
+            self._guard(self._rebuild_m2)
+            self._set_loading(False)
+        _timing("selection", t0)
 
     # ------------------------------------------------------------------ packing view
     def _on_selection(self, *events):
         if self.state.ensemble is None:
             return
-        t0 = time.perf_counter()
-        with pn.io.hold():
-            self._guard(self._rebuild_packing)
-            self._guard(self._rebuild_m2)
-            if any(e.name == "set_name" for e in events):
+        if any(e.name == "set_name" for e in events):
+            with pn.io.hold():
                 self._guard(self._rebuild_collapse)
-        _timing("selection", t0)
+        self._draw_selection()
 
     def _rebuild_packing(self):
         s = self.state
@@ -247,7 +294,7 @@ class Explorer:
             notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
         self.m2_fig.title.text = f"m₂(f) · {s.set_name or ''}"
         if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
-            bins = np.linspace(0.0, 6.0, 61)
+            bins = HIST_BINS
             edges, density, n_pack = s.ensemble.force_histogram(s.set_name, bins)
             self.pf_src["normal"].data = views.hist_columns(edges, density)
             tangential = s.ensemble.force_histogram(s.set_name, bins, component="tangential")
@@ -515,7 +562,7 @@ class Explorer:
         controls = pn.Column(
             "### forcechains explorer",
             self.file_input, self.open_button,
-            self.set_select, self.sample_select, self.level_select, self.piece_select,
+            self.set_select, self.sample_select, self.level_select, self.piece_select, self.preparing,
             pn.layout.Divider(), self.f_slider, self.size_note,
             width=320,
         )

@@ -26,6 +26,7 @@ HIST_PACKINGS = 20  # P(F) of a set uses at most this many packings (each needs 
 # Samples kept per file (shared by the sessions); `forcechains bench app --cache` lowers it so that
 # sample switches miss the cache, as they do on an ensemble of many packings.
 SAMPLE_CACHE = max(1, int(os.environ.get("FORCECHAINS_APP_CACHE", "4")))
+HIST_BINS = np.linspace(0.0, 6.0, 61)  # P(F/<F>) bins of the m2 view
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,7 @@ class Ensemble:
         self._label_index = {}
         self._hist = {}
         self._hist_networks = {}
+        self._busy = {}  # key -> Lock: sessions asking for the same work at once wait for one computation
 
     # ------------------------------------------------------------------ what the file holds
     @property
@@ -102,6 +104,27 @@ class Ensemble:
         )
 
     # ------------------------------------------------------------------ per-sample work, cached
+    def _once(self, key):
+        with self._lock:
+            return self._busy.setdefault(key, threading.Lock())
+
+    def prepare(self, set_name, index, level=0, piece=0):
+        """All a selection needs before it is drawn: (Sample, the piece's LabelIndex or None if no such piece).
+
+        Blocking (~0.5 s at 10,000 grains), thread-safe, cached: the app runs it off the event
+        loop. It also computes the set's P(F), which the m2 view shows next to the sample.
+        """
+        with self._once(("sample", set_name, int(index))):
+            sample = self.sample(set_name, index)
+        li = None
+        if 0 <= level < len(sample.pieces) and 0 <= piece < len(sample.pieces[level]):
+            with self._once(("li", set_name, int(index), int(level), int(piece))):
+                li = self.label_index(set_name, index, level, piece, sample=sample)
+        with self._once(("hist", set_name)):
+            for component in ("normal", "tangential"):
+                self.force_histogram(set_name, HIST_BINS, component=component)
+        return sample, li
+
     def packing(self, set_name, index):
         with open_store(self.path) as f:
             return read_packing(f, f"packings/{set_name}/{index:06d}")
@@ -141,7 +164,7 @@ class Ensemble:
             levels += 1
         return levels
 
-    def label_index(self, set_name, index, level, piece):
+    def label_index(self, set_name, index, level, piece, sample=None):
         """The library's LabelIndex of one piece: labels and summary at any f without a new sweep."""
         from ..network import LabelIndex
 
@@ -149,7 +172,7 @@ class Ensemble:
         with self._lock:
             if key in self._label_index:
                 return self._label_index[key]
-        network = self.sample(set_name, index).pieces[level][piece]
+        network = (sample or self.sample(set_name, index)).pieces[level][piece]
         li = LabelIndex(network)
         with self._lock:
             self._label_index[key] = li

@@ -46,12 +46,18 @@ class ExplorerState(param.Parameterized):
     universal_sets = param.ListSelector(default=[], objects=[], doc="tables in the universal collapse")
     amplitudes = param.Dict(default={}, doc="per table: f_c, A (x scale), B (y scale) of the universal collapse")
     universal_fit = param.Parameter(default=None, doc="the last UniversalFit")
+    ready = param.Boolean(default=True, doc="False while the selected sample is being prepared in the background")
 
-    def __init__(self, path="", root=None, **params):
+    def __init__(self, path="", root=None, preparer=None, **params):
         params.setdefault("x_max", _default_x_max())
         super().__init__(**params)
         self.ensemble = None
         self.root = root  # an access.DataRoot: the files `load` may open (None: any file)
+        # preparer(work, done): run work() off the event loop, then done(result, error message or
+        # None) back on it. None: prepare here, blocking (unit tests, --check).
+        self.preparer = preparer
+        self._pending = None  # the selection being prepared; a result for any other is stale
+        self._held = None  # (selection, Sample, LabelIndex) shown: kept even if the shared cache drops it
         if path:
             self.load(path)
 
@@ -67,6 +73,7 @@ class ExplorerState(param.Parameterized):
             self.clear(str(exc))
             return False
         self.ensemble = ens
+        self._pending = self._held = None
         self.message = ""
         self.fit = None  # a fit of the previous file says nothing about this one
         names = ens.set_names
@@ -81,11 +88,15 @@ class ExplorerState(param.Parameterized):
             self._on_set()
         else:
             self.set_name = first
+        if self._pending is None:  # nothing left to prepare (a file of tables, or a cached sample)
+            self.ready = True
         return True
 
     def clear(self, message):
         """Forget the open file (nothing selected, no tables) and show `message`."""
         self.ensemble = None
+        self._pending = self._held = None
+        self.ready = True
         self.param.set_name.objects = []
         self.param.sample.objects = []
         self.param.universal_sets.objects = []
@@ -117,17 +128,16 @@ class ExplorerState(param.Parameterized):
         self.f_c = f_peak
         self.threshold = round(f_peak, 2)
 
+    def selection(self):
+        return (self.set_name, self.sample, self.level, self.piece)
+
     @param.depends("sample", watch=True)
     def _update_level_bounds(self):
         ens = self.ensemble
         if ens is None or self.sample is None:
             self.param.level.objects = [0]
             return
-        sample = ens.sample(self.set_name, self.sample)
-        self.param.level.objects = list(range(len(sample.pieces)))
-        if self.level not in self.param.level.objects:
-            self.level = 0
-        self._update_piece_bounds()
+        self._prepare()
 
     @param.depends("level", watch=True)
     def _update_piece_bounds(self):
@@ -135,6 +145,49 @@ class ExplorerState(param.Parameterized):
         self.param.piece.objects = list(range(n))
         if self.piece not in self.param.piece.objects:
             self.piece = 0
+        self._prepare()
+
+    @param.depends("piece", watch=True)
+    def _on_piece(self):
+        self._prepare()
+
+    def _prepare(self):
+        """Make the selected piece's contacts, pieces and LabelIndex available (in the background if possible)."""
+        ens, key = self.ensemble, self.selection()
+        if ens is None or self.sample is None or self.prepared or key == self._pending:
+            return
+        if self.preparer is None:
+            self._apply(key, ens.prepare(*key))
+            return
+        self._pending = key
+        self.ready = False
+        self.preparer(lambda: ens.prepare(*key), lambda result, err: self._prepared(ens, key, result, err))
+
+    def _prepared(self, ens, key, result, err):
+        if ens is not self.ensemble or key != self._pending:
+            return  # stale: another file or selection was chosen while this one was prepared
+        self._pending = None
+        if err:
+            self.message = err
+            return
+        self._apply(key, result)
+
+    def _apply(self, key, result):
+        sample, li = result
+        self.param.level.objects = list(range(len(sample.pieces)))
+        if li is None:  # no such level or piece in this sample: fall back to the periodic cell
+            with param.parameterized.batch_call_watchers(self):
+                self.level, self.piece = 0, 0
+            return
+        self._held = (key, sample, li)
+        self.ready = True
+
+    @property
+    def prepared(self) -> bool:
+        """Whether the selected piece can be drawn now (nothing to prepare counts as prepared)."""
+        if self.ensemble is None or self.sample is None:
+            return True
+        return self._held is not None and self._held[0] == self.selection()
 
     # ------------------------------------------------------------------ the selected network
     @property
@@ -143,9 +196,15 @@ class ExplorerState(param.Parameterized):
 
     def network(self):
         """The selected piece's ContactNetwork."""
+        held = self._held
+        if held is not None and held[0][:2] == (self.set_name, self.sample):
+            return held[1].pieces[self.level][self.piece]
         return self.ensemble.sample(self.set_name, self.sample).pieces[self.level][self.piece]
 
     def label_index(self):
+        held = self._held
+        if held is not None and held[0] == self.selection():
+            return held[2]
         return self.ensemble.label_index(self.set_name, self.sample, self.level, self.piece)
 
     def clusters_at(self, f=None):

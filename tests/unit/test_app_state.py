@@ -226,3 +226,51 @@ def test_unexpected_error_in_a_fit_thread_is_shown(small_ensemble, capsys):
     assert not app.fit_button.disabled
     err = capsys.readouterr().err
     assert "Traceback" in err and "forcechains app: error: ZeroDivisionError: division by zero" in err
+
+
+class _Queue:
+    """A preparer that runs nothing until told: stands in for the app's background thread."""
+
+    def __init__(self):
+        self.jobs = []
+
+    def __call__(self, work, done):
+        self.jobs.append((work, done))
+
+    def finish(self, k):
+        work, done = self.jobs[k]
+        done(work(), None)
+
+
+def test_preparation_in_background_drops_stale_results(small_ensemble):
+    q = _Queue()
+    s = ExplorerState(preparer=q)
+    s.load(str(small_ensemble))
+    assert len(q.jobs) == 1 and not s.ready and not s.prepared  # sample 0 is being prepared
+    q.finish(0)
+    assert s.ready and s.prepared and s.network().n_nodes == 128
+    s.sample = 1
+    s.sample = 2  # switched again before sample 1 was ready
+    assert len(q.jobs) == 3 and not s.ready
+    q.finish(1)  # the result for sample 1 arrives late: dropped
+    assert not s.ready and not s.prepared
+    q.finish(2)
+    assert s.ready and s.prepared and s.label_index() is s.ensemble.label_index(s.set_name, 2, 0, 0)
+    s.level = 1  # a new piece is prepared too; a failure becomes the message
+    work, done = q.jobs[-1]
+    done(None, "input: something went wrong")
+    assert s.message == "input: something went wrong" and not s.prepared
+
+
+def test_explorer_draws_only_prepared_selections(small_ensemble):
+    from forcechains.explorer.app import Explorer
+
+    app = Explorer(str(small_ensemble))  # no server: prepared here, drawn once
+    q = _Queue()
+    app.state.preparer = q
+    drawn = app._drawn
+    app.state.sample = 1
+    assert app._drawn == drawn and "preparing" in app.preparing.object  # old drawing stays, marked
+    q.finish(0)
+    assert app._drawn[2] == 1 and app.preparing.object == ""
+    assert app.packing.bonds.data["bond"].shape[0] == app.state.network().n_contacts
