@@ -8,6 +8,12 @@ collapse view. For every press it records, in the page (epoch ms): the keydown, 
 the new data in the figure's sources, the end of the paint that follows, and the server-side
 callback time printed by the app. Medians are printed; what dominates is the split
 server / transfer+decode / paint.
+
+`--sessions N` (N >= 2) measures the app under several users instead: N browser sessions on one
+server, session 1 switching samples over and over while the others press ArrowRight/Left on
+their threshold slider; it prints the median and max of the others' keydown -> painted times
+(a session that waits for another's sample preparation shows it here). `--cache K` keeps only K
+samples per file in the server so that switches miss the cache, as on an ensemble of many packings.
 """
 from __future__ import annotations
 
@@ -78,11 +84,13 @@ def bench_ensemble(n_particles, count=4):
 class Server:
     """`forcechains app FILE` in a subprocess with FORCECHAINS_APP_TIMING=1, its timing lines collected."""
 
-    def __init__(self, path):
+    def __init__(self, path, cache=None):
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             self.port = s.getsockname()[1]
         env = dict(os.environ, FORCECHAINS_APP_TIMING="1", PYTHONUNBUFFERED="1")
+        if cache is not None:
+            env["FORCECHAINS_APP_CACHE"] = str(cache)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "forcechains", "app", str(path), "--no-show", "--port", str(self.port)],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -144,6 +152,10 @@ def register(topics):
     p.add_argument("--n", type=int, default=10000, help="grains per packing")
     p.add_argument("--count", type=int, default=4, help="packings in the benchmark ensemble")
     p.add_argument("--backends", default="canvas,webgl")
+    p.add_argument("--sessions", type=int, default=1,
+                   help="N >= 2: N concurrent sessions, one switching samples, the others' threshold redraws timed")
+    p.add_argument("--file", default=None, help="serve this file instead of the cached benchmark ensemble")
+    p.add_argument("--cache", type=int, default=None, help="samples the server keeps per file (default: the app's)")
     p.add_argument("--json-out", default=None)
     p.set_defaults(run=run)
 
@@ -162,8 +174,34 @@ def run(a):
     if not Path(CHROMIUM).exists():
         raise InvalidInputError(f"bench app: expected chromium at {CHROMIUM} (apt-get install chromium), got none")
 
-    path = bench_ensemble(n, count)
-    server = Server(path)
+    sessions = _check.integer("--sessions", a.sessions, minimum=1)
+    cache = None if a.cache is None else _check.integer("--cache", a.cache, minimum=1)
+    if a.file is not None and not Path(a.file).is_file():
+        raise InvalidInputError(f"--file: expected an existing file, got {a.file!r}")
+    path = Path(a.file).resolve() if a.file else bench_ensemble(n, count)
+    if sessions >= 2:
+        import asyncio
+
+        from .app_sessions import run_sessions
+
+        server = Server(path, cache=cache)
+        try:
+            result = asyncio.run(run_sessions(server, sessions, presses, backends[0]))
+        finally:
+            server.stop()
+        result.update(file=str(path), cache=cache)
+        print(f"file: {path}  sessions: {sessions}  cache: {cache or 'default'}  backend: {backends[0]}")
+        print(f"sample switches in session 1: {result['switches']} (median {result['switch_median_ms']} ms to painted)")
+        for phase in ("quiet", "switching"):
+            r = result[phase]
+            print(f"threshold in the other {sessions - 1} sessions, session 1 {phase:9} ({r['n']} presses): "
+                  f"painted median {r['median_ms']} ms, max {r['max_ms']} ms; "
+                  f"data in browser median {r['data_median_ms']} ms, max {r['data_max_ms']} ms")
+        if a.json_out:
+            with open(a.json_out, "w") as fh:
+                json.dump(result, fh, indent=1)
+        return 0
+    server = Server(path, cache=cache)
     results = []
     try:
         with sync_playwright() as p:
