@@ -509,10 +509,11 @@ def _crossing_estimate(table, central, replicas, fam):
     vals = [row["value"] for row in rows]
     if not np.isfinite(vals[-1]):
         return Estimate("span_crossing", "fc", drift=tuple(rows), reason="the spanning probabilities do not cross")
-    # The crossings approach f_c from alternating or one side; take the last, with the change
-    # from the one before as its systematic error.
+    # The last crossing, with the change from the one before (and that change's own
+    # uncertainty) as its systematic error.
     stat = rows[-1]["stat"]
-    sys = abs(vals[-1] - vals[-2]) if len(vals) >= 2 and np.isfinite(vals[-2]) else np.nan
+    sys = float(np.hypot(vals[-1] - vals[-2], _half_width(np.subtract(reps[-1], reps[-2])))) \
+        if len(vals) >= 2 and np.isfinite(vals[-2]) else np.nan
     total = float(np.hypot(stat, np.nan_to_num(sys)))
     return Estimate("span_crossing", "fc", vals[-1], stat, sys, total, tuple(n.tolist()), tuple(rows), (),
                     "" if np.isfinite(total) else "no error")
@@ -521,12 +522,13 @@ def _crossing_estimate(table, central, replicas, fam):
 def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
     """The collapse's Estimates, its central fit and its drift.
 
-    The drift refits the collapse on the sizes >= each N_min and <= each N_max (bootstrap errors
-    from `weights`). As for the other estimators, the estimate is the fit on the largest sizes
-    that keep 3 sizes (all of them with fewer), refitted with `bootstrap` replicas and the window
-    systematics; the change from the fit with one more smaller size is its size systematic, and
-    the spread of the profiled correction-to-scaling fits (amplitude and shift, on all sizes) is
-    added to it.
+    The drift refits the collapse on the sizes >= each N_min and <= each N_max, and on the
+    estimate's window slid one size down (bootstrap errors from `weights`). As for the other
+    estimators, the estimate is the fit on the largest sizes that keep 3 sizes (all of them with
+    fewer), refitted with `bootstrap` replicas and the window systematics. Its systematic error
+    adds in quadrature the window scan, the largest change to a neighbouring size range (with
+    that change's uncertainty) and the spread of the accepted correction-to-scaling fits
+    (amplitude and shift, on all sizes).
     """
     n = table.sizes
     s = n.shape[0]
@@ -660,13 +662,15 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     Parameters
     ----------
     table : M2Table, at least 2 sizes; per-sample m2 and f_span enable the spanning estimators
-        and the bootstrap (a table of means only gets a parametric bootstrap of the collapse)
+        and the bootstrap over samples (a table of means only gets a parametric bootstrap of the
+        collapse and the peak estimators)
     bootstrap : replicas shared by all estimators (>= 20 for an error; 0 leaves them NaN)
     rng : seed or Generator of the bootstrap
     x_max, height : the collapse window (scaling.fit_collapse)
     compare : reference values of nu (floats or strings like '4/3'), reported in sigmas
-    collapse_bootstrap : replicas for the collapse drift refits (default bootstrap // 4: each
-        refit costs a polish); corrections : also fit the profiled correction-to-scaling collapses
+    collapse_bootstrap : replicas for the collapse drift refits (default bootstrap // 10, at
+        least 2: each refit costs a polish); corrections : also fit the profiled
+        correction-to-scaling collapses
 
     Returns
     -------
