@@ -1,6 +1,6 @@
 """From a Packing to its contact network, and everything a user checks before trusting it.
 
-Units (SCIENCE.md section 4): lengths in the mean radius R; forces in E'R^2 (Hertz,
+Units (docs/science.md, Packings): lengths in the mean radius R; forces in E'R^2 (Hertz,
 Hertz-Mindlin) or kR (harmonic); pressure p = p_2D / (2R) in E' (Hertz) or p_2D / k (harmonic),
 p_2D = (1/2A) sum_c F_c l_c over the contacts of the periodic cell (tangential forces are normal
 to the branch vector of disks and add nothing to it).
@@ -206,7 +206,7 @@ def packing_stats(packing: Packing) -> dict:
 
     Keys: n_particles, n_contacts (network bonds), z = 2 n_contacts / N, z_no_rattlers (over
     non-rattlers), n_rattlers, area_fraction, mean_overlap and max_overlap (in R, over network
-    bonds), mean_force, virial_pressure (SCIENCE.md normalisation, all contacts),
+    bonds), mean_force, virial_pressure (docs/science.md, Packings; all contacts),
     target_pressure and pressure_error = p / p_target - 1 (when params carry 'pressure'),
     residual = max |net force| over non-rattlers / <F> (all contacts), n_rattler_bonds and
     rattler_force_max (/ <F>); frictional packings add torque_residual (/ (<F> R)) and

@@ -1,7 +1,7 @@
 """Force-network clusters at every threshold: ContactNetwork -> Sweep -> M2Table.
 
-Units: thresholds f are in units of the sample's own mean normal force <F> (SCIENCE.md section
-1); cluster sizes s are numbers of bonds; N is the sample's number of bonds.
+Units: thresholds f are in units of the sample's own mean normal force <F> (docs/science.md,
+Force network and clusters); cluster sizes s are numbers of bonds; N is the sample's number of bonds.
 
 At threshold f the bonds with F > f are kept; clusters are sets of kept bonds connected through
 shared grains. The sweep adds bonds in order of decreasing force with union-find (Newman & Ziff,

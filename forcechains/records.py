@@ -1,6 +1,6 @@
 """Frozen records passed between stages: Packing -> ContactNetwork.
 
-Units (SCIENCE.md section 4): lengths in the mean radius R; forces in E'R^2 (Hertz) or kR
+Units (docs/science.md, Packings): lengths in the mean radius R; forces in E'R^2 (Hertz) or kR
 (harmonic); pressure p = p_2D / (2R) in E' (Hertz) or p_2D / k (harmonic), where
 p_2D = (1 / 2A) sum_c F_c l_c is the virial pressure of the periodic cell.
 Arrays are owned, read-only, C-contiguous float64 / int64 and validated once.
@@ -158,7 +158,8 @@ class M2Table:
         or None
     f_span : per size a (n_samples,) float64 spanning threshold per sample (NaN: never spans), or None
     set_name : the parameter set, e.g. 'hertz_p1e-03_d0.20_n10000'
-    variant : 'sum_excl_largest_over_N' (default, SCIENCE.md section 1) or 'mean_s2_over_clusters'
+    variant : 'sum_excl_largest_over_N' (default) or 'mean_s2_over_clusters' (docs/science.md,
+        Force network and clusters)
     aspect : (s,) float64 long side / short side (>= 1) of each size's samples, or None (unknown)
     periodic : (s,) bool, True where a size's samples are periodic (torus), or None (unknown)
 

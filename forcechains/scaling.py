@@ -1,6 +1,6 @@
 """Finite-size-scaling collapse of m2(f, N): quality, fit, bootstrap, universal curve.
 
-Ansatz (SCIENCE.md section 2, paper eq. 1): m2(f, N) = N^phi M((f - f_c) N^{1/(2 nu)}).
+Ansatz (docs/science.md, Finite-size scaling; paper eq. 1): m2(f, N) = N^phi M((f - f_c) N^{1/(2 nu)}).
 Units: f and f_c in units of each sample's own mean normal force (as in M2Table); N is the
 number of bonds; the scaling variable x = (f - f_c) N^{1/(2 nu)} and the rescaled
 y = N^{-phi} m2 are dimensionless. The fit window is |x| <= x_max in these units.

@@ -208,7 +208,7 @@ def table_key(kind: str, params: dict) -> str:
     A packing set is one table on its own, named like the set (its sizes are the subsystem
     levels); the sets of another kind form one table with one size per set, split by what
     changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>_aspect<h/w>'
-    (a finite-size family needs a fixed aspect ratio, SCIENCE.md section 6; samples per task,
+    (a finite-size family needs a fixed aspect ratio, docs/science.md, q-model; samples per task,
     thinning and burn-in may differ between sizes).
     """
     if kind == "packings":

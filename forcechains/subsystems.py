@@ -3,7 +3,7 @@
 Units: lengths in the network's own units (mean radius R for packings, lattice spacings for
 lattices); forces untouched (each piece is later scaled by its own mean force).
 
-Rules (SCIENCE.md section 4):
+Rules (docs/science.md, Paper study):
 - level 0 is the full periodic cell; level k has 2^k open pieces: cut along x, then each half
   along y, and so on (nx = 2^ceil(k/2) columns, ny = 2^floor(k/2) rows; piece id = row * nx +
   column, row 0 at the bottom). Every piece is kept; each is its own sample.

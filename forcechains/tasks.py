@@ -8,7 +8,8 @@ not depend on how many processes run the job or in which order tasks finish.
 
 Every task returns the same row layout: one row per sample (a subsystem piece of a packing, or a
 sample of a chain or batch) with its level, piece, number of bonds N, mean force, spanning
-threshold f_span and m2 on the job's common grid, for both m2 definitions (SCIENCE.md section 1).
+threshold f_span and m2 on the job's common grid, for both m2 definitions (docs/science.md,
+Force network and clusters).
 Units: f and f_span in units of the sample's own mean normal force; mean_force in the source's
 force units (forcechains.records).
 """
@@ -199,7 +200,7 @@ def _run_packings(task):
             level.append(k)
             piece.append(q)
     rows = _rows_from_sweeps(sweeps, task.f_grid, level, piece)
-    if frictional:  # the |F| = sqrt(F_n^2 + F_t^2) threshold variant (SCIENCE.md section 1)
+    if frictional:  # the |F| = sqrt(F_n^2 + F_t^2) threshold variant (docs/science.md, Force network and clusters)
         extra = _rows_from_sweeps(magnitude, task.f_grid, level, piece)
         rows.update({f"{key}_magnitude": extra[key] for key in ("mean_force", "f_span", "m2", "m2_clusters")})
     summary = {"n_contacts": network.n_contacts, "n_rattlers": int(np.sum(network.rattler)) if network.rattler is not None else None}

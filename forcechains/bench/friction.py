@@ -4,7 +4,7 @@ static tolerance, and where the time goes.
 Per seed it records the first wall time at which the state is static at tolerance t, for
 t = 1e-2 ... 1e-6: max residual force and torque / <F_n> < t, |p / p_target - 1| < 100 t, and
 kinetic energy per grain < 1e-12 (t / 1e-6)^2 (so t = 1e-6 is the default criterion of
-SCIENCE.md). The baseline, measured in the same process, is the time of one DEM step on the
+docs/science.md, Packings). The baseline, measured in the same process, is the time of one DEM step on the
 final packing (1000 steps at fixed cell, same kernel): total wall / baseline = steps-equivalent,
 a figure the machine's load does not move much. Time is split into the overlap relaxation,
 the compression up to 1 % of the target pressure and the final settling; the step cost into the

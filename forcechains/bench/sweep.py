@@ -18,7 +18,7 @@ Units: times in milliseconds (wall, and CPU time of the thread: median and minim
    triangular lattice of L = 90 instead (24,300 bonds, i.i.d. forces).
 2. Error: m2 at the exact f_c of triangular-lattice percolation (L = --error-size) as a function
    of the number of samples: the standard error of the mean over samples, relative, against the
-   1.6 / sqrt(samples) rule of SCIENCE.md section 7, and the time per sample.
+   1.6 / sqrt(samples) rule of docs/science.md, Percolation control, and the time per sample.
 """
 from __future__ import annotations
 

@@ -28,7 +28,7 @@ def register(sub):
                        formatter_class=_Formatter)
     p.add_argument("--n", type=int, default=1000, help="number of disks N (>= 2)")
     p.add_argument("--pressure", type=float, default=1e-3,
-                   help="target pressure p (E' for Hertz, k for harmonic; SCIENCE.md normalisation)")
+                   help="target pressure p (E' for Hertz, k for harmonic; docs/science.md, Packings)")
     p.add_argument("--polydispersity", type=float, default=0.2, help="d: radii uniform in [1-d, 1+d]")
     p.add_argument("--law", default="hertz", help="force law: " + ", ".join(FORCE_LAWS))
     p.add_argument("--seed", type=int, default=None,

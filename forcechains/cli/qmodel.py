@@ -1,4 +1,4 @@
-"""`forcechains qmodel`: m2(f, N) tables of the scalar q-model (SCIENCE.md section 6).
+"""`forcechains qmodel`: m2(f, N) tables of the scalar q-model (docs/science.md, q-model).
 
 width x height bond layers (height = aspect * width) of a laterally periodic triangular lattice,
 q ~ U(0, 1) per site, uniform top load; --variant weightless (default) or weighted ("+1" grain

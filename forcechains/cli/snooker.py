@@ -1,7 +1,7 @@
 """`forcechains snooker`: m2(f, N) tables of the Edwards flat ensemble on snooker racks.
 
 n rows of equal disks in a triangle, every wall contact at the same fixed force, forces uniform
-on the balanced non-negative polytope (wheel-move sampler, SCIENCE.md section 5). N = number of
+on the balanced non-negative polytope (wheel-move sampler, docs/science.md, Snooker flat ensemble). N = number of
 internal bonds 3n(n-1)/2. Per rack size: --chains independent chains of --burn-in sweeps, then
 --samples samples --thin sweeps apart (--thin 0: from a pilot chain, 2 tau_int of m2 near its
 peak). Errors: blocks of --block consecutive samples of a chain are the independent units.

@@ -4,7 +4,7 @@
 pieces by halving and the m2 tables (forcechains.network), and writes them into one store
 (/packings/<set>/<index> and the m2 tables). `default_ensemble` builds a small one once into the
 user cache directory (``$XDG_CACHE_HOME/forcechains`` or ``~/.cache/forcechains``) with a
-progress bar, and reuses it afterwards. Units: those of the packings (SCIENCE.md section 4).
+progress bar, and reuses it afterwards. Units: those of the packings (docs/science.md, Packings).
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def build_ensemble(path, *, sets=DEFAULT_SETS, n_particles=2000, count=12, level
     Parameters
     ----------
     path : output file (must not exist)
-    sets : dicts with law, pressure, polydispersity (SCIENCE.md section 4 units)
+    sets : dicts with law, pressure, polydispersity (units of docs/science.md, Packings)
     n_particles, count : grains per packing, packings per set
     levels : subsystem sizes by halving (1 = the periodic cell only)
     seed : packing k of set q uses seed + 1000 q + k

@@ -5,8 +5,8 @@ M2Table) and the per-sample work a live threshold slider needs (contacts, subsys
 library's `LabelIndex`) is computed once per sample and kept in a small LRU cache, shared by all
 browser sessions of one server process.
 
-Units: thresholds f in units of the sample's own mean normal force <F> (SCIENCE.md section 1);
-lengths in the mean radius R; forces in the units of the file (E'R^2 or kR).
+Units: thresholds f in units of the sample's own mean normal force <F> (docs/science.md, Force
+network and clusters); lengths in the mean radius R; forces in the units of the file (E'R^2 or kR).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Packings of disks at a target pressure in a periodic square cell.
 
-Units (SCIENCE.md section 4): lengths in the mean radius R; forces in E'R^2 (Hertz) or kR
+Units (docs/science.md, Packings): lengths in the mean radius R; forces in E'R^2 (Hertz) or kR
 (harmonic); pressure p = p_2D / (2R) in E' (Hertz) or p = p_2D / k (harmonic).
 
 `make_packing` is the one entry point: frictionless laws ('hertz', 'harmonic') are minimised

@@ -5,7 +5,7 @@ dynamics: disks start at random positions in a dilute periodic cell (area fracti
 `phi_start`), their overlaps are relaxed at fixed cell, then the cell is shrunk affinely under
 a feedback loop on the virial pressure until every grain is at rest and balanced.
 
-Model (SCIENCE.md section 4). Units: lengths in the mean radius R, forces in E'R^2 (E' = 1),
+Model (docs/science.md, Packings). Units: lengths in the mean radius R, forces in E'R^2 (E' = 1),
 mass density 1 per unit area (disk mass m = pi r^2, moment of inertia m r^2 / 2), hence time in
 R sqrt(rho / E'); pressure p = p_2D / (2R) in E' with p_2D = (1 / 2A) sum_c F_n,c l_c.
 
@@ -28,7 +28,7 @@ R sqrt(rho / E'); pressure p = p_2D / (2R) in E' with p_2D = (1 / 2A) sum_c F_n,
 - cell: L' = L (1 + rate dt), positions scaled affinely; rate = rate_max clip((p/p_t - 1) /
   err_width, -1, 1): full compression rate while dilute, proportional control near target.
 
-Static when (defaults, SCIENCE.md): kinetic energy per grain < 1e-12 (E'R^3), max |sum of
+Static when (defaults, docs/science.md, Packings): kinetic energy per grain < 1e-12 (E'R^3), max |sum of
 contact forces on a grain| / <F_n> < 1e-6, max |torque| / (<F_n> R) < 1e-6 and
 |p / p_target - 1| < 1e-4.
 
@@ -198,7 +198,7 @@ def make_frictional_packing(
     Parameters
     ----------
     n_particles : int, >= 16
-    pressure : float, target p in E' (SCIENCE.md normalisation), in (0, 0.5]
+    pressure : float, target p in E' (docs/science.md, Packings), in (0, 0.5]
     polydispersity : float, d in [0, 0.5): radii uniform in [1 - d, 1 + d]
     seed : int, seeds numpy's default_rng (radii, then positions)
     friction : float, Coulomb coefficient mu >= 0 (0 gives frictionless Hertz)

@@ -75,7 +75,7 @@ def minimize_enthalpy(
     Parameters
     ----------
     positions : (n, 2) float64 start; radii : (n,) float64; box_length : float
-    law : 'hertz' or 'harmonic'; pressure : float, target p (SCIENCE.md normalisation)
+    law : 'hertz' or 'harmonic'; pressure : float, target p (normalisation of docs/science.md, Packings)
     residual_tol, pressure_tol : float, the stopping tolerances
     max_steps : int, FIRE step budget; time_limit : float seconds or None
     skin : float, Verlet skin (default 0.3 <r>); dt_factor : float, dt_max sqrt(<dF/dn>);

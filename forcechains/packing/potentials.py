@@ -1,4 +1,4 @@
-"""Normal contact laws between disks: Hertz and harmonic (SCIENCE.md section 4).
+"""Normal contact laws between disks: Hertz and harmonic (docs/science.md, Packings).
 
 Units: lengths in the mean radius R; forces in E'R^2 (Hertz) or kR (harmonic); energies in
 E'R^3 or kR^2. Overlap n = r_i + r_j - |x_j - x_i|, effective radius R* = r_i r_j / (r_i + r_j).
@@ -72,7 +72,7 @@ def pair_energy(overlap, r_i, r_j, law="hertz"):
 
 
 def pressure_2d(pressure, law):
-    """Target virial pressure p_2D of the cell for a reported pressure p (SCIENCE.md section 4).
+    """Target virial pressure p_2D of the cell for a reported pressure p (docs/science.md, Packings).
 
     Hertz: p = p_2D / (2R) with R = 1; harmonic: p = p_2D / k with k = 1.
     """

@@ -1,4 +1,4 @@
-"""Random bond percolation, the exact control of the whole pipeline (SCIENCE.md section 7).
+"""Random bond percolation, the exact control of the whole pipeline (docs/science.md, Percolation control).
 
 Units: forces are dimensionless draws (U(0,1) by default, mean 1/2); the sweep measures the
 threshold f in units of each sample's own mean force, so with U(0,1) forces a bond is kept at f

@@ -1,4 +1,4 @@
-"""The scalar q-model (Coppersmith et al., PRE 53, 4673 (1996)) as a force source (SCIENCE.md 6).
+"""The scalar q-model (Coppersmith et al., PRE 53, 4673 (1996)) as a force source (docs/science.md, q-model).
 
 Sites sit in layers l = 0, 1, ... of `width` sites on a triangular lattice, periodic laterally:
 site (l, k) passes the fraction q of its load to (l+1, k-1) and 1-q to (l+1, k), with q ~ U(0, 1)

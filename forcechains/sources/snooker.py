@@ -1,4 +1,4 @@
-"""The Edwards flat force ensemble on the snooker packing (SCIENCE.md section 5).
+"""The Edwards flat force ensemble on the snooker packing (docs/science.md, Snooker flat ensemble).
 
 n rows of equal rigid frictionless disks in a triangle ("snooker rack"): n(n+1)/2 disks,
 3n(n-1)/2 internal bonds, 3n wall contacts. Every wall contact carries the same fixed force

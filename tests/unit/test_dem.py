@@ -79,7 +79,7 @@ def test_static_criterion_recomputed_from_the_output(packing):
     assert info["converged"] and info["ke_per_grain"] < 1e-12
     net, torque, fn, ft, r = static_forces(packing)
     mean_fn = fn.mean()
-    # the same tolerances the run was asked for (SCIENCE.md defaults), measured independently
+    # the same tolerances the run was asked for (defaults of docs/science.md, Packings), measured independently
     assert np.linalg.norm(net, axis=1).max() / mean_fn < 1e-6
     assert np.abs(torque).max() / mean_fn < 1e-6
     p = np.sum(fn * r) / (4 * packing.box_length**2)

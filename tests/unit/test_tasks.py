@@ -106,7 +106,7 @@ def test_sets_of_one_table_have_group_ids_unique_per_set(tmp_path):
         for t in expand_tasks(spec):
             write_task(f, run_task(t), rank=0)
     tables = read_tables(out)
-    # q-model sets of another aspect ratio are another table (SCIENCE.md section 6)
+    # q-model sets of another aspect ratio are another table (docs/science.md, q-model)
     assert sorted(tables) == ["percolation_triangular", "qmodel_weightless_aspect1", "qmodel_weightless_aspect2"]
     assert tables.pop("qmodel_weightless_aspect2").sizes.shape == (1,)
     for table in tables.values():

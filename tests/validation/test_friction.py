@@ -1,9 +1,9 @@
-"""Validation of frictional Hertz-Mindlin packings (SCIENCE.md section 4, issue 7).
+"""Validation of frictional Hertz-Mindlin packings (docs/science.md, Packings; issue 7).
 
 Larger ensembles, opt-in (--runslow). Each test prints the measured figures it checks
 (run with -s to see them). Expectations and their sources:
 
-- 3 < z < 4 for frictional disks at low pressure, z decreasing with mu (SCIENCE.md section 3;
+- 3 < z < 4 for frictional disks at low pressure, z decreasing with mu (docs/science.md, Reference numbers;
   e.g. Silbert, Soft Matter 6, 2918 (2010) for z_J(mu)); at p = 1e-3 the Hertz overlaps
   (~0.04 R) add ~0.6 to z, so mu = 0 and 0.1 sit above 4 there and the 3 < z < 4 check is
   made at mu >= 0.5, and for every mu > 0 at p = 1e-5.
