@@ -302,21 +302,21 @@ class _Observables:
 
 
 def _design(logn, fam, kappa, form, omega):
-    """Columns of the model at exponent kappa: per-family amplitudes (and corrections), a common offset."""
+    """Columns of the model at exponents kappa (K,): (K, s, p) per-family amplitudes (and
+    corrections) and, for the 'offset' form, a common offset first."""
+    kappa = np.atleast_1d(np.asarray(kappa, dtype=np.float64))
     n_fam = int(fam.max()) + 1
-    cols = []
+    member = (fam[None, :] == np.arange(n_fam)[:, None]).astype(np.float64)  # (F, s)
     if form == "offset":  # y = f_c + b_F N^{-kappa} (1 + c_F N^{-omega/2})
-        cols.append(np.ones_like(logn))
-        base = np.exp(-kappa * logn)
+        base = np.exp(-kappa[:, None] * logn[None, :])
     else:  # y = A_F N^{kappa} (1 + c_F N^{-omega/2})
-        base = np.exp(kappa * logn)
-    for k in range(n_fam):
-        cols.append(np.where(fam == k, base, 0.0))
+        base = np.exp(kappa[:, None] * logn[None, :])
+    cols = [base[:, None, :] * member[None, :, :]]
     if omega is not None:
-        corr = base * np.exp(-0.5 * omega * logn)
-        for k in range(n_fam):
-            cols.append(np.where(fam == k, corr, 0.0))
-    return np.column_stack(cols)
+        cols.append((base * np.exp(-0.5 * omega * logn))[:, None, :] * member[None, :, :])
+    if form == "offset":
+        cols.insert(0, np.ones((kappa.shape[0], 1, logn.shape[0])))
+    return np.concatenate(cols, axis=1).transpose(0, 2, 1)
 
 
 _KAPPAS = np.linspace(*_KAPPA_RANGE, 1981)
@@ -326,8 +326,8 @@ def _power_fits(n, ys, e, fam, form="power", omega=None, sign=1.0):
     """Fit every row of ys (R, s) by the model of `form`, the exponent profiled on a fine grid.
 
     The model is linear in its amplitudes at fixed kappa, so chi^2(kappa) of all rows comes from
-    one projection per grid point; the minimum is refined by a parabola through its neighbours.
-    Returns (kappa (R,), coef (R, p), chi2 (R,), dof); sign = -1 fits y ~ N^{-kappa}.
+    one projection per grid point (one batched QR); the minimum is refined by a parabola through
+    its neighbours. Returns (kappa (R,), coef (R, p), chi2 (R,), dof); sign = -1 fits y ~ N^{-kappa}.
     """
     logn = np.log(n)
     fam = np.unique(fam, return_inverse=True)[1]
@@ -336,31 +336,27 @@ def _power_fits(n, ys, e, fam, form="power", omega=None, sign=1.0):
     good = np.all(np.isfinite(b), axis=1)
     b = np.where(good[:, None], b, 0.0)
     norm = np.sum(b * b, axis=1)
-    chi = np.empty((_KAPPAS.size, b.shape[0]))
-    for i, k in enumerate(_KAPPAS):
-        q, _ = np.linalg.qr(_design(logn, fam, sign * k if form == "power" else k, form, omega) / e[:, None])
-        proj = b @ q
-        chi[i] = norm - np.sum(proj * proj, axis=1)
+    signed = sign * _KAPPAS if form == "power" else _KAPPAS
+    q, _ = np.linalg.qr(_design(logn, fam, signed, form, omega) / e[None, :, None])  # (K, s, p)
+    proj = np.einsum("ksp,rs->krp", q, b)
+    chi = norm[None, :] - np.sum(proj * proj, axis=2)  # (K, R)
+    rows = np.arange(b.shape[0])
     i = np.argmin(chi, axis=0)
     j = np.clip(i, 1, _KAPPAS.size - 2)
-    c0, c1, c2 = chi[j - 1, np.arange(b.shape[0])], chi[j, np.arange(b.shape[0])], chi[j + 1, np.arange(b.shape[0])]
+    c0, c1, c2 = chi[j - 1, rows], chi[j, rows], chi[j + 1, rows]
     den = c0 - 2 * c1 + c2
     step = _KAPPAS[1] - _KAPPAS[0]
     shift = np.where(den > 0, 0.5 * (c0 - c2) / np.where(den > 0, den, 1.0), 0.0)
     kappa = np.where(i == j, _KAPPAS[j] + np.clip(shift, -1, 1) * step, _KAPPAS[i])
-    coefs, chis = [], []
-    for r in range(b.shape[0]):
-        kk = sign * kappa[r] if form == "power" else kappa[r]
-        A = _design(logn, fam, kk, form, omega) / e[:, None]
-        coef, *_ = np.linalg.lstsq(A, b[r], rcond=None)
-        res = A @ coef - b[r]
-        coefs.append(coef)
-        chis.append(float(res @ res))
-    dof = n.shape[0] - A.shape[1] - 1
+    A = _design(logn, fam, sign * kappa if form == "power" else kappa, form, omega) / e[None, :, None]  # (R, s, p)
+    coef = np.stack([np.linalg.lstsq(A[r], b[r], rcond=None)[0] for r in rows]) if rows.size else np.empty((0, A.shape[2]))
+    res = np.einsum("rsp,rp->rs", A, coef) - b
+    chis = np.sum(res * res, axis=1)
+    dof = n.shape[0] - A.shape[2] - 1
     # an exponent on the edge of its search range is no estimate
     edge = (kappa <= _KAPPAS[1]) | (kappa >= _KAPPAS[-2])
     kappa = np.where(good & ~edge, kappa, np.nan)
-    return kappa, np.array(coefs), np.where(good, chis, np.nan), dof
+    return kappa, coef, np.where(good, chis, np.nan), dof
 
 
 def _correction_size(n, fam, coef, form, omega, kappa):
