@@ -51,6 +51,8 @@ DRIFT_SIGMA = 3.0
 S_BAD = 3.0
 #: a size whose samples never span in more than this fraction has no spanning estimators.
 MAX_NEVER_SPAN = 0.05
+#: below this many independent units (packings, chains) per size a bootstrap error means little.
+MIN_UNITS = 20
 #: kernel half-width of the spanning-probability slope, in units of that size's f_span spread.
 SLOPE_BANDWIDTH = 0.5
 #: |exponent| range of the profiled power-law fits.
@@ -748,6 +750,14 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     if not any(e.ok for e in estimates):
         raise InvalidInputError("table: expected data that some estimator can use, got none: "
                                 + "; ".join(sorted({f"{e.name}: {e.reason}" for e in estimates})))
+    if fit is None:
+        diagnostics.append(f"the collapse could not run: {col[0].reason}")
+    if work.samples is not None:
+        units = min(np.unique(work.groups[q] if work.groups is not None else np.arange(work.samples[q].shape[0])).size
+                    for q in range(work.sizes.shape[0]))
+        if units < MIN_UNITS:
+            diagnostics.append(f"only {units} independent units (packings, chains) per size: the bootstrap errors mean "
+                               f"little below {MIN_UNITS}")
     if fit is not None and fit.quality > S_BAD:
         diagnostics.append(f"the collapse is poor: S = {fit.quality:.1f} > {S_BAD:g} in its window")
     if work.samples is None:

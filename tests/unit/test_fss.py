@@ -130,3 +130,10 @@ def test_cli_json_and_text(tmp_path, perc, capsys):
     assert "final estimate" in text and "span_width" in text and "total sigma away" in text
     assert main(["collapse", path, "--compare", "x"]) == 2
     assert "compare" in capsys.readouterr().err
+
+
+def test_few_independent_units_are_not_converged(perc):
+    few = M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err, samples=perc.samples,
+                  groups=tuple(np.arange(s.shape[0]) % 5 for s in perc.samples), f_span=perc.f_span)
+    a = fss.analyse(few, bootstrap=8, corrections=False)
+    assert not a.converged and any("only 5 independent units" in m for m in a.diagnostics)
