@@ -66,13 +66,14 @@ class Estimate:
     """One estimator's value of one quantity.
 
     name, quantity : e.g. 'span_width', 'nu'
-    value, stat, sys, total : the drift-extrapolated value, its bootstrap error, the systematic
-        error |extrapolated - last drift row| and their quadrature sum (NaN where unavailable)
-    sizes : N of the sizes used; drift : rows {n_min, n_max, value, stat[, chi2, dof]}
-    corrections : cross-check fits {omega, value, stat, accepted}
+    value, stat, sys, total : the fit on the largest sizes that keep a degree of freedom, its
+        bootstrap error, the systematic error (largest change to a neighbouring drift row, with
+        that change's uncertainty) and their quadrature sum (NaN where unavailable)
+    sizes : N of the sizes the value uses; drift : rows {n_min, n_max, value, stat[, chi2, dof],
+        form}, with the extrapolation to 1/L_min -> 0 and the window slid one size down
+    corrections : cross-check fits with a correction to scaling {omega, value, ..., accepted}
     reason : why the estimator is unavailable ('' when it ran)
-    method : 'corrections' (likelihood-weighted mean over the profiled omega, spread as sys),
-        'drift' (fit on all sizes, change on dropping the smallest as sys) or 'collapse'
+    method : 'drift' (power laws and limits) or 'collapse'
     """
 
     name: str
@@ -107,7 +108,8 @@ class Analysis:
     estimates : every Estimate (available or not); collapse : the central scaling.CollapseFit, or
         None where the collapse found no window (its Estimates say why)
     drift : the collapse refitted on every contiguous size range (rows of dicts)
-    family : which shape family was used; compare : rows {quantity, value, sigma}
+    family : the shape families used; compare : rows {quantity, reference, sigma}; notes : what
+        was used or left out, in words (no effect on converged)
     """
 
     phi: float
@@ -780,11 +782,11 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
             if gap > DRIFT_SIGMA:
                 diagnostics.append(f"{e.name} ({e.quantity}): its drift extrapolates to {ex[0]['value']:.4g}, "
                                    f"{gap:.1f} sigma from its estimate {e.value:.4g}: the sizes have not converged")
-        if e.ok and e.drift and "dof" in e.drift[0]:
-            bad = [r for r in e.drift if r.get("dof", 0) > 0 and np.isfinite(r.get("chi2", np.nan))
-                   and chi2_dist.sf(r["chi2"], r["dof"]) < P_DISAGREE]
-            if bad and bad[-1] is e.drift[-1]:
-                diagnostics.append(f"{e.name} ({e.quantity}): even its fit on the largest sizes does not describe the data")
+        used = [r for r in e.drift if e.ok and r.get("form") == "power law" and r["n_min"] == e.sizes[0]]
+        if used and used[0]["dof"] > 0 and np.isfinite(used[0]["chi2"]) \
+                and chi2_dist.sf(used[0]["chi2"], used[0]["dof"]) < P_DISAGREE:
+            diagnostics.append(f"{e.name} ({e.quantity}): the fit behind its value (N >= {e.sizes[0]:g}) fails its chi^2 "
+                               f"test (chi2 = {used[0]['chi2']:.1f} for {used[0]['dof']} dof)")
     compare_rows = []
     nu, nu_stat, nu_sys = result["nu"]
     nu_tot = float(np.hypot(nu_stat, np.nan_to_num(nu_sys)))
