@@ -519,7 +519,7 @@ def fit_collapse(table: M2Table, *, x_max: float = DEFAULT_X_MAX, height: float 
     height : if given, the window is instead m2 >= height * (peak of m2 of each size), in (0, 1):
         a set of points that does not depend on the parameters
     drop_smallest : number of smallest sizes left out
-    start : (phi, nu, f_c) to polish from instead of the global grid search, or None
+    start : (phi, nu, f_c[, c[, d]]) to polish from instead of the global grid search, or None
     bootstrap : number K of bootstrap refits for the statistical errors (0: errors are NaN).
         Over the table's independent units (`groups`), else its samples, else parametric
         (m2 ~ normal(m2, m2_err)); each refit is warm-started from the central fit.
