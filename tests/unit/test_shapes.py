@@ -60,8 +60,8 @@ def test_level_shapes_are_the_piece_boxes_of_a_rectangular_cell():
 
 
 def test_sweep_cli_records_the_level_shapes(tmp_path):
-    make_packing = pytest.importorskip("forcechains.packing").make_packing
     from forcechains.cli import main
+    from forcechains.packing import make_packing
     from forcechains.contacts import find_contacts
     from forcechains.io import write_packing
     from forcechains.io.sweeps import read_m2_tables
