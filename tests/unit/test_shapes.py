@@ -111,12 +111,8 @@ def test_job_tables_record_the_shapes(tmp_path):
         qmodel=[{"width": 4, "height": 8, "samples": 2, "count": 1}, {"width": 6, "height": 12, "samples": 2, "count": 1}],
         percolation=[{"size": 8, "samples": 2, "count": 1}, {"size": 10, "samples": 2, "count": 1}],
         snooker=[{"rows": 6, "samples": 2, "thin": 1, "burn_in": 2, "count": 1}],
+        packings=[{"name": "p", "law": "hertz", "pressure": 1e-2, "n_particles": 64, "count": 1, "levels": 3}],
     )
-    try:
-        import forcechains.packing  # noqa: F401
-        sets["packings"] = [{"name": "p", "law": "hertz", "pressure": 1e-2, "n_particles": 64, "count": 1, "levels": 3}]
-    except ImportError:
-        pass
     spec = parse_spec({"seed": 1, "grid": {"n_f": 41}, **sets})
     out = tmp_path / "job.h5"
     with open_store(out, "a") as f:
