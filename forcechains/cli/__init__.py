@@ -21,6 +21,7 @@ COMMANDS = (
     "snooker",
     "qmodel",
     "correlations",
+    "reproduce",
 )
 
 

@@ -1,0 +1,168 @@
+"""Static figures of `forcechains reproduce`, drawn with HoloViews on the matplotlib backend.
+
+Each function returns a HoloViews object; `save(obj, directory, stem)` writes stem.png and
+stem.svg. Units: lengths in mean grain radii R̄ (the packings' unit), forces and thresholds f in
+units of the sample's own mean normal force ⟨F⟩, N = number of bonds (docs/science.md).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+SIZE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
+LARGEST = "#d62728"
+OTHERS = "#1f3b73"
+BACKGROUND = "#c8c8c8"
+
+
+def _hv():
+    import holoviews as hv
+
+    if "matplotlib" not in hv.Store.renderers:
+        hv.extension("matplotlib", logo=False)
+    return hv
+
+
+def save(obj, directory, stem, dpi=110) -> list[str]:
+    """Write `obj` as <stem>.png and <stem>.svg into `directory`; returns the two paths."""
+    hv = _hv()
+    paths = []
+    for ext in ("png", "svg"):
+        path = os.path.join(directory, f"{stem}.{ext}")
+        kw = {"dpi": dpi} if ext == "png" else {}
+        hv.save(obj, path, backend="matplotlib", fmt=ext, **kw)
+        paths.append(path)
+    return paths
+
+
+def _segments(network, bonds):
+    """Segment columns of the given bond indices (periodic bonds drawn along the branch vector)."""
+    pos = network.positions
+    x0 = pos[network.i[bonds]]
+    x1 = x0 + network.branch[bonds] if network.branch is not None else pos[network.j[bonds]]
+    return {"x0": x0[:, 0], "y0": x0[:, 1], "x1": x1[:, 0], "y1": x1[:, 1]}
+
+
+def _points_per_unit(network, inches):
+    return inches * 72.0 / float(np.max(network.box))
+
+
+def packing_figure(network, title, inches=7.0, width_per_mean=0.12):
+    """Fig. 1: grains (light discs) and bonds as segments of width ∝ F/⟨F⟩ (in mean radii)."""
+    hv = _hv()
+    from holoviews import dim
+
+    ppu = _points_per_unit(network, inches)
+    mean = float(network.force.mean())
+    order = np.argsort(network.force, kind="stable")  # strong bonds on top
+    seg = _segments(network, order)
+    seg["F"] = network.force[order] / mean
+    seg["w"] = np.minimum(width_per_mean * ppu * seg["F"], 0.6 * ppu)  # cap at 0.6 mean radii
+    lx, ly = network.box
+    grains = hv.Points(
+        {"x": network.positions[:, 0], "y": network.positions[:, 1], "s": (2 * network.radii * ppu) ** 2 * 0.9},
+        kdims=["x", "y"], vdims=["s"],
+    ).opts(s=dim("s"), color="#ececec", edgecolor="#b0b0b0", linewidth=0.2)
+    bonds = hv.Segments(seg, kdims=["x0", "y0", "x1", "y1"], vdims=["F", "w"]).opts(
+        linewidth=dim("w"), color="#111111")
+    return (grains * bonds).opts(
+        title=title, xlabel="x / R̄", ylabel="y / R̄", xlim=(0, lx), ylim=(0, ly), aspect="equal",
+        fig_inches=inches, fontsize={"title": 10, "labels": 11, "ticks": 9},
+    )
+
+
+def clusters_figure(network, thresholds, labels_per_f, names, inches=4.6):
+    """Fig. 2: bonds with F > f at three thresholds; the largest cluster in red, the others dark blue."""
+    hv = _hv()
+
+    panels = []
+    for q, (f, labels, name) in enumerate(zip(thresholds, labels_per_f, names)):
+        weak = np.flatnonzero(labels < 0)
+        largest = np.flatnonzero(labels == 0)
+        other = np.flatnonzero(labels > 0)
+        lw = max(0.6, 0.12 * _points_per_unit(network, inches))
+        layers = [
+            hv.Segments(_segments(network, weak), kdims=["x0", "y0", "x1", "y1"], label="bonds F ≤ f").opts(
+                color=BACKGROUND, linewidth=0.4),
+            hv.Segments(_segments(network, other), kdims=["x0", "y0", "x1", "y1"], label="other clusters").opts(
+                color=OTHERS, linewidth=lw),
+            hv.Segments(_segments(network, largest), kdims=["x0", "y0", "x1", "y1"], label="largest cluster").opts(
+                color=LARGEST, linewidth=lw * 1.3),
+        ]
+        lx, ly = network.box
+        panel = hv.Overlay(layers).opts(
+            title=f"{name}: f = {f:.2f} ⟨F⟩", xlabel="x / R̄", ylabel="y / R̄" if q == 0 else "",
+            xlim=(0, lx), ylim=(0, ly), aspect="equal", fig_inches=inches,
+            show_legend=(q == len(thresholds) - 1), legend_position="right",
+            fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 9},
+        )
+        panels.append(panel)
+    return hv.Layout(panels).cols(3).opts(sublabel_format="")
+
+
+def _size_label(table, q):
+    n = table.sizes[q]
+    shape = ""
+    if table.aspect is not None and table.periodic is not None:
+        shape = f", {'periodic' if table.periodic[q] else 'open'} {table.aspect[q]:.0f}:1"
+    return f"N = {n:.0f} bonds{shape}"
+
+
+def collapse_figure(md, inches=4.8):
+    """Fig. 3: per MD set, m2(f, N) (left) and N^{-φ} m2 against (f − f_c) N^{1/(2ν)} (right).
+
+    md : list of (title, M2Table, phi, nu, fc)
+    """
+    hv = _hv()
+
+    panels = []
+    for row, (title, table, phi, nu, fc) in enumerate(md):
+        raw, col = [], []
+        x_lo, x_hi = np.inf, -np.inf
+        for q in range(table.sizes.shape[0]):
+            c = SIZE_COLOURS[q % len(SIZE_COLOURS)]
+            label = _size_label(table, q)
+            n = table.sizes[q]
+            m2 = table.m2[q]
+            raw.append(hv.Curve((table.f, m2), "f / ⟨F⟩", "$m_2$", label=label).opts(color=c, linewidth=1.5))
+            x = (table.f - fc) * n ** (1.0 / (2.0 * nu))
+            y = m2 * n ** (-phi)
+            keep = m2 >= 0.05 * m2.max()
+            if keep.any():
+                x_lo, x_hi = min(x_lo, x[keep].min()), max(x_hi, x[keep].max())
+            col.append(hv.Curve((x, y), r"$(f - f_c)\,N^{1/(2\nu)}$", r"$N^{-\phi}\,m_2$", label=label).opts(
+                color=c, linewidth=1.5))
+        big = table.m2[-1] >= 0.01 * table.m2[-1].max()
+        flim = (max(0.0, table.f[big].min() - 0.3), table.f[big].max() + 0.3) if big.any() else (0, 4)
+        pad = 0.1 * (x_hi - x_lo) if np.isfinite(x_lo) else 1.0
+        xlim = (x_lo - pad, x_hi + pad) if np.isfinite(x_lo) else (None, None)
+        font = {"title": 10, "labels": 11, "ticks": 9, "legend": 8}
+        panels.append(hv.Overlay(raw).opts(
+            title=f"{title}: m2(f, N), uncollapsed", fig_inches=inches, aspect=1.25, legend_position="top_right",
+            fontsize=font, xlim=flim))
+        panels.append(hv.Overlay(col).opts(
+            title=f"collapse: φ = {phi:.3f}, ν = {nu:.3f}, f_c = {fc:.3f}", fig_inches=inches, aspect=1.25,
+            legend_position="top_right", fontsize=font, xlim=xlim))
+    return hv.Layout(panels).cols(2).opts(sublabel_format="")
+
+
+def force_distribution_figure(histograms, inches=6.0):
+    """Supplementary: P(F/⟨F⟩) on a log-linear plot, one curve per set.
+
+    histograms : list of (label, edges, density)
+    """
+    hv = _hv()
+
+    curves = []
+    for q, (label, edges, density) in enumerate(histograms):
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        keep = density > 0
+        c = SIZE_COLOURS[q % len(SIZE_COLOURS)]
+        curves.append(hv.Curve((centres[keep], density[keep]), "F / ⟨F⟩", "P(F / ⟨F⟩)", label=label).opts(
+            color=c, linewidth=1.5))
+        curves.append(hv.Scatter((centres[keep], density[keep]), "F / ⟨F⟩", "P(F / ⟨F⟩)", label=label).opts(
+            color=c, s=10))
+    return hv.Overlay(curves).opts(
+        title="Normal-force distribution of the MD packings", logy=True, fig_inches=(inches, 0.75 * inches), aspect=1.33, xlim=(0, None),
+        legend_position="bottom_left", fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 9})

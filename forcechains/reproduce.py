@@ -1,0 +1,516 @@
+"""`forcechains reproduce`: the paper's study as one pipeline, data -> analysis -> figures -> report.
+
+Data: MD packings (Hertz, d = 0.2, two pressures) with their subsystem m2 tables, the snooker
+flat ensemble and its shuffled control, the q-model and triangular bond percolation (exact
+control). Analysis: every table through `forcechains.fss.analyse`. Figures (forcechains.figures):
+a packing with its force network, clusters at three thresholds, the collapse, P(F/<F>). Report:
+report.md, report.html (self-contained), results.json and tables.h5 (the tables and packings the
+report used). The output directory is built in a temporary sibling and renamed at the end, so a
+failure leaves no partial directory. Only the quick sizes are built here; the full study is the
+batch job mpi_jobs/paper.toml, analysed with --from.
+"""
+from __future__ import annotations
+
+import base64
+import datetime
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ForceChainsError, InvalidInputError
+
+COMPARE = ("4/3", "1.6")
+
+QUICK = {
+    "md": {"sets": [{"law": "hertz", "pressure": 1e-3, "polydispersity": 0.2},
+                    {"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2}],
+           "n_particles": 2000, "count": 12, "levels": 4, "seed": 2006},
+    "snooker": {"rows": [10, 14, 20, 28], "n_samples": 300, "burn_in": 200, "n_chains": 4, "pilot_sweeps": 500,
+                "seed": 1},
+    "qmodel": {"widths": [8, 16, 32, 64], "n_samples": 300, "seed": 1},
+    "percolation": {"lattice": "triangular", "sizes": [16, 32, 64], "samples": 400, "seed": 0},
+    "bootstrap": 40,
+}
+
+# Reference values (value, error); error 0 = exact. fc None: the paper gives no single value.
+PAPER = {
+    "md": {"phi": (0.89, 0.01), "nu": (1.6, 0.1), "fc": None,
+           "source": "the paper (MD packings; f_c 1.3-1.6 depending on p and d)"},
+    "snooker": {"phi": (0.89, 0.01), "nu": (1.6, 0.1), "fc": None,
+                "source": "the paper (flat ensemble: same class as MD)"},
+    "qmodel": {"phi": (0.69, 0.01), "nu": (3.1, 0.1), "fc": None, "source": "the paper (scalar q-model)"},
+    "percolation": {"phi": (43 / 48, 0.0), "nu": (4 / 3, 0.0), "fc": None, "source": "2D percolation, exact"},
+    "control": {"phi": (43 / 48, 0.0), "nu": (4 / 3, 0.0), "fc": None,
+                "source": "2D percolation, exact (shuffled forces destroy correlations)"},
+}
+KIND_LABEL = {"md": "MD packings", "snooker": "snooker flat ensemble", "qmodel": "q-model",
+              "percolation": "bond percolation", "control": "snooker, shuffled forces"}
+QUANTITIES = (("phi", "φ"), ("nu", "ν"), ("fc", "f_c"))
+NOT_YET = "full mode: not yet implemented: run the batch job mpi_jobs/paper.toml and pass --from FILE.h5"
+
+
+def kind_of(name: str) -> str:
+    """The data-set kind of a table name (md, snooker, control, qmodel, percolation)."""
+    if name.startswith("percolation"):
+        return "percolation"
+    if name.startswith("snooker_shuffled"):
+        return "control"
+    if name.startswith("snooker"):
+        return "snooker"
+    if name.startswith("qmodel"):
+        return "qmodel"
+    return "md"
+
+
+def paper_values(name: str) -> dict:
+    kind = kind_of(name)
+    ref = dict(PAPER[kind])
+    if kind == "percolation":
+        from .sources.percolation import LATTICES, f_c_uniform
+
+        lattice = name.split("_", 1)[1] if "_" in name else ""
+        if lattice in LATTICES:
+            ref["fc"] = (f_c_uniform(lattice), 0.0)
+    return ref
+
+
+@dataclass
+class Inputs:
+    tables: dict  # name -> M2Table
+    packings: dict = field(default_factory=dict)  # set name -> [Packing]
+    origin: dict = field(default_factory=dict)  # name -> where it came from
+
+
+def _say(progress, msg):
+    if progress:
+        print(f"reproduce: {msg}", flush=True)
+
+
+# --- checks before anything is written -------------------------------------------------------
+
+def check_out(out, force=False):
+    """Refuse an output directory that exists non-empty (unless force) or whose parent is unusable."""
+    out = os.path.abspath(os.fspath(out))
+    parent = os.path.dirname(out)
+    if not os.path.isdir(parent):
+        raise InvalidInputError(f"out: expected a directory whose parent exists, got {out!r}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InvalidInputError(f"out: expected a writable parent directory, got {parent!r}")
+    if os.path.exists(out):
+        if not os.path.isdir(out):
+            raise InvalidInputError(f"out: expected a directory, got the existing file {out!r}")
+        if os.listdir(out) and not force:
+            raise InvalidInputError(f"out: expected a new or empty directory, got non-empty {out!r} (use --force)")
+    return out
+
+
+def read_inputs(path) -> Inputs:
+    """Tables (and packings) of an existing HDF5 file: a reproduce tables.h5, a sweep or a batch job file."""
+    from .io import open_store, read_packing
+    from .io.store import group_names
+    from .io.sweeps import HDF5_MAGIC, read_tables
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InvalidInputError(f"from: expected an existing HDF5 file, got {path!r}")
+    with open(path, "rb") as fh:
+        if fh.read(8) != HDF5_MAGIC:
+            raise InvalidInputError(f"from: expected an HDF5 file, got {path!r} (not HDF5)")
+    with open_store(path) as f:
+        tables = read_tables(f) if "tables" in f else {}
+        if not tables and "job" in f:
+            from .io.tasks import tables_from_tasks
+
+            tables = tables_from_tasks(f)
+        if not tables:
+            raise InvalidInputError(f"from: expected m2 tables in {path!r}, got none")
+        packings = {}
+        if "packings" in f:
+            for s in group_names(f, "packings"):
+                if s in tables:
+                    packings[s] = [read_packing(f, f"packings/{s}/{k}") for k in group_names(f, f"packings/{s}")]
+    return Inputs(tables, packings, {name: path for name in tables})
+
+
+# --- data ------------------------------------------------------------------------------------
+
+def _md_names(cfg):
+    from .io import set_name
+
+    return [set_name(s["law"], s["pressure"], s["polydispersity"], cfg["n_particles"]) for s in cfg["sets"]]
+
+
+def md_recipe_matches(path, cfg) -> bool:
+    """True when the store at `path` holds exactly the MD sets of `cfg` (law, p, d, N, count, levels, seeds)."""
+    from .io import open_store
+    from .io.store import group_names, read_group
+
+    try:
+        with open_store(path) as f:
+            for q, (name, spec) in enumerate(zip(_md_names(cfg), cfg["sets"])):
+                if f"packings/{name}" not in f or f"tables/{name}" not in f:
+                    return False
+                idx = group_names(f, f"packings/{name}")
+                if len(idx) != cfg["count"]:
+                    return False
+                if int(f[f"tables/{name}"].attrs["n_sizes"]) != cfg["levels"]:
+                    return False
+                for k, i in enumerate(idx):
+                    params = read_group(f, f"packings/{name}/{i}")[1].get("params", {})
+                    want = {"law": spec["law"], "n_particles": cfg["n_particles"], "seed": cfg["seed"] + 1000 * q + k}
+                    if any(params.get(key) != v for key, v in want.items()):
+                        return False
+                    if not (math.isclose(params.get("pressure", -1), spec["pressure"], rel_tol=1e-12)
+                            and math.isclose(params.get("polydispersity", -1), spec["polydispersity"], rel_tol=1e-12)):
+                        return False
+    except (ForceChainsError, OSError, KeyError):
+        return False
+    return True
+
+
+def build_quick(workdir, cfg=QUICK, progress=True) -> Inputs:
+    """Compute every data set of the quick study; MD reuses the shipped ensemble when its recipe matches."""
+    from .data import SHIPPED, build_ensemble
+    from .sources.percolation import percolation_table
+    from .sources.qmodel import qmodel_table
+    from .sources.snooker import pilot_thin, snooker_table
+
+    md = cfg["md"]
+    if SHIPPED.exists() and md_recipe_matches(SHIPPED, md):
+        source = str(SHIPPED)
+        _say(progress, f"[data] MD: reusing the shipped ensemble {SHIPPED.name} (recipe matches)")
+    else:
+        source = os.path.join(workdir, "md_ensemble.h5")
+        _say(progress, f"[data] MD: building {len(md['sets'])} sets x {md['count']} packings x "
+                       f"{md['n_particles']} grains, {md['levels']} halving levels")
+        build_ensemble(source, sets=md["sets"], n_particles=md["n_particles"], count=md["count"],
+                       levels=md["levels"], seed=md["seed"], progress=progress)
+    got = read_inputs(source)
+    names = _md_names(md)
+    inputs = Inputs({n: got.tables[n] for n in names}, {n: got.packings.get(n, []) for n in names},
+                    {n: source for n in names})
+
+    sn = cfg["snooker"]
+    thin = {}
+    for n in sn["rows"]:
+        thin[n], _ = pilot_thin(n, sn["burn_in"], sn["seed"], sweeps=sn["pilot_sweeps"])
+    _say(progress, f"[data] snooker: rows {sn['rows']}, {sn['n_chains']} chains x {sn['n_samples']} samples, "
+                   f"thin from a pilot chain {thin} sweeps, with the shuffled control")
+    for t in snooker_table(sn["rows"], sn["n_samples"], thin, sn["burn_in"], sn["n_chains"], sn["seed"], shuffle=True):
+        inputs.tables[t.set_name] = t
+        inputs.origin[t.set_name] = "computed"
+    qm = cfg["qmodel"]
+    _say(progress, f"[data] q-model: widths {qm['widths']}, {qm['n_samples']} samples each")
+    t = qmodel_table(qm["widths"], qm["n_samples"], qm["seed"])
+    inputs.tables[t.set_name], inputs.origin[t.set_name] = t, "computed"
+    pc = cfg["percolation"]
+    _say(progress, f"[data] percolation: {pc['lattice']} L = {pc['sizes']}, {pc['samples']} samples each")
+    t = percolation_table(pc["lattice"], pc["sizes"], pc["samples"], seed=pc["seed"])
+    inputs.tables[t.set_name], inputs.origin[t.set_name] = t, "computed"
+    return inputs
+
+
+def write_inputs(path, inputs: Inputs, provenance: dict):
+    """tables.h5: every table the report used, and the MD packings."""
+    from .io import open_store, write_packing
+    from .io.sweeps import write_table
+
+    with open_store(path, "a") as f:
+        for name in sorted(inputs.tables):
+            write_table(f, inputs.tables[name], provenance=dict(provenance, origin=inputs.origin.get(name, "")))
+        for s, packs in sorted(inputs.packings.items()):
+            for k, p in enumerate(packs):
+                write_packing(f, s, k, p)
+
+
+# --- analysis --------------------------------------------------------------------------------
+
+def analyse_all(tables, bootstrap, seed, progress=True) -> dict:
+    """{name: Analysis.to_dict() or {'error': ...}} for every table, with rng=seed and COMPARE."""
+    from . import fss
+
+    out = {}
+    for name in sorted(tables):
+        t0 = time.perf_counter()
+        try:
+            out[name] = fss.analyse(tables[name], bootstrap=bootstrap, rng=seed, compare=list(COMPARE)).to_dict()
+        except ForceChainsError as exc:
+            out[name] = {"error": str(exc)}
+        d = out[name]
+        msg = d.get("error") or (f"phi {d['phi']:.3f}, nu {d['nu']:.3f}, f_c {d['fc']:.3f}, "
+                                 f"converged {d['converged']}")
+        _say(progress, f"[analysis] {name}: {msg} ({time.perf_counter() - t0:.1f} s)")
+    return out
+
+
+def _finite(v):
+    return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def table_rows(tables, results) -> list[dict]:
+    """One row per quantity and data set: paper value, ours (value, stat, sys, total), sigma, sizes, converged."""
+    rows = []
+    for name in sorted(tables):
+        t, d = tables[name], results[name]
+        ref = paper_values(name)
+        n_units = [len(np.unique(g)) for g in t.groups] if t.groups is not None else None
+        n_samples = [a.shape[0] for a in t.samples] if t.samples is not None else None
+        sizes = f"N = {t.sizes[0]:.0f} … {t.sizes[-1]:.0f} ({t.sizes.shape[0]} sizes)"
+        if n_samples:
+            sizes += f"; {min(n_samples)}–{max(n_samples)} samples"
+        if n_units:
+            sizes += f", {min(n_units)}–{max(n_units)} units per size"
+        for q, _ in QUANTITIES:
+            row = {"set": name, "kind": kind_of(name), "quantity": q, "paper": None, "paper_err": None,
+                   "paper_source": ref["source"], "sizes": sizes, "n_samples": n_samples, "n_units": n_units}
+            if ref.get(q) is not None:
+                row["paper"], row["paper_err"] = ref[q]
+            if "error" in d:
+                row.update(value=None, stat=None, sys=None, total=None, sigma=None, converged=False, error=d["error"])
+            else:
+                row.update(value=d[q], stat=d[f"{q}_err"], sys=d[f"{q}_sys"], total=d[f"{q}_total_err"],
+                           converged=bool(d["converged"]))
+                row["sigma"] = None
+                if row["paper"] is not None and _finite(row["value"]) and _finite(row["total"]):
+                    scale = math.hypot(row["total"], row["paper_err"])
+                    row["sigma"] = (row["value"] - row["paper"]) / scale if scale > 0 else None
+            rows.append(row)
+    return rows
+
+
+# --- figures ---------------------------------------------------------------------------------
+
+def _md_networks(inputs):
+    from .contacts import find_contacts
+
+    return {s: [find_contacts(p) for p in packs] for s, packs in inputs.packings.items() if packs}
+
+
+def _set_title(name):
+    from .io.store import group_names  # noqa: F401  (keeps the import graph shallow)
+
+    parts = name.split("_")
+    if len(parts) >= 4 and parts[1].startswith("p") and parts[2].startswith("d") and parts[3].startswith("n"):
+        p = float(parts[1][1:])
+        return f"{parts[0].capitalize()}, p = {p:.0e}, d = {parts[2][1:]}"
+    return name
+
+
+def make_figures(directory, inputs, results, progress=True) -> dict:
+    """Draw every figure into `directory`; returns {figure key: [png, svg]} and skips those without data."""
+    from . import figures
+    from .network import LabelIndex, force_histogram
+
+    made, notes = {}, []
+    nets = _md_networks(inputs)
+    md_ok = [s for s in sorted(inputs.tables) if kind_of(s) == "md" and "error" not in results[s]]
+    if nets:
+        s = max(sorted(nets), key=lambda k: len(nets[k]))
+        net = nets[s][0]
+        n_grains = net.n_nodes
+        title = f"{_set_title(s)}, {n_grains} grains: bond width ∝ F/⟨F⟩"
+        made["fig1_packing"] = figures.save(figures.packing_figure(net, title), directory, "fig1_packing")
+        _say(progress, "[figures] fig1_packing")
+        fc = results[s]["fc"] if s in results and "error" not in results[s] and _finite(results[s].get("fc")) else 1.4
+        fs = [round(fc - 0.5, 2), round(fc, 2), round(fc + 0.5, 2)]
+        index = LabelIndex(net)
+        obj = figures.clusters_figure(net, fs, [index.labels(f) for f in fs],
+                                      ["below f_c", "near f_c", "above f_c"])
+        made["fig2_clusters"] = figures.save(obj, directory, "fig2_clusters")
+        _say(progress, "[figures] fig2_clusters")
+        hists = []
+        for s2 in sorted(nets):
+            edges, density = force_histogram(nets[s2], bins=50, f_max=6.0)
+            hists.append((_set_title(s2), edges, density))
+        made["figS_force_distribution"] = figures.save(figures.force_distribution_figure(hists), directory,
+                                                       "figS_force_distribution")
+        _say(progress, "[figures] figS_force_distribution")
+    else:
+        notes.append("no packings in the input: Fig. 1, Fig. 2 and P(F/<F>) are not drawn")
+    if md_ok:
+        md = [(_set_title(s), inputs.tables[s], results[s]["phi"], results[s]["nu"], results[s]["fc"]) for s in md_ok]
+        made["fig3_collapse"] = figures.save(figures.collapse_figure(md), directory, "fig3_collapse")
+        _say(progress, "[figures] fig3_collapse")
+    else:
+        notes.append("no analysed MD table: Fig. 3 is not drawn")
+    return made, notes
+
+
+CAPTIONS = {
+    "fig1_packing": "Fig. 1. A packing and its force network: every bond a segment of width ∝ F/⟨F⟩.",
+    "fig2_clusters": "Fig. 2. Bonds with F > f at three thresholds around the fitted f_c; the largest cluster in red.",
+    "fig3_collapse": "Fig. 3. m2(f, N) of the MD sets (left) and the collapse N^{−φ} m2 against "
+                     "(f − f_c) N^{1/(2ν)} at the fitted φ, ν, f_c (right).",
+    "figS_force_distribution": "Supplementary. P(F/⟨F⟩) of the MD packings, log-linear.",
+}
+
+
+# --- report ----------------------------------------------------------------------------------
+
+def _fmt(v, digits=3):
+    return "—" if not _finite(v) else f"{v:.{digits}f}"
+
+
+def _ours(r):
+    if r.get("error"):
+        return f"failed: {r['error']}"
+    return f"{_fmt(r['value'])} (stat {_fmt(r['stat'])}, sys {_fmt(r['sys'])}, total {_fmt(r['total'])})"
+
+
+def _paper(r):
+    if r["paper"] is None:
+        return "—"
+    return f"{r['paper']:.4g}" + (" (exact)" if r["paper_err"] == 0 else f" ± {r['paper_err']:g}")
+
+
+def _cells(r):
+    sigma = "—" if r.get("sigma") is None else f"{r['sigma']:+.1f}"
+    return [f"{dict(QUANTITIES)[r['quantity']]}", r["set"], _paper(r), _ours(r), sigma, r["sizes"],
+            "yes" if r["converged"] else "no"]
+
+
+HEADER = ["quantity", "data set", "paper value", "ours (stat, sys, total)", "distance (σ)", "sizes and samples",
+          "converged"]
+
+
+def report_markdown(rows, results, made, notes, provenance) -> str:
+    lines = ["# forcechains reproduce: Ostojic, Somfai & Nienhuis, Nature 439, 828 (2006)", "",
+             f"Mode: **{provenance['mode']}**. Every table analysed by `forcechains.fss.analyse` "
+             f"({provenance['bootstrap']} bootstrap replicas, seed {provenance['seed']}). Distance = "
+             "(ours − paper) / √(total² + paper error²). Quick sizes are far below the paper's: the numbers "
+             "test the pipeline, not the physics.", "",
+             "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |" for r in rows]
+    lines += ["", "## Why not converged", ""]
+    for name, d in sorted(results.items()):
+        if d.get("error"):
+            lines.append(f"- {name}: {d['error']}")
+        elif not d["converged"]:
+            lines.append(f"- {name}: " + "; ".join(d["diagnostics"]))
+    lines += ["", "## Distance of ν from 4/3 and 1.6 (total σ)", ""]
+    for name, d in sorted(results.items()):
+        if not d.get("error"):
+            lines.append(f"- {name}: " + ", ".join(f"ν = {c['reference']:.4g}: {_fmt(c['sigma'], 1)} σ"
+                                                  for c in d["compare"]))
+    lines += ["", "## Figures", ""]
+    for key, paths in made.items():
+        lines += [f"![{key}]({os.path.basename(paths[0])})", "", CAPTIONS[key] + f" ([SVG]({os.path.basename(paths[1])}))", ""]
+    lines += [f"- {n}" for n in notes]
+    lines += ["", "## Provenance", "", "```json", json.dumps(provenance, indent=2, sort_keys=True), "```", ""]
+    return "\n".join(lines)
+
+
+def report_html(rows, results, made, notes, provenance) -> str:
+    from html import escape
+
+    head = "".join(f"<th>{escape(h)}</th>" for h in HEADER)
+    body = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in _cells(r)) + "</tr>" for r in rows)
+    figs = []
+    for key, paths in made.items():
+        with open(paths[0], "rb") as fh:
+            data = base64.b64encode(fh.read()).decode("ascii")
+        figs.append(f'<figure><img alt="{key}" src="data:image/png;base64,{data}">'
+                    f"<figcaption>{escape(CAPTIONS[key])}</figcaption></figure>")
+    why = []
+    for name, d in sorted(results.items()):
+        if d.get("error"):
+            why.append(f"<li>{escape(name)}: {escape(d['error'])}</li>")
+        elif not d["converged"]:
+            why.append(f"<li>{escape(name)}: {escape('; '.join(d['diagnostics']))}</li>")
+    style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
+             "table{border-collapse:collapse;font-size:0.9em}td,th{border:1px solid #bbb;padding:3px 6px;"
+             "text-align:left}th{background:#eee}img{max-width:100%}figure{margin:2em 0}pre{background:#f6f6f6;"
+             "padding:1em;overflow:auto}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>forcechains reproduce</title>"
+            f"<style>{style}</style></head><body>"
+            f"<h1>forcechains reproduce: Ostojic, Somfai &amp; Nienhuis, Nature 439, 828 (2006)</h1>"
+            f"<p>Mode: <b>{escape(provenance['mode'])}</b>. Every table analysed by <code>forcechains.fss.analyse"
+            f"</code> ({provenance['bootstrap']} bootstrap replicas, seed {provenance['seed']}). Distance = "
+            f"(ours − paper) / √(total² + paper error²). Quick sizes are far below the paper's: the numbers "
+            f"test the pipeline, not the physics.</p><table><tr>{head}</tr>{body}</table>"
+            f"<h2>Why not converged</h2><ul>{''.join(why)}</ul><h2>Figures</h2>{''.join(figs)}"
+            f"<ul>{''.join(f'<li>{escape(n)}</li>' for n in notes)}</ul>"
+            f"<h2>Provenance</h2><pre>{escape(json.dumps(provenance, indent=2, sort_keys=True))}</pre>"
+            f"</body></html>")
+
+
+def _provenance(mode, options, cfg, wall):
+    from . import __version__
+
+    return {
+        "package": "forcechains", "version": __version__, "mode": mode, "options": options,
+        "recipe": cfg, "bootstrap": options["bootstrap"], "seed": options["seed"], "compare": list(COMPARE),
+        "wall_time_s": wall, "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                    "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                    "node": platform.node()},
+    }
+
+
+# --- the pipeline ----------------------------------------------------------------------------
+
+def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0, progress=True) -> dict:
+    """Run the pipeline into the directory `out`; returns the results.json object.
+
+    quick : compute the QUICK data sets (else `from_file` is required: full mode reads a batch output)
+    from_file : HDF5 file with m2 tables (and optionally packings) to reuse instead of computing
+    force : replace an existing non-empty `out`
+    bootstrap : replicas per analysis (default QUICK['bootstrap'] in quick mode, 200 otherwise)
+    """
+    t0 = time.perf_counter()
+    if not quick and from_file is None:
+        raise InvalidInputError(NOT_YET)
+    out = check_out(out, force)
+    if bootstrap is None:
+        bootstrap = QUICK["bootstrap"] if quick else 200
+    if int(bootstrap) < 1:
+        raise InvalidInputError(f"bootstrap: expected at least 1 replica, got {bootstrap}")
+    inputs = read_inputs(from_file) if from_file is not None else None  # bad input fails before any write
+    parent, name = os.path.split(out)
+    tmp = os.path.join(parent, f".{name}.tmp{os.getpid()}")
+    if os.path.exists(tmp):
+        shutil.rmtree(tmp)
+    os.mkdir(tmp)
+    try:
+        mode = "quick" if quick else "full"
+        cfg = QUICK if (quick and from_file is None) else {"from": os.path.abspath(from_file)}
+        if inputs is None:
+            inputs = build_quick(tmp, QUICK, progress)
+            md_tmp = os.path.join(tmp, "md_ensemble.h5")
+            if os.path.exists(md_tmp):
+                os.remove(md_tmp)  # its tables and packings go into tables.h5
+        else:
+            _say(progress, f"[data] {len(inputs.tables)} tables from {from_file}")
+        options = {"quick": bool(quick), "from": None if from_file is None else os.path.abspath(from_file),
+                   "force": bool(force), "bootstrap": int(bootstrap), "seed": int(seed)}
+        results = analyse_all(inputs.tables, int(bootstrap), int(seed), progress)
+        rows = table_rows(inputs.tables, results)
+        made, notes = make_figures(tmp, inputs, results, progress)
+        provenance = _provenance(mode, options, cfg, round(time.perf_counter() - t0, 2))
+        write_inputs(os.path.join(tmp, "tables.h5"), inputs, {"reproduce": mode, "version": provenance["version"]})
+        doc = {"provenance": provenance, "rows": rows, "sets": results,
+               "figures": {k: [os.path.basename(p) for p in v] for k, v in made.items()}, "notes": notes}
+        with open(os.path.join(tmp, "results.json"), "w") as fh:
+            json.dump(doc, fh, indent=1, sort_keys=True)
+        with open(os.path.join(tmp, "report.md"), "w") as fh:
+            fh.write(report_markdown(rows, results, made, notes, provenance))
+        with open(os.path.join(tmp, "report.html"), "w") as fh:
+            fh.write(report_html(rows, results, made, notes, provenance))
+        if os.path.exists(out):
+            shutil.rmtree(out)  # empty, or --force
+        os.rename(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+    wall = time.perf_counter() - t0
+    _say(progress, f"wrote {out} ({', '.join(sorted(os.listdir(out)))}) in {wall:.1f} s")
+    if progress:
+        sys.stdout.flush()
+    return doc

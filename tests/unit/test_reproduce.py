@@ -1,0 +1,100 @@
+"""forcechains reproduce --quick: the file list, valid images, results.json = fss.analyse on tables.h5, bad input."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from forcechains import fss
+from forcechains.cli import main
+from forcechains.io.sweeps import read_m2_tables
+
+BOOTSTRAP = 8  # the method is that of --quick; only the replica count is smaller
+FIGURES = ("fig1_packing", "fig2_clusters", "fig3_collapse", "figS_force_distribution")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rq") / "out"
+    assert main(["reproduce", "--out", str(out), "--quick", "--bootstrap", str(BOOTSTRAP), "--quiet"]) == 0
+    return out
+
+
+def test_files(quick):
+    names = set(os.listdir(quick))
+    expected = {"report.md", "report.html", "results.json", "tables.h5"}
+    expected |= {f"{f}.{ext}" for f in FIGURES for ext in ("png", "svg")}
+    assert names == expected
+    assert not [p for p in os.listdir(quick.parent) if p.startswith(".out.tmp")]
+
+
+def test_images_are_valid(quick):
+    from PIL import Image
+
+    for f in FIGURES:
+        with Image.open(quick / f"{f}.png") as im:
+            im.verify()
+        with Image.open(quick / f"{f}.png") as im:
+            assert im.size[0] > 300 and im.size[1] > 200
+        assert (quick / f"{f}.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_results_equal_analysis_of_tables(quick):
+    doc = json.loads((quick / "results.json").read_text())
+    tables = {t.set_name: t for t in read_m2_tables(quick / "tables.h5")}
+    assert set(doc["sets"]) == set(tables) and len(tables) == 6
+    kinds = {r["kind"] for r in doc["rows"]}
+    assert kinds == {"md", "snooker", "control", "qmodel", "percolation"}
+    for name in ("percolation_triangular", "hertz_p1e-02_d0.20_n2000"):
+        a = fss.analyse(tables[name], bootstrap=BOOTSTRAP, rng=0, compare=["4/3", "1.6"]).to_dict()
+        for q in ("phi", "nu", "fc", "phi_total_err", "nu_total_err", "fc_total_err"):
+            assert doc["sets"][name][q] == a[q]
+        assert doc["sets"][name]["converged"] == a["converged"]
+        row = next(r for r in doc["rows"] if r["set"] == name and r["quantity"] == "nu")
+        assert row["value"] == a["nu"] and row["total"] == a["nu_total_err"]
+    perc = next(r for r in doc["rows"] if r["set"] == "percolation_triangular" and r["quantity"] == "nu")
+    assert perc["paper"] == pytest.approx(4 / 3) and np.isfinite(perc["sigma"])
+    html = (quick / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == len(FIGURES)
+    md = (quick / "report.md").read_text()
+    assert "| quantity |" in md and "0.89 ± 0.01" in md and "platform" in md
+
+
+def test_from_reuses_tables(quick, tmp_path):
+    out = tmp_path / "again"
+    assert main(["reproduce", "--out", str(out), "--from", str(quick / "tables.h5"), "--quick",
+                 "--bootstrap", str(BOOTSTRAP), "--quiet"]) == 0
+    a = json.loads((quick / "results.json").read_text())["sets"]
+    b = json.loads((out / "results.json").read_text())["sets"]
+    for name in a:
+        assert a[name]["nu"] == b[name]["nu"]
+    assert (out / "fig1_packing.png").exists()
+
+
+def _bad(argv, capsys, out):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("forcechains: error:")
+    return err[0]
+
+
+def test_bad_input(tmp_path, capsys):
+    out = tmp_path / "out"
+    text = tmp_path / "not.h5"
+    text.write_text("N,f,m2,m2_err\n")
+    assert "not HDF5" in _bad(["reproduce", "--out", str(out), "--from", str(text)], capsys, out)
+    empty = tmp_path / "empty.h5"
+    from forcechains.io import open_store
+
+    with open_store(str(empty), "a"):
+        pass
+    assert "m2 tables" in _bad(["reproduce", "--out", str(out), "--from", str(empty)], capsys, out)
+    assert "not yet implemented" in _bad(["reproduce", "--out", str(out)], capsys, out)
+    assert "parent" in _bad(["reproduce", "--out", str(text / "sub"), "--quick"], capsys, out)
+    assert not out.exists()
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("mine")
+    assert "--force" in _bad(["reproduce", "--out", str(full), "--quick"], capsys, out)
+    assert os.listdir(full) == ["keep.txt"]
+    assert sorted(os.listdir(tmp_path)) == ["empty.h5", "full", "not.h5"]
