@@ -139,11 +139,11 @@ def collapse_figure(md, inches=4.8):
         xlim = (x_lo - pad, x_hi + pad) if np.isfinite(x_lo) else (None, None)
         font = {"title": 10, "labels": 11, "ticks": 9, "legend": 8}
         panels.append(hv.Overlay(raw).opts(
-            title=f"{title}: m2(f, N), uncollapsed", fig_inches=inches, aspect=1.25, legend_position="top_right",
+            title=f"{title}: m2(f, N), uncollapsed", fig_inches=inches, aspect=1.25, show_legend=False,
             fontsize=font, xlim=flim))
         panels.append(hv.Overlay(col).opts(
             title=f"collapse: φ = {phi:.3f}, ν = {nu:.3f}, f_c = {fc:.3f}", fig_inches=inches, aspect=1.25,
-            legend_position="top_right", fontsize=font, xlim=xlim))
+            legend_position="right", fontsize=font, xlim=xlim))
     return hv.Layout(panels).cols(2).opts(sublabel_format="")
 
 

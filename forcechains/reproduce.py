@@ -175,6 +175,23 @@ def md_recipe_matches(path, cfg) -> bool:
     return True
 
 
+def _with_shapes(table, packings, levels):
+    """The table with the shape of every halving level (periodic 1:1, open 2:1, open 1:1, ...) when it has none.
+
+    Tables of stores written before shapes were recorded mix the families silently; the shapes
+    follow from the recipe alone (square periodic cells, sizes = levels in increasing order).
+    """
+    from dataclasses import replace
+
+    from .subsystems import level_shapes
+
+    if table.aspect is not None or not packings or table.sizes.shape[0] != levels:
+        return table
+    L = float(packings[0].box_length)
+    aspect, periodic = level_shapes(np.array([L, L]), True, levels)
+    return replace(table, aspect=aspect[::-1].copy(), periodic=periodic[::-1].copy())
+
+
 def build_quick(workdir, cfg=QUICK, progress=True) -> Inputs:
     """Compute every data set of the quick study; MD reuses the shipped ensemble when its recipe matches."""
     from .data import SHIPPED, build_ensemble
@@ -194,8 +211,8 @@ def build_quick(workdir, cfg=QUICK, progress=True) -> Inputs:
                        levels=md["levels"], seed=md["seed"], progress=progress)
     got = read_inputs(source)
     names = _md_names(md)
-    inputs = Inputs({n: got.tables[n] for n in names}, {n: got.packings.get(n, []) for n in names},
-                    {n: source for n in names})
+    inputs = Inputs({n: _with_shapes(got.tables[n], got.packings.get(n, []), md["levels"]) for n in names},
+                    {n: got.packings.get(n, []) for n in names}, {n: source for n in names})
 
     sn = cfg["snooker"]
     thin = {}
@@ -244,7 +261,7 @@ def analyse_all(tables, bootstrap, seed, progress=True) -> dict:
         except ForceChainsError as exc:
             out[name] = {"error": str(exc)}
         d = out[name]
-        msg = d.get("error") or (f"phi {d['phi']:.3f}, nu {d['nu']:.3f}, f_c {d['fc']:.3f}, "
+        msg = d.get("error") or (f"phi {_fmt(d['phi'])}, nu {_fmt(d['nu'])}, f_c {_fmt(d['fc'])}, "
                                  f"converged {d['converged']}")
         _say(progress, f"[analysis] {name}: {msg} ({time.perf_counter() - t0:.1f} s)")
     return out
@@ -310,7 +327,8 @@ def make_figures(directory, inputs, results, progress=True) -> dict:
 
     made, notes = {}, []
     nets = _md_networks(inputs)
-    md_ok = [s for s in sorted(inputs.tables) if kind_of(s) == "md" and "error" not in results[s]]
+    md_ok = [s for s in sorted(inputs.tables) if kind_of(s) == "md" and "error" not in results[s]
+             and all(_finite(results[s].get(q)) for q in ("phi", "nu", "fc"))]
     if nets:
         s = max(sorted(nets), key=lambda k: len(nets[k]))
         net = nets[s][0]

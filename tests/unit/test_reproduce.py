@@ -43,6 +43,8 @@ def test_results_equal_analysis_of_tables(quick):
     doc = json.loads((quick / "results.json").read_text())
     tables = {t.set_name: t for t in read_m2_tables(quick / "tables.h5")}
     assert set(doc["sets"]) == set(tables) and len(tables) == 6
+    md = tables["hertz_p1e-03_d0.20_n2000"]  # the shipped store has no shapes: the halving levels' are attached
+    assert md.periodic.tolist() == [False, False, False, True] and md.aspect.tolist() == [2.0, 1.0, 2.0, 1.0]
     kinds = {r["kind"] for r in doc["rows"]}
     assert kinds == {"md", "snooker", "control", "qmodel", "percolation"}
     for name in ("percolation_triangular", "hertz_p1e-02_d0.20_n2000"):
