@@ -311,8 +311,6 @@ def _md_networks(inputs):
 
 
 def _set_title(name):
-    from .io.store import group_names  # noqa: F401  (keeps the import graph shallow)
-
     parts = name.split("_")
     if len(parts) >= 4 and parts[1].startswith("p") and parts[2].startswith("d") and parts[3].startswith("n"):
         p = float(parts[1][1:])
