@@ -754,6 +754,8 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
                                 + "; ".join(sorted({f"{e.name}: {e.reason}" for e in estimates})))
     if fit is None:
         diagnostics.append(f"the collapse could not run: {col[0].reason}")
+    if work.sizes.shape[0] < 3:
+        diagnostics.append(f"only {work.sizes.shape[0]} sizes: no drift, so the corrections to scaling cannot be judged")
     if work.samples is not None:
         units = min(np.unique(work.groups[q] if work.groups is not None else np.arange(work.samples[q].shape[0])).size
                     for q in range(work.sizes.shape[0]))

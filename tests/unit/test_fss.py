@@ -137,3 +137,8 @@ def test_few_independent_units_are_not_converged(perc):
                   groups=tuple(np.arange(s.shape[0]) % 5 for s in perc.samples), f_span=perc.f_span)
     a = fss.analyse(few, bootstrap=8, corrections=False)
     assert not a.converged and any("only 5 independent units" in m for m in a.diagnostics)
+
+
+def test_two_sizes_are_never_converged(perc):
+    a = fss.analyse(fss.subset(perc, [2, 3]), bootstrap=8, corrections=False)
+    assert not a.converged and any("only 2 sizes" in m for m in a.diagnostics)
