@@ -74,10 +74,14 @@ def run(args):
             raise InvalidInputError(f"omega: expected a single-set table for the correction to scaling, got {len(tables)} sets")
         fit = scaling.fit_universal(tables, **common)
         out = fit.to_dict()
+    # The collapse alone fits every size of a set to one scaling function: say so when they differ in shape.
+    mixed = [t.set_name for t in tables if len(t.families()) > 1]
+    out["notes"] = [f"sets {', '.join(mixed)} mix shape families (aspect, boundary), which the collapse alone fits as "
+                    "one; the full analysis (without --collapse-only) keeps them apart"] if mixed else []
     if args.json:
         print(json.dumps(out, sort_keys=True))
         return 0
-    print(_summary(out, len(tables)))
+    print("\n".join([_summary(out, len(tables))] + [f"note: {m}" for m in out["notes"]]))
     return 0
 
 

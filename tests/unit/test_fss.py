@@ -142,3 +142,14 @@ def test_few_independent_units_are_not_converged(perc):
 def test_two_sizes_are_never_converged(perc):
     a = fss.analyse(fss.subset(perc, [2, 3]), bootstrap=8, corrections=False)
     assert not a.converged and any("only 2 sizes" in m for m in a.diagnostics)
+
+
+def test_collapse_only_says_when_shapes_are_mixed(tmp_path, perc, capsys):
+    import dataclasses
+
+    mixed = dataclasses.replace(perc, periodic=np.array([False, True, False, True]))
+    path = str(tmp_path / "mixed.h5")
+    write_m2_tables(path, mixed)
+    assert main(["collapse", path, "--collapse-only", "--bootstrap", "2", "--json"]) == 0
+    notes = json.loads(capsys.readouterr().out)["notes"]
+    assert notes and "mix shape families" in notes[0]
