@@ -450,6 +450,9 @@ def main(argv=None) -> int:
     except Exception:
         sys.stderr.write(f"ensemble: rank {rank}: unexpected error, aborting all ranks\n{traceback.format_exc()}")
         sys.stderr.flush()
+        # mpiexec forwards a rank's stderr through a pipe; an immediate abort can kill the rank
+        # before the message got through, leaving the user without the reason.
+        time.sleep(0.5)
         comm.Abort(1)
         return 1
 
