@@ -189,30 +189,6 @@ def _families(table: M2Table):
     return [(family_label(key), idx) for key, idx in table.families()]
 
 
-def _weights(table, count, rng):
-    """`count` bootstrap replicas: per replica, per size, the weight of every sample.
-
-    Samples of one independent unit (groups) are resampled together, jointly over the sizes when
-    they share one set of units (subsystem pieces of the same packings).
-    """
-    s = table.sizes.shape[0]
-    groups = [table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0]) for q in range(s)]
-    uniq = [np.unique(g) for g in groups]
-    joint = all(u.shape == uniq[0].shape and np.array_equal(u, uniq[0]) for u in uniq)
-    inverse = [np.searchsorted(u, g) for u, g in zip(uniq, groups)]
-    out = []
-    for _ in range(count):
-        if joint:
-            counts = np.bincount(rng.integers(0, uniq[0].size, uniq[0].size), minlength=uniq[0].size)
-        rep = []
-        for u, inv in zip(uniq, inverse):
-            if not joint:
-                counts = np.bincount(rng.integers(0, u.size, u.size), minlength=u.size)
-            rep.append(counts[inv].astype(np.float64))
-        out.append(rep)
-    return out
-
-
 # ---------------------------------------------------------------- per-size observables
 
 
@@ -707,7 +683,7 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     family = lab if len(usable) == 1 else " + ".join(lab_ for lab_, _ in usable)
     kwargs = dict(x_max=x_max, height=height)
     spans, span_reason = _spans(work)
-    weights = _weights(work, bootstrap, rng) if work.samples is not None and bootstrap else []
+    weights = list(scaling.unit_weights(work, bootstrap, rng)) if work.samples is not None and bootstrap else []
     central = _Observables(work, spans)
     # The slope of the spanning probability is read at the crossing of the two largest sizes'
     # spanning probabilities (else the collapse's f_c, else the largest size's mean f_span).

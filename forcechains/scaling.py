@@ -466,6 +466,29 @@ def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, 
     return best
 
 
+def unit_weights(table, count, rng, drop_smallest=0):
+    """Yield `count` bootstrap replicas as per-size sample weights (sizes drop_smallest..).
+
+    The independent units (`groups`: a packing and all its pieces, a Monte Carlo block) are
+    resampled with replacement, jointly over the sizes when the sizes share one set of units
+    (subsystem pieces of the same packings), independently otherwise.
+    """
+    used = range(drop_smallest, table.sizes.shape[0])
+    groups = [table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0]) for q in used]
+    uniq = [np.unique(g) for g in groups]
+    joint = all(u.shape == uniq[0].shape and np.array_equal(u, uniq[0]) for u in uniq)
+    inverse = [np.searchsorted(u, g) for u, g in zip(uniq, groups)]
+    for _ in range(count):
+        if joint:
+            counts = np.bincount(rng.integers(0, uniq[0].size, uniq[0].size), minlength=uniq[0].size)
+        out = []
+        for u, inv in zip(uniq, inverse):
+            if not joint:
+                counts = np.bincount(rng.integers(0, u.size, u.size), minlength=u.size)
+            out.append(counts[inv].astype(np.float64))
+        yield out
+
+
 def _replicas(table, drop_smallest, count, rng):
     """Yield `count` bootstrap replicas of m2 (flat, sizes drop_smallest..), and the error kind."""
     used = range(drop_smallest, table.sizes.shape[0])
@@ -474,25 +497,11 @@ def _replicas(table, drop_smallest, count, rng):
             for _ in range(count):
                 yield np.concatenate([table.m2[q] + table.m2_err[q] * rng.standard_normal(table.f.shape[0]) for q in used])
         return parametric(), "parametric"
-    groups = [table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0]) for q in used]
     samples = [table.samples[q] for q in used]
-    uniq = [np.unique(g) for g in groups]
-    # Pieces of one packing appear at every size: resample the units jointly when the sizes
-    # share one set of units, independently otherwise.
-    joint = all(u.shape == uniq[0].shape and np.array_equal(u, uniq[0]) for u in uniq)
-    inverse = [np.searchsorted(u, g) for u, g in zip(uniq, groups)]
 
     def resample():
-        for _ in range(count):
-            if joint:
-                counts = np.bincount(rng.integers(0, uniq[0].size, uniq[0].size), minlength=uniq[0].size)
-            out = []
-            for u, inv, smp in zip(uniq, inverse, samples):
-                if not joint:
-                    counts = np.bincount(rng.integers(0, u.size, u.size), minlength=u.size)
-                w = counts[inv].astype(np.float64)
-                out.append(w @ smp / w.sum())
-            yield np.concatenate(out)
+        for weights in unit_weights(table, count, rng, drop_smallest):
+            yield np.concatenate([w @ smp / w.sum() for w, smp in zip(weights, samples)])
 
     return resample(), ("groups" if table.groups is not None else "samples")
 
