@@ -462,7 +462,7 @@ def _run_spec(spec, table, fam, central, replicas):
         reason = "" if np.isfinite(value) and np.isfinite(total) else (
             "no error: too few sizes for a drift" if np.isfinite(value)
             else "no fit: the exponent lies on the edge of its search range")
-        out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(s_ for s_ in n[rows[use]["n_min"] <= n].tolist()),
+        out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(n[n >= rows[use]["n_min"]].tolist()),
                             tuple(rows), tuple(corrections), reason, "drift"))
     return out
 
