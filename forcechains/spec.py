@@ -48,6 +48,8 @@ _INT, _REAL, _STR = "an integer", "a real number", "a string"
 KIND_FIELDS = {
     "packings": {
         "name": (_STR, None, None),
+        # the m2 table the set joins (default: its own); sets of one table form one size series
+        "table": (_STR, None, None),
         "law": (_STR, _REQUIRED, ("choice", FORCE_LAWS)),
         "pressure": (_REAL, _REQUIRED, ("real", 0.0, None, True)),
         "polydispersity": (_REAL, 0.2, ("real", 0.0, 1.0, False, True)),
@@ -206,13 +208,15 @@ def table_key(kind: str, params: dict) -> str:
     """The name of the M2Table a parameter set's samples belong to (also /tables/<name>).
 
     A packing set is one table on its own, named like the set (its sizes are the subsystem
-    levels); the sets of another kind form one table with one size per set, split by what
-    changes the physics: 'snooker', 'percolation_<lattice>', 'qmodel_<variant>_aspect<h/w>'
-    (a finite-size family needs a fixed aspect ratio, docs/science.md, q-model; samples per task,
-    thinning and burn-in may differ between sizes).
+    levels), unless it names a `table`: the packing sets of one table are one size series, whose
+    sizes are (grains per piece, shape) over all their levels. The sets of another kind form one
+    table with one size per set, split by what changes the physics: 'snooker',
+    'percolation_<lattice>', 'qmodel_<variant>_aspect<h/w>' (a finite-size family needs a fixed
+    aspect ratio, docs/science.md, q-model; samples per task, thinning and burn-in may differ
+    between sizes).
     """
     if kind == "packings":
-        return params["name"]
+        return params.get("table") or params["name"]
     if kind == "percolation":
         return f"percolation_{params['lattice']}"
     if kind == "qmodel":
@@ -220,20 +224,31 @@ def table_key(kind: str, params: dict) -> str:
     return kind
 
 
+#: What packing sets of one table must share: they differ only in size, count, levels and limits.
+SERIES_KEYS = ("law", "pressure", "polydispersity", "friction")
+
+
 def _size_key(kind, p):
-    """What fixes a set's system size within its table (None: a packing set's sizes are levels)."""
-    return {"packings": None, "percolation": p.get("size"), "snooker": p.get("rows")}.get(kind, (p.get("width"), p.get("height")))
+    """What fixes a set's system size within its table."""
+    return {"packings": p.get("n_particles"), "percolation": p.get("size"), "snooker": p.get("rows")}.get(kind, (p.get("width"), p.get("height")))
 
 
 def _check_tables(placed):
     """Sizes within one table must differ (they are told apart by mean N), and tables of
     different kinds must have different names; `placed` is a list of (where, ParameterSet)."""
-    kinds, sizes = {}, {}
+    kinds, sizes, physics = {}, {}, {}
     for where, s in placed:
         key, size = table_key(s.kind, s.params), _size_key(s.kind, s.params)
         other = kinds.setdefault(key, (s.kind, where))
         if other[0] != s.kind:
             raise InvalidInputError(f"{where}: expected a table name not used by {other[1]}, got table {key!r} again")
+        if s.kind == "packings":
+            first = physics.setdefault(key, (where, {k: s.params.get(k) for k in SERIES_KEYS}))
+            for k, v in first[1].items():
+                if s.params.get(k) != v:
+                    raise InvalidInputError(
+                        f"{where}.{k}: expected {v!r} as in {first[0]}, which shares table {key!r}, got {s.params.get(k)!r}"
+                    )
         if size is not None:
             other = sizes.setdefault((key, size), where)
             if other != where:
@@ -268,8 +283,9 @@ def parse_spec(data: dict) -> JobSpec:
             params = _table(where, table, KIND_FIELDS[kind])
             _check_set(where, kind, params)
             name = _set_name(kind, params)
-            if not name or "/" in name or name.startswith("."):
-                raise InvalidInputError(f"{where}.name: expected a name without '/' or a leading '.', got {name!r}")
+            for key, value in (("name", name), ("table", params.get("table") or name)):
+                if not value or "/" in value or value.startswith("."):
+                    raise InvalidInputError(f"{where}.{key}: expected a name without '/' or a leading '.', got {value!r}")
             if (kind, name) in seen:
                 raise InvalidInputError(
                     f"{where}: expected a parameter set distinct from {seen[(kind, name)]}, got the same set name {name!r}"

@@ -126,9 +126,10 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     """The M2Tables of the tasks in an open job file: {table name: M2Table}.
 
     Names from forcechains.tasks.table_key: a packing set gives one table whose sizes are its
-    subsystem levels (groups = packing index, shared by the pieces of one packing); sets of
-    other kinds that differ only in system size form one table (groups = task index plus an
-    offset per set, so no two sizes share a group). Failed tasks are left out. force='magnitude'
+    subsystem levels, and packing sets that name one `table` give one table whose sizes are
+    (grains per piece, shape) over all their levels; sets of other kinds that differ only in
+    system size form one table. Groups are the task index plus an offset per set, so no two
+    sets share a bootstrap unit, while the pieces of one packing do. Failed tasks are left out. force='magnitude'
     gives the |F| threshold tables of the frictional sets only. Each size's aspect and periodic
     flag come from its kind, parameters and level (forcechains.tasks.sample_shape).
     """
@@ -141,36 +142,49 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
     if "job" not in f:
         raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
     f_grid = f["job/f_grid"][()]
-    sizes = {}  # table name -> {(set, level) -> list of (m2, n_bonds, group, f_span)}
+    sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span)}
     kinds = {}  # table name -> task kind
-    shapes = {}  # (table name, set, level) -> (aspect, periodic)
+    shapes = {}  # (table name, size key) -> (aspect, periodic)
     for kind in group_names(f, "tasks"):
         for set_ in group_names(f, f"tasks/{kind}"):
             for index in group_names(f, f"tasks/{kind}/{set_}"):
                 arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
                 if not attrs["ok"] or column + suffix not in arrays:
                     continue
-                key = table_key(kind, attrs["task"]["params"])
+                params = attrs["task"]["params"]
+                key = table_key(kind, params)
                 kinds[key] = kind
                 levels = arrays["level"]
                 for level in np.unique(levels):
                     rows = levels == level
-                    shapes.setdefault((key, set_, int(level)), sample_shape(kind, attrs["task"]["params"], int(level)))
-                    sizes.setdefault(key, {}).setdefault((set_, int(level)), []).append(
-                        (arrays[column + suffix][rows], arrays["n_bonds"][rows], np.full(rows.sum(), int(index)),
+                    shape = sample_shape(kind, params, int(level))
+                    # a packing series pools the pieces of equal grain count and shape of all its
+                    # sets; any other size is one (set, level)
+                    size = (round(params["n_particles"] / 2 ** int(level)), *shape) if kind == "packings" else (set_, int(level))
+                    shapes.setdefault((key, size), shape)
+                    sizes.setdefault(key, {}).setdefault(size, []).append(
+                        (arrays[column + suffix][rows], arrays["n_bonds"][rows], (set_, int(index)),
                          arrays["f_span" + suffix][rows])
                     )
     tables = {}
     for key, per_size in sorted(sizes.items()):
-        rows = [tuple(np.concatenate([part[c] for part in parts]) for c in range(4)) for parts in per_size.values()]
-        if kinds[key] != "packings":
-            # one size per set, and its tasks are independent of every other set's: unique
-            # group ids (set offset + task index), so a bootstrap never couples two sizes
-            offset = 0
-            for q, (m2, n_bonds, groups, f_span) in enumerate(rows):
-                rows[q] = (m2, n_bonds, groups + offset, f_span)
-                offset += int(groups.max()) + 1
-        aspect, periodic = zip(*(shapes[(key, *size)] for size in per_size))
+        # independent units: one per (set, task index), numbered set after set in order of first
+        # appearance, so no two sets share a bootstrap unit; the pieces of one packing share one
+        last = {}
+        for parts in per_size.values():
+            for part in parts:
+                set_, index = part[2]
+                last[set_] = max(last.get(set_, 0), index)
+        offset, start = 0, {}
+        for set_, top in last.items():
+            start[set_] = offset
+            offset += top + 1
+        rows = []
+        for parts in per_size.values():
+            groups = [np.full(len(part[1]), start[part[2][0]] + part[2][1]) for part in parts]
+            rows.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                         np.concatenate(groups), np.concatenate([p[3] for p in parts])))
+        aspect, periodic = zip(*(shapes[(key, size)] for size in per_size))
         tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
     return tables
 

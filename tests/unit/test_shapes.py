@@ -209,3 +209,49 @@ def test_csv_shape_errors(tmp_path, rows, message):
     p.write_text("N,f,m2,m2_err,aspect,periodic\n" + rows)
     with pytest.raises(InvalidInputError, match=message):
         read_tables_csv(p)
+
+
+def test_packing_sets_of_one_table_are_one_size_series(tmp_path):
+    """Sets naming one `table` pool pieces of equal grain count and shape; units stay per packing."""
+    from forcechains.io.tasks import read_tables, record_job, write_task
+    from forcechains.spec import parse_spec
+    from forcechains.tasks import expand_tasks, run_task
+
+    common = {"law": "hertz", "pressure": 1e-2, "table": "series"}
+    sets = [dict(common, n_particles=64, count=2, levels=1), dict(common, n_particles=256, count=2, levels=3)]
+    spec = parse_spec({"seed": 3, "grid": {"n_f": 41}, "packings": sets})
+    out = tmp_path / "job.h5"
+    with open_store(out, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        results = [run_task(task) for task in expand_tasks(spec)]
+        for result in results:
+            assert result.ok, result.error
+            write_task(f, result)
+    (name, t), = read_tables(out).items()
+    assert name == "series"
+    # 64 periodic (n=64 sets), 64 open square (n=256 level 2), 128 open 2:1, 256 periodic
+    assert sorted((key, len(q)) for key, q in t.families()) == [((1.0, False), 1), ((1.0, True), 2), ((2.0, False), 1)]
+    counts = sorted(len(g) for g in t.groups)
+    assert counts == [2, 2, 4, 8]  # 2 packings x (1, 1, 2, 4 pieces)
+    units = [set(g.tolist()) for g in t.groups]
+    assert len(set().union(*units)) == 4  # two packings per set, no unit shared between sets
+    periodic = [q for q in range(len(t.sizes)) if t.periodic[q]]
+    assert units[periodic[0]].isdisjoint(units[periodic[1]])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"pressure": 1e-3}, "packings[1].pressure: expected 0.01 as in packings[0], which shares table 'series'"),
+    ({"n_particles": 64, "name": "b"}, "packings[1]: expected a size other than that of packings[0] in table 'series'"),
+    ({"table": "a/b"}, "packings[1].table: expected a name without '/'"),
+    ({"table": "other", "pressure": 1e-3}, None),
+])
+def test_series_sets_must_differ_only_in_size(change, message):
+    from forcechains.spec import parse_spec
+
+    common = {"law": "hertz", "pressure": 1e-2, "table": "series", "count": 1, "levels": 1}
+    sets = [dict(common, n_particles=64), dict(common, **{"n_particles": 256, **change})]
+    if message is None:  # another table: its own series
+        assert len(parse_spec({"seed": 1, "packings": sets}).sets) == 2
+        return
+    with pytest.raises(InvalidInputError, match=message.replace("(", r"\(").replace("[", r"\[").replace("]", r"\]")):
+        parse_spec({"seed": 1, "packings": sets})
