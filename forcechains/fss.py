@@ -184,6 +184,63 @@ def subset(table: M2Table, index) -> M2Table:
     return dataclasses.replace(table, **changes)
 
 
+#: Sizes of one shape family whose mean N agree within this factor are pooled by `merge`.
+POOL_RATIO = 1.1
+
+
+def merge(tables, set_name: str) -> M2Table:
+    """One size series from tables of one kind of system measured at different sizes.
+
+    Sizes of equal shape (aspect, periodic) whose mean N agree within POOL_RATIO become one
+    size (e.g. open 10,000-grain pieces cut from 40,000- and from 160,000-grain packings); the
+    pooled N is the sample-weighted mean. Independent units stay apart: each table's groups get
+    an offset, so no two tables share a bootstrap unit. Needs per-sample data and one grid.
+    """
+    from .network import table_from_grids
+
+    tables = list(tables)
+    if not tables:
+        raise InvalidInputError("tables: expected at least one M2Table, got none")
+    f = tables[0].f
+    entries = []  # (family key, N, table index, size index)
+    for t, table in enumerate(tables):
+        if table.samples is None:
+            raise InvalidInputError(f"tables[{t}]: expected per-sample data to merge, got a table of means ({table.set_name!r})")
+        if table.f.shape != f.shape or not np.array_equal(table.f, f):
+            raise InvalidInputError(f"tables[{t}]: expected the threshold grid of tables[0], got another ({table.set_name!r})")
+        if table.variant != tables[0].variant:
+            raise InvalidInputError(f"tables[{t}]: expected the m2 variant {tables[0].variant!r}, got {table.variant!r}")
+        for key, idx in table.families():
+            entries += [(key, float(table.sizes[q]), t, int(q)) for q in idx]
+    offsets = np.cumsum([0] + [max(int(g.max()) for g in table.groups) + 1 if table.groups else 0 for table in tables])
+    pools = []
+    for entry in sorted(entries, key=lambda e: (str(e[0]), e[1])):
+        if pools and pools[-1][0][0] == entry[0] and entry[1] <= POOL_RATIO * pools[-1][0][1]:
+            pools[-1].append(entry)
+        else:
+            pools.append([entry])
+    m2, n_bonds, groups, spans, aspect, periodic = [], [], [], [], [], []
+    for pool in pools:
+        parts = [(tables[t], q) for _, _, t, q in pool]
+        m2.append(np.concatenate([table.samples[q] for table, q in parts]))
+        n_bonds.append(np.concatenate([np.full(table.samples[q].shape[0], table.sizes[q]) for table, q in parts]))
+        groups.append(np.concatenate([
+            (table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0])) + offsets[t]
+            for (table, q), (_, _, t, _) in zip(parts, pool)]))
+        spans.append(np.concatenate([
+            table.f_span[q] if table.f_span is not None else np.full(table.samples[q].shape[0], np.nan) for table, q in parts]))
+        key = pool[0][0]
+        aspect.append(key[0])
+        periodic.append(key[1])
+    shapes = {}
+    if all(a is not None for a in aspect):
+        shapes["aspect"] = np.asarray(aspect, np.float64)
+    if all(p is not None for p in periodic):
+        shapes["periodic"] = np.asarray(periodic, bool)
+    return table_from_grids(m2, n_bonds, f, groups=groups, f_span=spans, set_name=set_name,
+                            variant=tables[0].variant, **shapes)
+
+
 def _families(table: M2Table):
     """[(label, size indices)] of the table's shape families (records.M2Table.families)."""
     return [(family_label(key), idx) for key, idx in table.families()]

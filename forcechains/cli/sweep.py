@@ -1,7 +1,8 @@
 """`forcechains sweep INPUT...`: m2(f, N) tables from packings or bond lists.
 
 INPUT is a forcechains packings HDF5 file (contact networks by forcechains.contacts, cut into
---levels subsystem sizes, one table per parameter set) or one or more bond-list CSV files with
+--levels subsystem sizes, one table per parameter set; for a batch job file, each set's levels
+default to its spec's, and sets that share a spec `table` form one size series) or one or more bond-list CSV files with
 header `i,j,force` (one sample per file; files whose bond counts are within a factor 1.25 of the
 smallest of a group form one size). Thresholds f are in units of each sample's own mean force.
 """
@@ -108,9 +109,10 @@ def _tables_from_packings(path, args, f_grid):
         from ..contacts import find_contacts
     except ImportError as exc:
         raise InvalidInputError(f"INPUT: expected forcechains.contacts to build contact networks, got {exc}") from None
-    levels = 5 if args.levels is None else args.levels
+    series = {}  # table name -> per-set tables (a job's `table` key joins sets into one series)
     tables = []
     with open_store(path) as f:
+        recorded = _job_sets(f)
         sets = group_names(f, "packings")
         if args.set is not None:
             if args.set not in sets:
@@ -119,6 +121,7 @@ def _tables_from_packings(path, args, f_grid):
         if not sets:
             raise InvalidInputError(f"INPUT: expected packings in {path!r}, got none")
         for set_ in sets:
+            levels = args.levels or recorded.get(set_, {}).get("levels", 5)
             grids = [[] for _ in range(levels)]
             nbonds = [[] for _ in range(levels)]
             spans = [[] for _ in range(levels)]
@@ -146,7 +149,31 @@ def _tables_from_packings(path, args, f_grid):
                                            groups=[groups[k] for k in keep], f_span=[spans[k] for k in keep],
                                            set_name=name, variant=args.variant, aspect=shapes[0][keep],
                                            periodic=shapes[1][keep]))
-    return tables
+            series.setdefault(recorded.get(set_, {}).get("table") or set_, []).append(tables[-1])
+    return _series(series, args)
+
+
+def _job_sets(f):
+    """{set name: params} of a batch job file's recorded spec (empty for a plain packings file)."""
+    import json
+
+    if "job" not in f or "spec" not in f["job"].attrs:
+        return {}
+    spec = json.loads(f["job"].attrs["spec"])
+    return {p["name"]: p for p in spec.get("packings", [])}
+
+
+def _series(series, args):
+    """The tables, with the packing sets of one job `table` merged into one size series."""
+    from ..fss import merge
+
+    out = []
+    for name, tables in series.items():
+        if len(tables) == 1:
+            out.extend(tables)
+        else:
+            out.append(merge(tables, name if args.control == "none" else f"{name}_{args.control}"))
+    return out
 
 
 def _tables_from_csv(paths, args, f_grid):

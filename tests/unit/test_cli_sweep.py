@@ -230,3 +230,37 @@ def test_bench_sweep_runs_and_reports_ratios(tmp_path, capsys):
     rows = {r["what"]: r for r in data["speed"]}
     assert rows["sweep_levels_on_grid, 5 levels, 401 f"]["x_argsort"] > 1.0  # a sweep is dearer than its sort
     assert {r["what"] for r in data["phases"]} >= {"kernel: full, grid outputs", "31 Sweep records"}
+
+
+def test_sweep_of_a_series_job_file_equals_the_job_table_and_gives_its_shuffled_control(tmp_path, capsys):
+    """A job whose packing sets share a `table`: the sweep re-derives the job's size series
+    (per-set levels from the recorded spec, sets merged by fss.merge), and --control shuffled
+    gives the same series with shuffled forces."""
+    from forcechains.io.tasks import read_tables as read_job_tables
+    from forcechains.io.tasks import record_job, write_task
+    from forcechains.spec import parse_spec
+    from forcechains.tasks import expand_tasks, run_task
+
+    common = {"law": "hertz", "pressure": 1e-2, "table": "series"}
+    spec = parse_spec({"seed": 4, "grid": {"n_f": 81}, "packings": [dict(common, n_particles=64, count=2, levels=1),
+                                                                     dict(common, n_particles=256, count=2, levels=3)]})
+    job = tmp_path / "job.h5"
+    with open_store(job, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        for task in expand_tasks(spec):
+            write_task(f, run_task(task))
+    want = read_job_tables(job)["series"]
+    out = tmp_path / "t.h5"
+    assert main(["sweep", str(job), "--out", str(out), "--grid", "0", "4", "81"]) == 0
+    got, = read_m2_tables(str(out))
+    np.testing.assert_allclose(got.sizes, want.sizes, rtol=1e-12)
+    for a, b in zip(got.samples, want.samples):
+        np.testing.assert_array_equal(np.sort(a, axis=0), np.sort(b, axis=0))
+    assert [len(set(g.tolist())) for g in got.groups] == [len(set(g.tolist())) for g in want.groups]
+    assert got.periodic.tolist() == want.periodic.tolist()
+    assert main(["sweep", str(job), "--out", str(tmp_path / "s.h5"), "--control", "shuffled", "--grid", "0", "4", "81"]) == 0
+    shuffled, = read_m2_tables(str(tmp_path / "s.h5"))
+    assert shuffled.set_name == "series_shuffled"
+    np.testing.assert_allclose(shuffled.sizes, want.sizes, rtol=1e-12)
+    assert not np.array_equal(shuffled.m2, want.m2)
+    capsys.readouterr()

@@ -1,4 +1,5 @@
 """The finite-size-scaling analysis (forcechains.fss): estimators, drift, combination, CLI."""
+import dataclasses
 import json
 
 import numpy as np
@@ -153,3 +154,28 @@ def test_collapse_only_says_when_shapes_are_mixed(tmp_path, perc, capsys):
     assert main(["collapse", path, "--collapse-only", "--bootstrap", "2", "--json"]) == 0
     notes = json.loads(capsys.readouterr().out)["notes"]
     assert notes and "mix shape families" in notes[0]
+
+
+def test_merge_pools_sizes_of_one_shape_and_keeps_units_apart(perc):
+    a, b = fss.subset(perc, [0, 1, 2]), fss.subset(perc, [1, 2, 3])
+    merged = fss.merge([a, b], "series")
+    assert merged.set_name == "series"
+    assert np.allclose(merged.sizes, perc.sizes)  # sizes 1 and 2 pooled: equal N, equal shape
+    for q, n in enumerate([1, 2, 2, 1]):
+        assert merged.samples[q].shape[0] == n * perc.samples[q].shape[0]
+    units_a, units_b = set(a.groups[1].tolist()), set(merged.groups[1].tolist()) - set(a.groups[1].tolist())
+    assert units_a and units_b and units_a.isdisjoint(units_b)  # b's units got an offset
+    assert np.allclose(merged.m2[1], perc.m2[1])  # the same samples twice: the same mean
+    # an open copy of size 3 is another family: not pooled with the periodic size 3
+    open3 = dataclasses.replace(fss.subset(perc, [3]), periodic=np.array([False]), sizes=perc.sizes[3:] * 0.98)
+    m = fss.merge([perc, open3], "s")
+    assert len(m.sizes) == len(perc.sizes) + 1 and sorted(m.periodic.tolist()) == [False] + [True] * len(perc.sizes)
+
+
+def test_merge_refuses_tables_it_cannot_pool(perc):
+    with pytest.raises(InvalidInputError, match="per-sample"):
+        fss.merge([perc, M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err)], "x")
+    other = M2Table(f=perc.f[:-1], sizes=perc.sizes, m2=perc.m2[:, :-1], m2_err=perc.m2_err[:, :-1],
+                    samples=tuple(s[:, :-1] for s in perc.samples), groups=perc.groups)
+    with pytest.raises(InvalidInputError, match="threshold grid"):
+        fss.merge([perc, other], "x")
