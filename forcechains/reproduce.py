@@ -6,8 +6,9 @@ control). Analysis: every table through `forcechains.fss.analyse`. Figures (forc
 a packing with its force network, clusters at three thresholds, the collapse, P(F/<F>). Report:
 report.md, report.html (self-contained), results.json and tables.h5 (the tables and packings the
 report used). The output directory is built in a temporary sibling and renamed at the end, so a
-failure leaves no partial directory. Only the quick sizes are built here; the full study is the
-batch job mpi_jobs/paper.toml, analysed with --from.
+failure leaves no partial directory. Full mode runs the study spec (forcechains/data/study.toml,
+or --spec) through the batch job mpi_jobs/ensemble.py into a job file next to DIR, which a rerun
+resumes; --from analyses an existing file instead.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import math
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -53,7 +55,8 @@ PAPER = {
 KIND_LABEL = {"md": "MD packings", "snooker": "snooker flat ensemble", "qmodel": "q-model",
               "percolation": "bond percolation", "control": "snooker, shuffled forces"}
 QUANTITIES = (("phi", "φ"), ("nu", "ν"), ("fc", "f_c"))
-NOT_YET = "full mode: not yet implemented: run the batch job mpi_jobs/paper.toml and pass --from FILE.h5"
+STUDY = os.path.join(os.path.dirname(__file__), "data", "study.toml")
+ENSEMBLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "mpi_jobs", "ensemble.py")
 
 
 def kind_of(name: str) -> str:
@@ -470,25 +473,84 @@ def _provenance(mode, options, cfg, wall):
     }
 
 
+# --- full mode: the study through the batch job -----------------------------------------------
+
+def job_path(out) -> str:
+    """The study's job file for output directory `out`: a sibling `<out>.job.h5`, kept for resuming."""
+    return os.path.abspath(os.fspath(out)).rstrip(os.sep) + ".job.h5"
+
+
+def job_command(spec, job, ranks) -> list:
+    """The batch-job command line: mpi_jobs/ensemble.py of the source checkout, under mpiexec for ranks > 1."""
+    if not os.path.isfile(ENSEMBLE):
+        raise InvalidInputError(f"full mode: expected the batch job {ENSEMBLE} of a source checkout, got no such file "
+                                "(run mpi_jobs/ensemble.py from a checkout and pass --from FILE.h5)")
+    cmd = [sys.executable, ENSEMBLE, spec, "--out", job, "--extend"]
+    if ranks == 1:
+        return cmd
+    mpiexec = shutil.which("mpiexec") or shutil.which("mpirun")
+    if mpiexec is None:
+        raise InvalidInputError(f"ranks: expected mpiexec on PATH for {ranks} ranks, got none (pip install mpi4py mpich, or --ranks 1)")
+    return [mpiexec, "-n", str(ranks), *cmd]
+
+
+def run_study(spec, job, ranks, progress=True) -> dict:
+    """Run (or resume) the study's batch job into `job`; its progress lines (done, ETA) are passed on.
+
+    Returns the job's end summary (tasks done, failed, wall time). A job that exits non-zero
+    raises ForceChainsError with its last line; rerunning resumes it.
+    """
+    summary_path = job + ".summary.json"
+    cmd = job_command(spec, job, ranks) + ["--summary-json", summary_path, "--progress-interval", "30"]
+    _say(progress, f"[job] {' '.join(cmd)}")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    last = ""
+    for line in proc.stdout:
+        last = line.rstrip() or last
+        _say(progress, f"[job] {line.rstrip()}")
+    if proc.wait() != 0:
+        raise ForceChainsError(f"batch job: expected exit code 0, got {proc.returncode} ({last}); rerun to resume")
+    with open(summary_path) as fh:
+        summary = json.load(fh)
+    os.remove(summary_path)
+    return summary
+
+
 # --- the pipeline ----------------------------------------------------------------------------
 
-def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0, progress=True) -> dict:
+def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0, progress=True,
+        ranks=1, spec=None) -> dict:
     """Run the pipeline into the directory `out`; returns the results.json object.
 
-    quick : compute the QUICK data sets (else `from_file` is required: full mode reads a batch output)
+    quick : compute the QUICK data sets in process
     from_file : HDF5 file with m2 tables (and optionally packings) to reuse instead of computing
+    otherwise (full mode): run `spec` (default STUDY) through the batch job on `ranks` ranks into
+        job_path(out), resuming what an earlier run left, then analyse that file
     force : replace an existing non-empty `out`
     bootstrap : replicas per analysis (default QUICK['bootstrap'] in quick mode, 200 otherwise)
     """
+    from . import _check
+    from .spec import load_spec
+
     t0 = time.perf_counter()
-    if not quick and from_file is None:
-        raise InvalidInputError(NOT_YET)
+    ranks = _check.integer("ranks", ranks, minimum=1)
+    if spec is not None and (quick or from_file is not None):
+        raise InvalidInputError(f"spec: expected --spec only in full mode (no --quick, no --from), got {spec!r}")
     out = check_out(out, force)
     if bootstrap is None:
         bootstrap = QUICK["bootstrap"] if quick else 200
     if int(bootstrap) < 1:
         raise InvalidInputError(f"bootstrap: expected at least 1 replica, got {bootstrap}")
     inputs = read_inputs(from_file) if from_file is not None else None  # bad input fails before any write
+    job = None
+    if not quick and from_file is None:
+        spec = os.path.abspath(os.fspath(spec or STUDY))
+        load_spec(spec)  # a bad spec fails here, in one line, before the job starts
+        job = job_path(out)
+        summary = run_study(spec, job, ranks, progress)
+        _say(progress, f"[job] {summary.get('done', 0)} tasks done this run, {summary.get('failed', 0)} failed, "
+                       f"{summary.get('done_before', 0)} done before; job file {job}")
+        inputs = read_inputs(job)
     parent, name = os.path.split(out)
     tmp = os.path.join(parent, f".{name}.tmp{os.getpid()}")
     if os.path.exists(tmp):
@@ -496,19 +558,27 @@ def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0
     os.mkdir(tmp)
     try:
         mode = "quick" if quick else "full"
-        cfg = QUICK if (quick and from_file is None) else {"from": os.path.abspath(from_file)}
+        if quick and from_file is None:
+            cfg = QUICK
+        elif job is not None:
+            cfg = {"spec": spec, "job": job, "ranks": ranks, "job_summary": summary}
+        else:
+            cfg = {"from": os.path.abspath(from_file)}
         if inputs is None:
             inputs = build_quick(tmp, QUICK, progress)
             md_tmp = os.path.join(tmp, "md_ensemble.h5")
             if os.path.exists(md_tmp):
                 os.remove(md_tmp)  # its tables and packings go into tables.h5
         else:
-            _say(progress, f"[data] {len(inputs.tables)} tables from {from_file}")
+            _say(progress, f"[data] {len(inputs.tables)} tables from {job or from_file}")
         options = {"quick": bool(quick), "from": None if from_file is None else os.path.abspath(from_file),
                    "force": bool(force), "bootstrap": int(bootstrap), "seed": int(seed)}
         results = analyse_all(inputs.tables, int(bootstrap), int(seed), progress)
         rows = table_rows(inputs.tables, results)
         made, notes = make_figures(tmp, inputs, results, progress)
+        if job is not None and (summary.get("failed") or summary.get("failed_before")):
+            notes.append(f"the batch job has failed tasks ({summary.get('failed', 0)} this run, "
+                         f"{summary.get('failed_before', 0)} before); the tables leave them out")
         provenance = _provenance(mode, options, cfg, round(time.perf_counter() - t0, 2))
         write_inputs(os.path.join(tmp, "tables.h5"), inputs, {"reproduce": mode, "version": provenance["version"]})
         doc = {"provenance": provenance, "rows": rows, "sets": results,

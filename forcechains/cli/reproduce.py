@@ -4,8 +4,10 @@
 ensemble and its shuffled control, the q-model, triangular bond percolation) in a few minutes,
 analyses every table with the finite-size-scaling analysis (forcechains.fss) and writes figures
 (PNG and SVG), report.md, a self-contained report.html, results.json and tables.h5 into DIR.
---from FILE.h5 reuses the tables (and packings) of an existing file instead. The full study is a
-batch job (mpi_jobs/paper.toml); analyse its output with --from. DIR is written atomically.
+--from FILE.h5 reuses the tables (and packings) of an existing file instead. Without either, the
+full study (forcechains/data/study.toml, or --spec) runs as the batch job mpi_jobs/ensemble.py on
+--ranks ranks into DIR.job.h5, printing its progress and ETA; an interrupted run resumes from
+that file when the same command is run again. DIR itself is written atomically.
 """
 from __future__ import annotations
 
@@ -20,6 +22,8 @@ def register(sub):
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="bootstrap replicas per analysis (default 40 with --quick, else 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed of the analyses (default 0)")
+    p.add_argument("--ranks", type=int, default=1, metavar="R", help="MPI ranks of the full study's batch job (default 1)")
+    p.add_argument("--spec", metavar="SPEC.toml", help="the full study's job spec (default: the shipped study.toml)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(run=run)
 
@@ -28,5 +32,5 @@ def run(args):
     from .. import reproduce
 
     reproduce.run(args.out, quick=args.quick, from_file=args.from_file, force=args.force,
-                  bootstrap=args.bootstrap, seed=args.seed, progress=not args.quiet)
+                  bootstrap=args.bootstrap, seed=args.seed, progress=not args.quiet, ranks=args.ranks, spec=args.spec)
     return 0

@@ -91,7 +91,12 @@ def test_bad_input(tmp_path, capsys):
     with open_store(str(empty), "a"):
         pass
     assert "m2 tables" in _bad(["reproduce", "--out", str(out), "--from", str(empty)], capsys, out)
-    assert "not yet implemented" in _bad(["reproduce", "--out", str(out)], capsys, out)
+    spec = tmp_path / "bad.toml"
+    spec.write_text("seed = 1\n[[packings]]\nlaw = 'hertz'\npressure = -1\nn_particles = 64\ncount = 1\n")
+    assert "packings[0].pressure" in _bad(["reproduce", "--out", str(out), "--spec", str(spec)], capsys, out)
+    assert "ranks" in _bad(["reproduce", "--out", str(out), "--ranks", "0"], capsys, out)
+    assert "--spec only in full mode" in _bad(["reproduce", "--out", str(out), "--quick", "--spec", str(spec)], capsys, out)
+    spec.unlink()
     assert "parent" in _bad(["reproduce", "--out", str(text / "sub"), "--quick"], capsys, out)
     assert not out.exists()
     full = tmp_path / "full"
@@ -100,3 +105,40 @@ def test_bad_input(tmp_path, capsys):
     assert "--force" in _bad(["reproduce", "--out", str(full), "--quick"], capsys, out)
     assert os.listdir(full) == ["keep.txt"]
     assert sorted(os.listdir(tmp_path)) == ["empty.h5", "full", "not.h5"]
+
+
+TINY_STUDY = """seed = 5
+[grid]
+n_f = 201
+[[packings]]
+law = "hertz"
+pressure = 1e-2
+n_particles = 256
+count = 4
+levels = 3
+""" + "".join(f"[[percolation]]\nsize = {L}\nsamples = 30\ncount = 2\n" for L in (8, 12, 16))
+
+
+def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
+    """Full mode: the spec runs through the real batch job into DIR.job.h5; the report equals
+    fss.analyse of that file's tables; a second run finds every task done and computes none."""
+    from forcechains import fss
+    from forcechains.io.tasks import read_tables
+
+    spec = tmp_path / "study.toml"
+    spec.write_text(TINY_STUDY)
+    out = tmp_path / "out"
+    assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4"]) == 0
+    text = capsys.readouterr().out
+    assert "[job] ensemble: 10 tasks" in text and "ETA" in text
+    job = tmp_path / "out.job.h5"
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["provenance"]["recipe"]["job_summary"]["done"] == 10
+    tables = read_tables(job)
+    t = tables["percolation_triangular"]
+    want = fss.analyse(t, bootstrap=4, rng=0, compare=["4/3", "1.6"]).to_dict()
+    assert doc["sets"]["percolation_triangular"]["fc"] == want["fc"]
+    assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4", "--force"]) == 0
+    assert "0 to run" in capsys.readouterr().out
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left in (["out", "out.job.h5", "study.toml"], ["out", "out.job.h5", "out.job.h5.lock", "study.toml"])
