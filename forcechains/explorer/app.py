@@ -14,6 +14,8 @@ Units: f, f_c in units of the sample's own mean normal force <F>; lengths in the
 """
 from __future__ import annotations
 
+import html
+
 import io
 import math
 import os
@@ -97,7 +99,7 @@ class Explorer:
         self.quality_pane = pn.pane.HTML("", css_classes=["quality"], width=620)
         self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
-        self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+        self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                              width=140, css_classes=["bootstrap-input"])
         self.fit_button.on_click(self._start_fit)
         self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
@@ -368,7 +370,7 @@ class Explorer:
             self.fit_pane.object = "no table to fit"
             return
         doc = pn.state.curdoc
-        k = int(self.bootstrap.value or 0)
+        k = max(int(self.bootstrap.value or 0), 2)  # the estimators' errors need a bootstrap
         self.fit_button.disabled = True
         self.fit_pane.object = f"<i class='fit-running'>fitting φ, ν, f_c with {k} bootstrap resamples…</i>"
         request = s.fit_request()  # the file, set and table of this click, whatever is selected later
@@ -386,7 +388,9 @@ class Explorer:
             self.fit_pane.object = f"fit failed: {err}"
             _log_error(err)
             return
-        for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.f_c)):
+        for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.fc)):
+            if not np.isfinite(value):
+                continue
             if value > slider.end:  # keep the result on the slider's track
                 slider.end = float(np.ceil(value * 1.25 * 10) / 10)
             if value < slider.start:
@@ -614,17 +618,23 @@ def _in_background(name, doc, run, finish):
 
 
 def _fit_html(fit, bootstrap, wall):
-    def pm(name, value, err):
-        e = "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
-        return f"{name} = <b>{value:.4f}</b>{e}"
+    """An fss.Analysis in words: the combined estimate with its errors, the verdict and why."""
+    def pm(name, q):
+        value, stat, total = getattr(fit, q), getattr(fit, f"{q}_stat"), fit.total(q)
+        if not np.isfinite(value):
+            return f"{name}: no estimate"
+        e = "" if not np.isfinite(stat) else f" ± {stat:.3f}"
+        t = "" if not np.isfinite(total) else f" (total ± {total:.3f})"
+        return f"{name} = <b>{value:.4f}</b>{e}{t}"
 
+    verdict = "converged" if fit.converged else "<b>not converged</b>: " + "; ".join(html.escape(d) for d in fit.diagnostics)
+    versus = ", ".join(f"ν {c['reference']:.4g} at {c['sigma']:.1f}σ" for c in fit.compare
+                       if c.get("quantity") == "nu" and c.get("sigma") is not None and np.isfinite(c["sigma"]))
     return (
-        f"<span class='fit-done'>auto-fit ({bootstrap} bootstrap resamples, {wall:.1f} s):</span> "
-        + ", ".join([pm("φ", fit.phi, getattr(fit, "phi_err", None)), pm("ν", fit.nu, getattr(fit, "nu_err", None)),
-                     pm("f_c", fit.f_c, getattr(fit, "f_c_err", None))])
-        + f", S = {fit.quality:.3g}; systematic (windows, sizes): "
-        + ", ".join(f"{n} ± {getattr(fit, a):.3f}" for n, a in (("φ", "phi_sys"), ("ν", "nu_sys"), ("f_c", "f_c_sys"))
-                    if np.isfinite(getattr(fit, a, np.nan)))
+        f"<span class='fit-done'>auto-fit: the finite-size-scaling analysis ({bootstrap} bootstrap resamples, "
+        f"{wall:.1f} s; as <code>forcechains collapse</code>):</span> "
+        + ", ".join([pm("φ", "phi"), pm("ν", "nu"), pm("f_c", "fc")])
+        + f". {verdict}." + (f" {versus}." if versus else "")
     )
 
 

@@ -41,7 +41,7 @@ class ExplorerState(param.Parameterized):
     nu = param.Number(default=1.5, bounds=(0.05, 20.0), doc="nu: scaling variable (f - f_c) N^(1/(2 nu))")
     f_c = param.Number(default=1.4, bounds=(0.0, 10.0), doc="f_c in <F>")
     x_max = param.Number(default=1.0, bounds=(0.01, None), doc="fit window |x| <= x_max")
-    fit = param.Parameter(default=None, doc="the last CollapseFit of the auto-fit")
+    fit = param.Parameter(default=None, doc="the last fss.Analysis of the auto-fit")
     fit_status = param.String(default="")
     universal_sets = param.ListSelector(default=[], objects=[], doc="tables in the universal collapse")
     amplitudes = param.Dict(default={}, doc="per table: f_c, A (x scale), B (y scale) of the universal collapse")
@@ -265,20 +265,21 @@ class ExplorerState(param.Parameterized):
         path, set_name, table, _ = request
         return self.path == path and self.set_name == set_name and self.table() is table
 
-    def run_fit(self, bootstrap=0, seed=0, request=None):
-        """The library's fit_collapse on a request's table (blocking: the app runs it in a thread)."""
-        from ..scaling import fit_collapse
+    def run_fit(self, bootstrap=8, seed=0, request=None):
+        """The library's finite-size-scaling analysis (fss.analyse, as `forcechains collapse`) of a
+        request's table (blocking: the app runs it in a thread)."""
+        from ..fss import analyse
 
         _, _, table, x_max = self.fit_request() if request is None else request
-        return fit_collapse(table, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
+        return analyse(table, bootstrap=bootstrap, rng=seed, x_max=x_max, compare=("4/3", "1.6"))
 
     def apply_fit(self, fit):
-        """Move phi, nu, f_c to a fit's result."""
+        """Move phi, nu, f_c to an analysis' combined estimate (where it has one)."""
         with param.parameterized.batch_call_watchers(self):
             self.fit = fit
-            self.phi = float(fit.phi)
-            self.nu = float(fit.nu)
-            self.f_c = float(fit.f_c)
+            for name, value in (("phi", fit.phi), ("nu", fit.nu), ("f_c", fit.fc)):
+                if np.isfinite(value):
+                    setattr(self, name, float(value))
 
     # ------------------------------------------------------------------ the universal collapse
     def universal_tables(self):

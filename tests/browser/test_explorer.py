@@ -137,9 +137,10 @@ def test_phi_slider_changes_quality(page, served, ensemble_file, console, artifa
 
 
 def test_autofit_equals_cli_collapse(page, served, percolation_file, artifacts, console):
-    """The app's auto-fit (in a background thread) lands where `forcechains collapse --collapse-only` does."""
+    """The app's auto-fit (in a background thread) lands where `forcechains collapse` (the full
+    finite-size-scaling analysis) does."""
     cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(percolation_file), "--json",
-                          "--bootstrap", "5", "--collapse-only"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                          "--bootstrap", "5"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert cli.returncode == 0, cli.stderr
     want = json.loads(cli.stdout)
     goto_app(page, served.url)
