@@ -37,62 +37,15 @@ import numpy as np
 
 from . import _check
 from .errors import InvalidInputError
-from .records import FORCE_LAWS
+from .kinds import INT, KINDS, REAL, REQUIRED, STR
 
-_REQUIRED = object()
-
-# Per key: (kind of value, default or _REQUIRED, extra check). None as a default means "use the
-# library's own default" and is recorded as null.
-_INT, _REAL, _STR = "an integer", "a real number", "a string"
-
-KIND_FIELDS = {
-    "packings": {
-        "name": (_STR, None, None),
-        # the m2 table the set joins (default: its own); sets of one table form one size series
-        "table": (_STR, None, None),
-        "law": (_STR, _REQUIRED, ("choice", FORCE_LAWS)),
-        "pressure": (_REAL, _REQUIRED, ("real", 0.0, None, True)),
-        "polydispersity": (_REAL, 0.2, ("real", 0.0, 1.0, False, True)),
-        "n_particles": (_INT, _REQUIRED, ("int", 2)),
-        "count": (_INT, _REQUIRED, ("int", 0)),
-        "levels": (_INT, 5, ("int", 1, 13)),
-        "residual_tol": (_REAL, None, ("real", 0.0, None, True)),
-        "pressure_tol": (_REAL, None, ("real", 0.0, None, True)),
-        "max_steps": (_INT, None, ("int", 1)),
-        # a wall-clock cap per packing: bounded tasks, but machine-dependent outcomes
-        "time_limit": (_REAL, None, ("real", 0.0, None, True)),
-        "friction": (_REAL, None, ("real", 0.0, None)),
-    },
-    "percolation": {
-        "name": (_STR, None, None),
-        "lattice": (_STR, "triangular", ("choice", ("triangular", "square"))),
-        "size": (_INT, _REQUIRED, ("int", 2)),
-        "samples": (_INT, _REQUIRED, ("int", 1)),
-        "count": (_INT, _REQUIRED, ("int", 0)),
-    },
-    "snooker": {
-        "name": (_STR, None, None),
-        "rows": (_INT, _REQUIRED, ("int", 4)),
-        "samples": (_INT, _REQUIRED, ("int", 1)),
-        # defaults well past the measured autocorrelation (tau_int of m2 near its peak is 1.5-20
-        # sweeps for n = 26-103, docs/sources.md): samples start far from the all-equal start
-        "thin": (_INT, 10, ("int", 1)),
-        "burn_in": (_INT, 1000, ("int", 0)),
-        "count": (_INT, _REQUIRED, ("int", 0)),
-    },
-    "qmodel": {
-        "name": (_STR, None, None),
-        "width": (_INT, _REQUIRED, ("int", 2)),
-        "height": (_INT, _REQUIRED, ("int", 2)),
-        "samples": (_INT, _REQUIRED, ("int", 1)),
-        "variant": (_STR, "weightless", ("choice", ("weightless", "weighted"))),
-        "count": (_INT, _REQUIRED, ("int", 0)),
-    },
-}
+# Per key: (kind of value, default or REQUIRED, extra check); each task kind declares its own
+# keys (forcechains.kinds).
+KIND_FIELDS = {name: kind.fields for name, kind in KINDS.items()}
 
 GRID_FIELDS = {
-    "f_max": (_REAL, 4.0, ("real", 0.0, None, True)),
-    "n_f": (_INT, 401, ("int", 2, 1_000_000)),
+    "f_max": (REAL, 4.0, ("real", 0.0, None, True)),
+    "n_f": (INT, 401, ("int", 2, 1_000_000)),
 }
 
 TOP_KEYS = ("seed", "description", "grid", *KIND_FIELDS)
@@ -140,10 +93,10 @@ class JobSpec:
 
 
 def _value(where, kind, value, check):
-    if kind == _STR:
+    if kind == STR:
         if not isinstance(value, str):
             raise InvalidInputError(f"{where}: expected a string, got {value!r}")
-    elif kind == _INT:
+    elif kind == INT:
         value = _check.integer(where, value)
     else:
         value = _check.real(where, value)
@@ -165,43 +118,12 @@ def _table(where, table, fields):
     out = {}
     for key, (kind, default, check) in fields.items():
         if key not in table:
-            if default is _REQUIRED:
+            if default is REQUIRED:
                 raise InvalidInputError(f"{where}.{key}: expected {kind}, got nothing (the key is required)")
             out[key] = default
         else:
             out[key] = _value(f"{where}.{key}", kind, table[key], check)
     return out
-
-
-def _set_name(kind, p):
-    if p["name"] is not None:
-        return p["name"]
-    if kind == "packings":
-        # The canonical name of forcechains.io.set_name, restated here so the spec stays free of
-        # h5py; tests check that the two agree.
-        name = f"{p['law']}_p{p['pressure']:.0e}_d{p['polydispersity']:.2f}_n{p['n_particles']}"
-        if p["friction"] is not None:
-            name += f"_mu{p['friction']:g}"
-        return name
-    if kind == "percolation":
-        return f"{p['lattice']}_L{p['size']}"
-    if kind == "snooker":
-        return f"snooker_n{p['rows']}"
-    return f"qmodel_{p['variant']}_w{p['width']}_h{p['height']}"
-
-
-def _check_set(where, kind, p):
-    if kind == "packings":
-        if p["friction"] is not None and p["law"] != "hertz-mindlin":
-            raise InvalidInputError(
-                f"{where}.friction: expected no friction for the frictionless law {p['law']!r}, got {p['friction']!r}"
-            )
-        pieces = 2 ** (p["levels"] - 1)
-        if p["n_particles"] < 8 * pieces:
-            raise InvalidInputError(
-                f"{where}.levels: expected at least 8 grains per piece ({pieces} pieces need n_particles >= {8 * pieces}), "
-                f"got levels {p['levels']} for n_particles {p['n_particles']}"
-            )
 
 
 def table_key(kind: str, params: dict) -> str:
@@ -215,22 +137,7 @@ def table_key(kind: str, params: dict) -> str:
     aspect ratio, docs/science.md, q-model; samples per task, thinning and burn-in may differ
     between sizes).
     """
-    if kind == "packings":
-        return params.get("table") or params["name"]
-    if kind == "percolation":
-        return f"percolation_{params['lattice']}"
-    if kind == "qmodel":
-        return f"qmodel_{params['variant']}_aspect{params['height'] / params['width']:g}"
-    return kind
-
-
-#: What packing sets of one table must share: they differ only in size, count, levels and limits.
-SERIES_KEYS = ("law", "pressure", "polydispersity", "friction")
-
-
-def _size_key(kind, p):
-    """What fixes a set's system size within its table."""
-    return {"packings": p.get("n_particles"), "percolation": p.get("size"), "snooker": p.get("rows")}.get(kind, (p.get("width"), p.get("height")))
+    return KINDS[kind].table(params)
 
 
 def _check_tables(placed):
@@ -238,12 +145,12 @@ def _check_tables(placed):
     different kinds must have different names; `placed` is a list of (where, ParameterSet)."""
     kinds, sizes, physics = {}, {}, {}
     for where, s in placed:
-        key, size = table_key(s.kind, s.params), _size_key(s.kind, s.params)
+        key, size = table_key(s.kind, s.params), KINDS[s.kind].size(s.params)
         other = kinds.setdefault(key, (s.kind, where))
         if other[0] != s.kind:
             raise InvalidInputError(f"{where}: expected a table name not used by {other[1]}, got table {key!r} again")
-        if s.kind == "packings":
-            first = physics.setdefault(key, (where, {k: s.params.get(k) for k in SERIES_KEYS}))
+        if KINDS[s.kind].series:
+            first = physics.setdefault(key, (where, {k: s.params.get(k) for k in KINDS[s.kind].series}))
             for k, v in first[1].items():
                 if s.params.get(k) != v:
                     raise InvalidInputError(
@@ -281,8 +188,9 @@ def parse_spec(data: dict) -> JobSpec:
         for q, table in enumerate(entries):
             where = f"{kind}[{q}]"
             params = _table(where, table, KIND_FIELDS[kind])
-            _check_set(where, kind, params)
-            name = _set_name(kind, params)
+            if KINDS[kind].check is not None:
+                KINDS[kind].check(where, params)
+            name = params["name"] if params["name"] is not None else KINDS[kind].set_name(params)
             for key, value in (("name", name), ("table", params.get("table") or name)):
                 if not value or "/" in value or value.startswith("."):
                     raise InvalidInputError(f"{where}.{key}: expected a name without '/' or a leading '.', got {value!r}")

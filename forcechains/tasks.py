@@ -2,7 +2,8 @@
 
 A job spec (forcechains.spec) expands into tasks; one task is one packing (with its contact
 network and its sweeps at every subsystem level), one flat-ensemble chain, or one batch of
-q-model or percolation samples. A task's random stream depends only on (root seed, task id):
+q-model or percolation samples: what a task of each kind does is declared in forcechains.kinds,
+and this module runs any of them the same way. A task's random stream depends only on (root seed, task id):
 the seed is drawn from ``np.random.SeedSequence([root_seed, *sha256(task_id)])``, so results do
 not depend on how many processes run the job or in which order tasks finish.
 
@@ -26,23 +27,16 @@ import numpy as np
 
 from . import _check
 from .errors import InvalidInputError
-from .records import M2Table, box_aspect
+from .kinds import KINDS
+from .records import M2Table
 from .spec import JobSpec, table_key  # noqa: F401  (table_key: part of this module's API)
 
 #: Row arrays every task result carries (one row per sample). Frictional packings add
 #: MAGNITUDE_ARRAYS: the same with thresholds on |F| = sqrt(F_n^2 + F_t^2), in units of mean |F|.
 ROW_ARRAYS = ("level", "piece", "n_bonds", "mean_force", "f_span", "m2", "m2_clusters")
 MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "m2_magnitude", "m2_clusters_magnitude")
-
-# The function each task kind needs, imported lazily: the core must not import what a job does
-# not use, and a missing piece is reported when the spec is checked, not in the middle of a job.
-_KIND_FUNCTIONS = {
-    "packings": ("forcechains.packing", "make_packing"),
-    "percolation": ("forcechains.sources.percolation", "lattice_network"),
-    "snooker": ("forcechains.sources.snooker", "iter_snooker_chain"),  # streamed: constant memory
-    "qmodel": ("forcechains.sources.qmodel", "run_qmodel"),
-}
-_PACKING_STAGES = (("forcechains.contacts", "find_contacts"), ("forcechains.subsystems", "halve"))
+#: Row array of each m2 definition (forcechains.network.VARIANTS).
+COLUMNS = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}
 
 
 def task_seed(root_seed: int, task_id: str) -> int:
@@ -85,14 +79,7 @@ class TaskSpec:
     @property
     def cost(self) -> float:
         """A rough relative cost, used only to start the longest tasks first."""
-        p = self.params
-        if self.kind == "packings":
-            return float(p["n_particles"]) ** 1.25
-        if self.kind == "percolation":
-            return float(p["size"]) ** 2 * p["samples"]
-        if self.kind == "snooker":
-            return float(p["rows"]) ** 2 * (p["burn_in"] + p["samples"] * p["thin"])
-        return float(p["width"]) * p["height"] * p["samples"]
+        return KINDS[self.kind].cost(self.params)
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "set": self.set_name, "index": self.index, "params": dict(self.params),
@@ -124,7 +111,7 @@ class TaskResult:
 
 
 def expand_tasks(spec: JobSpec) -> list:
-    """All tasks of a job: kinds in the order of forcechains.spec.KIND_FIELDS, then sets in file
+    """All tasks of a job: kinds in the order of forcechains.kinds.KINDS, then sets in file
     order, then index. A task's params are its set's without `count` (a task does not depend on
     how many others there are, so a grown count keeps the earlier tasks)."""
     return [
@@ -134,106 +121,72 @@ def expand_tasks(spec: JobSpec) -> list:
     ]
 
 
+def check_kind_available(kind: str) -> None:
+    """Raise InvalidInputError when task kind `kind` cannot run in this installation."""
+    for module, name in KINDS[kind].needs:
+        try:
+            fn = getattr(importlib.import_module(module), name, None)
+        except ImportError as exc:
+            fn, why = None, str(exc)
+        else:
+            why = f"{module} has no {name}"
+        if fn is None:
+            raise InvalidInputError(f"{kind}: expected an available task kind, got one that needs {module}.{name} ({why})")
+
+
 def check_kinds_available(spec: JobSpec) -> None:
     """Raise InvalidInputError when a task kind of the spec cannot run in this installation."""
     for kind in sorted({s.kind for s in spec.sets}):
-        needed = [_KIND_FUNCTIONS[kind]] + (list(_PACKING_STAGES) if kind == "packings" else [])
-        for module, name in needed:
-            try:
-                fn = getattr(importlib.import_module(module), name, None)
-            except ImportError as exc:
-                fn, why = None, str(exc)
-            else:
-                why = f"{module} has no {name}"
-            if fn is None:
-                raise InvalidInputError(f"{kind}: expected an available task kind, got one that needs {module}.{name} ({why})")
+        check_kind_available(kind)
 
 
-def _function(module, name):
-    return getattr(importlib.import_module(module), name)
+def rows_from_levels(network, levels, f_grid, force="normal") -> dict:
+    """ROW_ARRAYS of one network and its halving pieces (forcechains.subsystems): level 0 the
+    network, level k its 2^k pieces in halve() order; m2 on `f_grid` for both definitions.
+    force : 'normal' or 'magnitude'.
+    """
+    from .network import VARIANTS, m2_on_grid, sweep
+    from .subsystems import halve
 
-
-def _rows_from_sweeps(sweeps, f_grid, level, piece):
-    from .network import m2_on_grid
-
-    return {
-        "level": np.asarray(level, np.int64),
-        "piece": np.asarray(piece, np.int64),
-        "n_bonds": np.array([s.n_bonds for s in sweeps], np.int64),
-        "mean_force": np.array([s.mean_force for s in sweeps], np.float64),
-        "f_span": np.array([s.f_span for s in sweeps], np.float64),
-        "m2": np.array([m2_on_grid(replace(s, variant="sum_excl_largest_over_N"), f_grid) for s in sweeps]).reshape(
-            len(sweeps), f_grid.shape[0]
-        ),
-        "m2_clusters": np.array(
-            [m2_on_grid(replace(s, variant="mean_s2_over_clusters"), f_grid) for s in sweeps]
-        ).reshape(len(sweeps), f_grid.shape[0]),
-    }
-
-
-def _sample_rows(networks, f_grid):
-    from .network import sweep
-
-    sweeps = [sweep(net) for net in networks]
-    n = len(sweeps)
-    return _rows_from_sweeps(sweeps, f_grid, np.zeros(n), np.arange(n))
-
-
-def _run_packings(task):
-    p = task.params
-    kwargs = {k: p[k] for k in ("residual_tol", "pressure_tol", "max_steps", "time_limit") if p.get(k) is not None}
-    if p["law"] == "hertz-mindlin" and p["friction"] is not None:
-        kwargs["friction"] = p["friction"]
-    make_packing = _function(*_KIND_FUNCTIONS["packings"])
-    packing = make_packing(p["n_particles"], p["pressure"], p["polydispersity"], p["law"], task.seed, **kwargs)
-    network = _function("forcechains.contacts", "find_contacts")(packing)
-    levels = _function("forcechains.subsystems", "halve")(network, p["levels"])
-    from .network import sweep
-
-    frictional = network.tangential is not None
-    sweeps, magnitude, level, piece = [], [], [], []
-    for k, pieces in enumerate(levels):
+    sweeps, level, piece = [], [], []
+    for k, pieces in enumerate(halve(network, levels) if levels > 1 else [[network]]):
         for q, net in enumerate(pieces):
-            sweeps.append(sweep(net))
-            if frictional:
-                magnitude.append(sweep(net, force="magnitude"))
+            sweeps.append(sweep(net, force=force))
             level.append(k)
             piece.append(q)
-    rows = _rows_from_sweeps(sweeps, task.f_grid, level, piece)
-    if frictional:  # the |F| = sqrt(F_n^2 + F_t^2) threshold variant (docs/science.md, Force network and clusters)
-        extra = _rows_from_sweeps(magnitude, task.f_grid, level, piece)
-        rows.update({f"{key}_magnitude": extra[key] for key in ("mean_force", "f_span", "m2", "m2_clusters")})
-    summary = {"n_contacts": network.n_contacts, "n_rattlers": int(np.sum(network.rattler)) if network.rattler is not None else None}
-    stats = getattr(importlib.import_module("forcechains.contacts"), "packing_stats", None)
-    if stats is not None:
-        summary.update(stats(packing))
-    summary["info"] = packing.info
-    return rows, summary, packing
+    n = len(sweeps)
+    return {"level": np.asarray(level, np.int64), "piece": np.asarray(piece, np.int64),
+            "n_bonds": np.array([s.n_bonds for s in sweeps], np.int64),
+            "mean_force": np.array([s.mean_force for s in sweeps], np.float64),
+            "f_span": np.array([s.f_span for s in sweeps], np.float64),
+            "m2": np.array([m2_on_grid(s, f_grid) for s in sweeps]).reshape(n, f_grid.shape[0]),
+            "m2_clusters": np.array([m2_on_grid(replace(s, variant=VARIANTS[1]), f_grid) for s in sweeps]).reshape(
+                n, f_grid.shape[0])}
 
 
-def _run_percolation(task):
-    p = task.params
-    lattice_network = _function(*_KIND_FUNCTIONS["percolation"])
-    rng = np.random.default_rng(task.seed)
-    networks = [lattice_network(p["lattice"], p["size"], rng) for _ in range(p["samples"])]
-    return _sample_rows(networks, task.f_grid), {"n_samples": p["samples"]}, None
+def rows_from_networks(networks, f_grid) -> dict:
+    """ROW_ARRAYS of independent samples, one row each (level 0, piece = sample number)."""
+    rows = [rows_from_levels(net, 1, f_grid) for net in networks]
+    n = len(rows)
+    if not n:
+        empty = {k: np.zeros(0, np.int64 if k in ("level", "piece", "n_bonds") else np.float64) for k in ROW_ARRAYS}
+        return dict(empty, m2=np.zeros((0, f_grid.shape[0])), m2_clusters=np.zeros((0, f_grid.shape[0])))
+    out = {key: np.concatenate([r[key] for r in rows]) for key in ROW_ARRAYS}
+    out["piece"] = np.arange(n, dtype=np.int64)
+    return out
 
 
-def _run_snooker(task):
-    p = task.params
-    run = _function(*_KIND_FUNCTIONS["snooker"])
-    networks = run(p["rows"], p["samples"], p["thin"], p["burn_in"], task.seed)
-    return _sample_rows(networks, task.f_grid), {"n_samples": p["samples"]}, None
+def task_rows(task: TaskSpec, f_grid=None):
+    """(rows, summary, packing) of one task; raises what the task raises (run_task records it).
 
-
-def _run_qmodel(task):
-    p = task.params
-    run = _function(*_KIND_FUNCTIONS["qmodel"])
-    networks = run(p["width"], p["height"], p["samples"], task.seed, variant=p["variant"])
-    return _sample_rows(networks, task.f_grid), {"n_samples": p["samples"]}, None
-
-
-_RUNNERS = {"packings": _run_packings, "percolation": _run_percolation, "snooker": _run_snooker, "qmodel": _run_qmodel}
+    f_grid : the thresholds of m2, default the task's own grid (any non-decreasing grid gives
+    the same samples: the seed depends on the task id only).
+    """
+    kind = KINDS[task.kind]
+    f = task.f_grid if f_grid is None else np.asarray(f_grid, np.float64)
+    if kind.run is not None:
+        return kind.run(task, f)
+    return rows_from_networks(kind.networks(task.params, task.seed), f), {"n_samples": task.params["samples"]}, None
 
 
 def _jsonable(value):
@@ -249,7 +202,7 @@ def run_task(task: TaskSpec) -> TaskResult:
         raise InvalidInputError(f"task: expected a TaskSpec, got {type(task).__name__}")
     t0, c0 = time.perf_counter(), time.thread_time()
     try:
-        arrays, summary, packing = _RUNNERS[task.kind](task)
+        arrays, summary, packing = task_rows(task)
     except Exception as exc:  # a task's failure is data: record it and go on
         message = str(exc).strip().splitlines()
         summary = {}
@@ -274,22 +227,9 @@ def sample_shape(kind: str, params: dict, level: int = 0) -> tuple[float, bool]:
 
     packings: level `level` of halving a periodic square cell (forcechains.subsystems); percolation:
     periodic, the aspect of the lattice's cell; snooker: open, the rack's RACK_ASPECT; q-model:
-    open (lateral wrap only), the aspect of width x height layers.
+    open (lateral wrap only), the aspect of width x height layers (forcechains.kinds).
     """
-    if kind == "packings":
-        from .subsystems import level_shapes
-
-        aspect, periodic = level_shapes((1.0, 1.0), True, level + 1)
-        return float(aspect[level]), bool(periodic[level])
-    if kind == "percolation":
-        from .sources.percolation import cell_box
-
-        return box_aspect(cell_box(params["lattice"], params["size"])), True
-    if kind == "snooker":
-        from .sources.snooker import RACK_ASPECT
-
-        return RACK_ASPECT, False
-    return box_aspect((params["width"], params["height"])), False
+    return KINDS[kind].shape(params, level)
 
 
 def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N", aspect=None, periodic=None) -> M2Table:
@@ -305,3 +245,66 @@ def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N", aspect=N
     return table_from_grids([r[0] for r in rows], [np.asarray(r[1], np.float64) for r in rows], f_grid,
                             groups=[np.asarray(r[2], np.int64) for r in rows], f_span=[r[3] for r in rows],
                             set_name=set_name, variant=variant, aspect=aspect, periodic=periodic)
+
+
+def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix="", name=None, block=None) -> dict:
+    """{table name: M2Table} of task rows: the one way from tasks' samples to m2 tables.
+
+    entries : iterable of (kind, set name, index, params, rows), taken in the order of (kind,
+        set, index) as in a job file, so the same tasks give the same tables wherever they ran;
+        rows without the column of `variant` + `suffix` are left out. suffix : '' (normal
+        forces) or '_magnitude' (thresholds on |F|).
+    Tables are named by table_key (name : one table of that name instead): a packing set gives
+    one table whose sizes are its subsystem levels, packing sets that name one `table` give one
+    table whose sizes are (grains per piece, shape) over all their levels; sets of other kinds
+    that differ only in system size form one table. Independent units are tasks, numbered set
+    after set, so no two sets share a unit while the pieces of one packing do; block : instead,
+    blocks of `block` consecutive rows of a task's size (batch means of a chain). Each size's
+    aspect and periodic flag come from its kind, parameters and level (sample_shape).
+    """
+    column = COLUMNS.get(variant)
+    if column is None:
+        raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
+    f_grid = np.asarray(f_grid, np.float64)
+    sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span)}
+    shapes = {}  # (table name, size key) -> (aspect, periodic)
+    for kind, set_, index, params, arrays in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
+        if column + suffix not in arrays:
+            continue
+        key = name or KINDS[kind].table(params)
+        pool = KINDS[kind].pool
+        levels = arrays["level"]
+        for level in np.unique(levels):
+            rows = levels == level
+            shape = KINDS[kind].shape(params, int(level))
+            size = pool(params, int(level), shape) if pool is not None else (set_, int(level))
+            shapes.setdefault((key, size), shape)
+            sizes.setdefault(key, {}).setdefault(size, []).append(
+                (arrays[column + suffix][rows], arrays["n_bonds"][rows], (set_, int(index)), arrays["f_span" + suffix][rows])
+            )
+    tables = {}
+    for key, per_size in sorted(sizes.items()):
+        # independent units: one per (set, task index), numbered set after set in order of first
+        # appearance, so no two sets share a bootstrap unit; the pieces of one packing share one
+        last = {}
+        for parts in per_size.values():
+            for part in parts:
+                set_, index = part[2]
+                last[set_] = max(last.get(set_, 0), index)
+        offset, start = 0, {}
+        for set_, top in last.items():
+            start[set_] = offset
+            offset += top + 1
+        per_task = max(-(-len(part[1]) // block) for parts in per_size.values() for part in parts) if block else 1
+
+        def units(part):
+            task, n = start[part[2][0]] + part[2][1], len(part[1])
+            return task * per_task + np.arange(n) // block if block else np.full(n, task)
+
+        rows = []
+        for parts in per_size.values():
+            rows.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                         np.concatenate([units(p) for p in parts]), np.concatenate([p[3] for p in parts])))
+        aspect, periodic = zip(*(shapes[(key, size)] for size in per_size))
+        tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
+    return tables

@@ -15,52 +15,32 @@ import sys
 import time
 
 from .errors import ForceChainsError
-from .spec import KIND_FIELDS, JobSpec, load_spec
-from .tasks import TaskSpec, check_kinds_available, run_task
-
-# Tiny tasks with the same argument types as real ones: numba compiles per type signature.
-_TINY = {
-    "packings": {"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2, "n_particles": 32,
-                 "levels": 2, "residual_tol": None, "pressure_tol": None, "max_steps": None, "time_limit": None,
-                 "friction": None},
-    "percolation": {"lattice": "triangular", "size": 4, "samples": 1},
-    "snooker": {"rows": 5, "samples": 1, "thin": 1, "burn_in": 0},
-    "qmodel": {"width": 4, "height": 4, "samples": 1, "variant": "weightless"},
-}
+from .kinds import KINDS
+from .spec import JobSpec, load_spec
+from .tasks import TaskSpec, check_kind_available, check_kinds_available, run_task
 
 
 def _tiny_tasks(spec: JobSpec | None):
+    """(kind, params) of the tiny tasks: one per kind, and per value of the kind's `warm_by`
+    keys in the spec (other kernels). Tiny tasks have the argument types of real ones (Kind.tiny):
+    numba compiles per type signature."""
+    out, seen = [], set()
     if spec is None:
-        out = []
-        for kind, params in _TINY.items():
+        for kind in KINDS.values():
             try:
-                check_kinds_available(_one_kind_spec(kind))
+                check_kind_available(kind.name)
             except ForceChainsError:
                 continue
-            out.append((kind, dict(params, name="warmup")))
-        return out
-    out, seen = [], set()
-    for s in spec.sets:
-        params = dict(_TINY[s.kind], name="warmup")
-        if s.kind == "packings":
-            # one per force law: the laws have different kernels
-            key = (s.kind, s.params["law"])
-            params["law"] = s.params["law"]
-        elif s.kind == "percolation":
-            key = (s.kind, s.params["lattice"])
-            params["lattice"] = s.params["lattice"]
-        else:
-            key = (s.kind,)
-        if key not in seen:
-            seen.add(key)
-            out.append((s.kind, params))
+            out.append((kind.name, dict(kind.tiny, name="warmup")))
+    else:
+        for s in spec.sets:
+            kind = KINDS[s.kind]
+            params = dict(kind.tiny, name="warmup", **{k: s.params[k] for k in kind.warm_by})
+            key = (s.kind, *(params[k] for k in kind.warm_by))
+            if key not in seen:
+                seen.add(key)
+                out.append((s.kind, params))
     return out
-
-
-def _one_kind_spec(kind):
-    from .spec import ParameterSet
-
-    return JobSpec(seed=0, f_max=4.0, n_f=401, sets=(ParameterSet(kind, "warmup", dict(_TINY[kind], count=1)),))
 
 
 def warm_up(spec: JobSpec | None = None) -> list:
@@ -73,7 +53,7 @@ def warm_up(spec: JobSpec | None = None) -> list:
     for kind, params in _tiny_tasks(spec):
         t0 = time.perf_counter()
         result = run_task(TaskSpec(kind, "warmup", 0, params, root_seed=0, f_max=4.0, n_f=401))
-        label = kind + (f"[{params['law']}]" if kind == "packings" else "")
+        label = kind + "".join(f"[{params[k]}]" for k in KINDS[kind].warm_by)
         out.append((label, time.perf_counter() - t0, result.ok, result.error))
     return out
 
@@ -92,7 +72,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     for label, seconds, ok, error in warm_up(spec):
         print(f"warmup: {label:24s} {seconds:7.2f} s" + ("" if ok else f"  (tiny task failed: {error})"))
-    print(f"warmup: total {time.perf_counter() - t0:.2f} s; kinds known: {', '.join(KIND_FIELDS)}")
+    print(f"warmup: total {time.perf_counter() - t0:.2f} s; kinds known: {', '.join(KINDS)}")
     return 0
 
 

@@ -28,7 +28,7 @@ import os
 import numpy as np
 
 from ..errors import InvalidInputError, SchemaError
-from ..tasks import MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, m2_table, sample_shape, table_key
+from ..tasks import COLUMNS, MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, tables_from_rows
 from .packings import write_packing
 from .store import group_names, open_store, read_group, write_group
 
@@ -123,70 +123,30 @@ def read_task(f, task_id):
 
 
 def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> dict:
-    """The M2Tables of the tasks in an open job file: {table name: M2Table}.
+    """The M2Tables of the ok tasks in an open job file: {table name: M2Table}.
 
-    Names from forcechains.tasks.table_key: a packing set gives one table whose sizes are its
-    subsystem levels, and packing sets that name one `table` give one table whose sizes are
-    (grains per piece, shape) over all their levels; sets of other kinds that differ only in
-    system size form one table. Groups are the task index plus an offset per set, so no two
-    sets share a bootstrap unit, while the pieces of one packing do. Failed tasks are left out. force='magnitude'
-    gives the |F| threshold tables of the frictional sets only. Each size's aspect and periodic
-    flag come from its kind, parameters and level (forcechains.tasks.sample_shape).
+    forcechains.tasks.tables_from_rows of every task group (names, sizes, units and shapes are
+    explained there). force='magnitude' gives the |F| threshold tables of the frictional sets only.
     """
-    column = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}.get(variant)
-    if column is None:
+    if variant not in COLUMNS:
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
     if force not in ("normal", "magnitude"):
         raise InvalidInputError(f"force: expected 'normal' or 'magnitude', got {force!r}")
-    suffix = "_magnitude" if force == "magnitude" else ""
     if "job" not in f:
         raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
-    f_grid = f["job/f_grid"][()]
-    sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span)}
-    kinds = {}  # table name -> task kind
-    shapes = {}  # (table name, size key) -> (aspect, periodic)
-    for kind in group_names(f, "tasks"):
-        for set_ in group_names(f, f"tasks/{kind}"):
-            for index in group_names(f, f"tasks/{kind}/{set_}"):
-                arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
-                if not attrs["ok"] or column + suffix not in arrays:
-                    continue
-                params = attrs["task"]["params"]
-                key = table_key(kind, params)
-                kinds[key] = kind
-                levels = arrays["level"]
-                for level in np.unique(levels):
-                    rows = levels == level
-                    shape = sample_shape(kind, params, int(level))
-                    # a packing series pools the pieces of equal grain count and shape of all its
-                    # sets; any other size is one (set, level)
-                    size = (round(params["n_particles"] / 2 ** int(level)), *shape) if kind == "packings" else (set_, int(level))
-                    shapes.setdefault((key, size), shape)
-                    sizes.setdefault(key, {}).setdefault(size, []).append(
-                        (arrays[column + suffix][rows], arrays["n_bonds"][rows], (set_, int(index)),
-                         arrays["f_span" + suffix][rows])
-                    )
-    tables = {}
-    for key, per_size in sorted(sizes.items()):
-        # independent units: one per (set, task index), numbered set after set in order of first
-        # appearance, so no two sets share a bootstrap unit; the pieces of one packing share one
-        last = {}
-        for parts in per_size.values():
-            for part in parts:
-                set_, index = part[2]
-                last[set_] = max(last.get(set_, 0), index)
-        offset, start = 0, {}
-        for set_, top in last.items():
-            start[set_] = offset
-            offset += top + 1
-        rows = []
-        for parts in per_size.values():
-            groups = [np.full(len(part[1]), start[part[2][0]] + part[2][1]) for part in parts]
-            rows.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                         np.concatenate(groups), np.concatenate([p[3] for p in parts])))
-        aspect, periodic = zip(*(shapes[(key, size)] for size in per_size))
-        tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
-    return tables
+
+    suffix = "_magnitude" if force == "magnitude" else ""
+    keep = ("level", "n_bonds", COLUMNS[variant] + suffix, "f_span" + suffix)  # all a table needs
+
+    def entries():
+        for kind in group_names(f, "tasks"):
+            for set_ in group_names(f, f"tasks/{kind}"):
+                for index in group_names(f, f"tasks/{kind}/{set_}"):
+                    arrays, attrs = read_group(f, f"tasks/{kind}/{set_}/{index}")
+                    if attrs["ok"]:
+                        yield kind, set_, int(index), attrs["task"]["params"], {k: arrays[k] for k in keep if k in arrays}
+
+    return tables_from_rows(f["job/f_grid"][()], entries(), variant, suffix)
 
 
 def read_tables(path, variant="sum_excl_largest_over_N", force="normal") -> dict:
