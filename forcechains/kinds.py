@@ -145,7 +145,7 @@ PACKINGS = Kind(
     cost=lambda p: float(p["n_particles"]) ** 1.25,
     shape=_packing_shape,
     needs=(("forcechains.packing", "make_packing"), ("forcechains.contacts", "find_contacts"),
-           ("forcechains.subsystems", "halve")),
+           ("forcechains.subsystems", "sweep_levels_on_grid")),
     run=_run_packings,
     check=_packing_check,
     series=("law", "pressure", "polydispersity", "friction"),

@@ -143,25 +143,28 @@ def check_kinds_available(spec: JobSpec) -> None:
 def rows_from_levels(network, levels, f_grid, force="normal") -> dict:
     """ROW_ARRAYS of one network and its halving pieces (forcechains.subsystems): level 0 the
     network, level k its 2^k pieces in halve() order; m2 on `f_grid` for both definitions.
-    force : 'normal' or 'magnitude'.
+
+    levels > 1 is the one-pass sweep of all levels (sweep_levels_on_grid, once per m2
+    definition); levels = 1 is one sweep read for both (cheaper for one network). Both equal
+    sweeping every piece of halve() on its own, bit for bit. force : 'normal' or 'magnitude'.
     """
     from .network import VARIANTS, m2_on_grid, sweep
-    from .subsystems import halve
 
-    sweeps, level, piece = [], [], []
-    for k, pieces in enumerate(halve(network, levels) if levels > 1 else [[network]]):
-        for q, net in enumerate(pieces):
-            sweeps.append(sweep(net, force=force))
-            level.append(k)
-            piece.append(q)
-    n = len(sweeps)
-    return {"level": np.asarray(level, np.int64), "piece": np.asarray(piece, np.int64),
-            "n_bonds": np.array([s.n_bonds for s in sweeps], np.int64),
-            "mean_force": np.array([s.mean_force for s in sweeps], np.float64),
-            "f_span": np.array([s.f_span for s in sweeps], np.float64),
-            "m2": np.array([m2_on_grid(s, f_grid) for s in sweeps]).reshape(n, f_grid.shape[0]),
-            "m2_clusters": np.array([m2_on_grid(replace(s, variant=VARIANTS[1]), f_grid) for s in sweeps]).reshape(
-                n, f_grid.shape[0])}
+    if levels == 1:
+        s = sweep(network, force=force)
+        return {"level": np.zeros(1, np.int64), "piece": np.zeros(1, np.int64),
+                "n_bonds": np.array([s.n_bonds], np.int64), "mean_force": np.array([s.mean_force], np.float64),
+                "f_span": np.array([s.f_span], np.float64), "m2": m2_on_grid(s, f_grid)[None],
+                "m2_clusters": m2_on_grid(replace(s, variant=VARIANTS[1]), f_grid)[None]}
+    from .subsystems import sweep_levels_on_grid
+
+    plain, clusters = (sweep_levels_on_grid(network, levels, f_grid, variant=v, force=force) for v in VARIANTS)
+    return {"level": np.concatenate([np.full(g.n_bonds.shape[0], k, np.int64) for k, g in enumerate(plain)]),
+            "piece": np.concatenate([np.arange(g.n_bonds.shape[0], dtype=np.int64) for g in plain]),
+            "n_bonds": np.concatenate([g.n_bonds for g in plain]),
+            "mean_force": np.concatenate([g.mean_force for g in plain]),
+            "f_span": np.concatenate([g.f_span for g in plain]),
+            "m2": np.concatenate([g.m2 for g in plain]), "m2_clusters": np.concatenate([g.m2 for g in clusters])}
 
 
 def rows_from_networks(networks, f_grid) -> dict:
