@@ -37,6 +37,8 @@ ROW_ARRAYS = ("level", "piece", "n_bonds", "mean_force", "f_span", "m2", "m2_clu
 MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "m2_magnitude", "m2_clusters_magnitude")
 #: Row array of each m2 definition (forcechains.network.VARIANTS).
 COLUMNS = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}
+#: The arrays of a row that depend on the forces (the others: where the sample sits, its N).
+FORCE_ARRAYS = ("mean_force", "f_span", "m2", "m2_clusters")
 
 
 def task_seed(root_seed: int, task_id: str) -> int:
@@ -167,9 +169,27 @@ def rows_from_levels(network, levels, f_grid, force="normal") -> dict:
             "m2": np.concatenate([g.m2 for g in plain]), "m2_clusters": np.concatenate([g.m2 for g in clusters])}
 
 
-def rows_from_networks(networks, f_grid) -> dict:
-    """ROW_ARRAYS of independent samples, one row each (level 0, piece = sample number)."""
-    rows = [rows_from_levels(net, 1, f_grid) for net in networks]
+def rows_from_networks(networks, f_grid, shuffle_rng=None) -> dict:
+    """ROW_ARRAYS of independent samples, one row each (level 0, piece = sample number).
+
+    shuffle_rng : a numpy Generator to also give, under FORCE_ARRAYS + '_shuffled', the rows of
+    each network with its forces shuffled over its bonds (percolation on the same geometry).
+    """
+    rows, shuffled = [], []
+    for net in networks:
+        rows.append(rows_from_levels(net, 1, f_grid))
+        if shuffle_rng is not None:
+            from .sources.percolation import shuffled_forces
+
+            shuffled.append(rows_from_levels(shuffled_forces(net, shuffle_rng), 1, f_grid))
+    out = _stacked(rows, f_grid)
+    if shuffle_rng is not None:
+        extra = _stacked(shuffled, f_grid)
+        out.update({f"{key}_shuffled": extra[key] for key in FORCE_ARRAYS})
+    return out
+
+
+def _stacked(rows, f_grid):
     n = len(rows)
     if not n:
         empty = {k: np.zeros(0, np.int64 if k in ("level", "piece", "n_bonds") else np.float64) for k in ROW_ARRAYS}
@@ -179,17 +199,23 @@ def rows_from_networks(networks, f_grid) -> dict:
     return out
 
 
-def task_rows(task: TaskSpec, f_grid=None):
+def task_rows(task: TaskSpec, f_grid=None, shuffle=False):
     """(rows, summary, packing) of one task; raises what the task raises (run_task records it).
 
     f_grid : the thresholds of m2, default the task's own grid (any non-decreasing grid gives
-    the same samples: the seed depends on the task id only).
+    the same samples: the seed depends on the task id only). shuffle : also the rows of the
+    samples' forces shuffled over their bonds (rows_from_networks), drawn from the task's seed
+    spawned once (kinds of independent samples only).
     """
     kind = KINDS[task.kind]
     f = task.f_grid if f_grid is None else np.asarray(f_grid, np.float64)
     if kind.run is not None:
+        if shuffle:
+            raise InvalidInputError(f"shuffle: expected a kind of independent samples, got {task.kind!r}")
         return kind.run(task, f)
-    return rows_from_networks(kind.networks(task.params, task.seed), f), {"n_samples": task.params["samples"]}, None
+    rng = np.random.default_rng(np.random.SeedSequence(task.seed, spawn_key=(1,))) if shuffle else None
+    rows = rows_from_networks(kind.networks(task.params, task.seed), f, shuffle_rng=rng)
+    return rows, {"n_samples": task.params["samples"]}, None
 
 
 def _jsonable(value):
@@ -256,7 +282,7 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
     entries : iterable of (kind, set name, index, params, rows), taken in the order of (kind,
         set, index) as in a job file, so the same tasks give the same tables wherever they ran;
         rows without the column of `variant` + `suffix` are left out. suffix : '' (normal
-        forces) or '_magnitude' (thresholds on |F|).
+        forces), '_magnitude' (thresholds on |F|) or '_shuffled' (shuffled forces, task_rows).
     Tables are named by table_key (name : one table of that name instead): a packing set gives
     one table whose sizes are its subsystem levels, packing sets that name one `table` give one
     table whose sizes are (grains per piece, shape) over all their levels; sets of other kinds
@@ -311,3 +337,32 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
         aspect, periodic = zip(*(shapes[(key, size)] for size in per_size))
         tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
     return tables
+
+
+def tables_of_spec(spec: JobSpec, f_grid=None, variant="sum_excl_largest_over_N", name=None, block=None,
+                   shuffle=False, extra=None, progress=None):
+    """Run every task of `spec` here, one after another, and return its m2 tables.
+
+    What mpi_jobs/ensemble.py leaves in /tables for the same spec (on any grid `f_grid`, default
+    the spec's): the same tasks, seeds and tables. A task that raises stops the run. name,
+    block : as tables_from_rows; shuffle : also the tables of the shuffled forces (task_rows),
+    named '<table>_shuffled'; extra : parameters added to every task that the spec cannot hold
+    (`forcechains qmodel --transient`); progress : optional callable(task) after each task.
+    Returns {name: M2Table}, and with shuffle a second dict of the shuffled tables.
+    """
+    f = spec.f_grid if f_grid is None else np.asarray(f_grid, np.float64)
+    column = COLUMNS.get(variant, "m2")
+    keep = [column, "level", "n_bonds", "f_span"] + ([column + "_shuffled", "f_span_shuffled"] if shuffle else [])
+    entries = []
+    for task in expand_tasks(spec):
+        if extra:
+            task = replace(task, params=dict(task.params, **extra))
+        rows, _, _ = task_rows(task, f, shuffle=shuffle)
+        entries.append((task.kind, task.set_name, task.index, task.params, {k: rows[k] for k in keep}))
+        if progress is not None:
+            progress(task)
+    tables = tables_from_rows(f, entries, variant, name=name, block=block)
+    if not shuffle:
+        return tables
+    shuffled = {f"{k}_shuffled": t for k, t in tables_from_rows(f, entries, variant, "_shuffled", name=name, block=block).items()}
+    return tables, {k: replace(t, set_name=k) for k, t in shuffled.items()}

@@ -3,7 +3,13 @@
 width x height bond layers (height = aspect * width) of a laterally periodic triangular lattice,
 q ~ U(0, 1) per site, uniform top load; --variant weightless (default) or weighted ("+1" grain
 weight); --transient top layers discarded (default: width). N = 2 width height bonds. Every
-sample is independent; sample s of width W is seeded by (seed, W, s).
+sample is independent.
+
+Seeds: the run is the ensemble job with one [[qmodel]] set per width (width W, height H =
+round(aspect W), samples = 1, count = --samples), run here: sample s is task
+'qmodel/qmodel_<model>_w<W>_h<H>/<s:06d>', seeded by forcechains.tasks.task_seed(--seed, task id)
+as in mpi_jobs/ensemble.py, so that job with the same seed gives the same samples (its spec is
+in the output's provenance, job_spec; a --transient other than the default has no spec key).
 """
 from __future__ import annotations
 
@@ -16,7 +22,7 @@ from .sweep import add_table_options, check_outputs, grid_from_args, print_summa
 
 def run(args):
     from .. import __version__
-    from ..sources.qmodel import qmodel_table
+    from ..sources.qmodel import qmodel_spec, qmodel_table
 
     if args.samples < 1:
         raise InvalidInputError(f"samples: expected an integer >= 1, got {args.samples}")
@@ -39,6 +45,8 @@ def run(args):
     provenance = {"command": "qmodel", "widths": sorted(args.widths), "aspect": args.aspect, "model": args.model,
                   "transient": args.transient if args.transient is not None else "width", "samples": args.samples,
                   "seed": args.seed, "force_units": "top load per site", "package_version": __version__}
+    if args.transient is None:
+        provenance["job_spec"] = qmodel_spec(args.widths, args.samples, args.seed, args.aspect, args.model).to_dict()
     write_outputs(args, [table], provenance)
     print_summary([table])
     print(f"# {time.perf_counter() - t0:.2f} s", file=sys.stderr)
@@ -54,6 +62,6 @@ def register(sub):
                    help="weightless grains (default) or the '+1' grain weight")
     p.add_argument("--transient", type=int, default=None, help="top layers discarded (default: width)")
     p.add_argument("--samples", type=int, default=1000, help="samples per width (default 1000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="root seed of the job (default 0; see Seeds above)")
     add_table_options(p)
     p.set_defaults(run=run)

@@ -6,6 +6,13 @@ internal bonds 3n(n-1)/2. Per rack size: --chains independent chains of --burn-i
 --samples samples --thin sweeps apart (--thin 0: from a pilot chain, 2 tau_int of m2 near its
 peak). Errors: blocks of --block consecutive samples of a chain are the independent units.
 --shuffle also writes 'snooker_shuffled': the same forces permuted over the bonds.
+
+Seeds: the run is the ensemble job with one [[snooker]] set per size (rows n, samples, thin,
+burn_in, count = --chains), run here: chain c of size n is task 'snooker/snooker_n<n>/<c:06d>',
+seeded by forcechains.tasks.task_seed(--seed, task id) as in mpi_jobs/ensemble.py, so that job
+with the same seed gives the same samples (its spec is in the output's provenance, job_spec).
+The --shuffle permutations spawn from each chain's seed; the --thin 0 pilot chains are no tasks
+(sources.snooker.pilot_thin): their thin enters the spec.
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ from .sweep import add_table_options, check_outputs, grid_from_args, print_summa
 
 def run(args):
     from .. import __version__
-    from ..sources.snooker import pilot_thin, snooker_geometry, snooker_table
+    from ..sources.snooker import pilot_thin, snooker_geometry, snooker_spec, snooker_table
 
     for name in ("samples", "chains", "block"):
         if getattr(args, name) < 1:
@@ -51,7 +58,8 @@ def run(args):
                   "chains": args.chains, "burn_in_sweeps": args.burn_in, "thin_sweeps": thin if args.thin else pilot,
                   "block": args.block, "seed": args.seed, "boundary": "all wall contacts at force sqrt(3) [choice]",
                   "force_units": "starting internal force c = 1 (mean internal force is exactly 1)",
-                  "package_version": __version__}
+                  "package_version": __version__,
+                  "job_spec": snooker_spec(args.rows, args.samples, thin, args.burn_in, args.chains, args.seed).to_dict()}
     write_outputs(args, tables, provenance)
     print_summary(tables)
     print(f"# {time.perf_counter() - t0:.2f} s", file=sys.stderr)
@@ -69,7 +77,7 @@ def register(sub):
     p.add_argument("--block", type=int, default=10, help="samples per independent unit of the error (default 10)")
     p.add_argument("--pilot", type=int, default=1000, help="pilot sweeps for --thin 0 (default 1000)")
     p.add_argument("--shuffle", action="store_true", help="also the table of the same forces shuffled over the bonds")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="root seed of the job (default 0; see Seeds above)")
     p.add_argument("--progress", action="store_true", help="report every finished chain on stderr")
     add_table_options(p)
     p.set_defaults(run=run)

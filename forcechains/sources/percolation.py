@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import _check
 from ..errors import InvalidInputError
-from ..records import ContactNetwork, box_aspect
+from ..records import ContactNetwork
 
 LATTICES = ("triangular", "square")
 #: Exact bond-percolation thresholds (Sykes & Essam, J. Math. Phys. 5, 1117 (1964)).
@@ -142,54 +142,58 @@ def _replace_forces(net, force, tangential, tag, sliding=None):
     )
 
 
-def sample_seed(seed: int, size: int, sample: int):
-    """The generator of one percolation sample, derived from (seed, L, sample) only."""
-    return np.random.default_rng([int(seed), int(size), int(sample)])
+def percolation_spec(lattice, sizes, samples, seed=0):
+    """The ensemble job of percolation_table: per size L one set of `samples` one-lattice tasks.
+
+    Task k of size L, 'percolation/<lattice>_L<L>/<k:06d>', is seeded by
+    forcechains.tasks.task_seed(seed, task id), so mpi_jobs/ensemble.py with this spec gives the
+    same samples and tables.
+    """
+    from ..spec import parse_spec
+
+    return parse_spec({"seed": seed, "percolation": [{"lattice": lattice, "size": L, "samples": 1, "count": samples}
+                                                     for L in sizes]})
 
 
 def percolation_samples(lattice, size, samples, seed=0, f_grid=None, variant="sum_excl_largest_over_N", first=0):
     """m2 on a grid for `samples` independent lattices of one size (samples first ... first+samples-1).
 
-    Returns (m2 (samples, k), n_bonds (samples,), f_span (samples,)). Each sample's generator is
-    sample_seed(seed, size, index), so any split of the samples over workers gives the same table.
+    Returns (m2 (samples, k), n_bonds (samples,), f_span (samples,)). Sample s is task s of
+    percolation_spec(lattice, [size], ..., seed), so any split of the samples over workers gives
+    the same table.
     """
-    from ..network import DEFAULT_F_GRID, sweep_on_grid
+    from ..network import DEFAULT_F_GRID
+    from ..tasks import COLUMNS, expand_tasks, task_rows
 
     f = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     n = _check.integer("samples", samples, minimum=1)
     first = _check.integer("first", first, minimum=0)
-    m2 = np.empty((n, f.shape[0]))
-    nb = np.empty(n, np.int64)
-    span = np.empty(n)
-    for q in range(n):
-        g = sweep_on_grid(lattice_network(lattice, size, sample_seed(seed, size, first + q)), f, variant=variant)
-        m2[q] = g.m2[0]
-        nb[q] = g.n_bonds[0]
-        span[q] = g.f_span[0]
-    return m2, nb, span
+    _check.choice("variant", variant, tuple(COLUMNS))
+    rows = [task_rows(task, f)[0] for task in expand_tasks(percolation_spec(lattice, [size], first + n, seed))[first:]]
+    return (np.concatenate([r[COLUMNS[variant]] for r in rows]), np.concatenate([r["n_bonds"] for r in rows]),
+            np.concatenate([r["f_span"] for r in rows]))
 
 
 def percolation_table(lattice, sizes, samples, seed=0, f_grid=None, variant="sum_excl_largest_over_N", progress=None):
     """The M2Table of bond percolation on `lattice` at linear sizes `sizes` (N = bonds per size).
 
-    Every size is periodic with the aspect of its cell (square 1, triangular 2/sqrt(3)).
-    progress : optional callable(size, done) for a progress display.
+    The tables of the job percolation_spec(lattice, sizes, samples, seed) (forcechains.tasks.
+    tables_of_spec): every sample its own unit; every size periodic with the aspect of its cell
+    (square 1, triangular 2/sqrt(3)). progress : optional callable(size, done) per finished size.
     """
-    from ..network import DEFAULT_F_GRID, table_from_grids
+    from ..network import DEFAULT_F_GRID
+    from ..tasks import tables_of_spec
 
     _check.choice("lattice", lattice, LATTICES)
     f = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     sizes = [_check.integer("sizes", L, minimum=2) for L in sizes]
     if not sizes or len(set(sizes)) != len(sizes):
         raise InvalidInputError(f"sizes: expected distinct lattice sizes, got {sizes}")
-    grids, nbonds, spans = [], [], []
-    for L in sorted(sizes):
-        m2, nb, span = percolation_samples(lattice, L, samples, seed, f, variant)
-        grids.append(m2)
-        nbonds.append(nb)
-        spans.append(span)
-        if progress is not None:
-            progress(L, samples)
-    n = len(sizes)
-    return table_from_grids(grids, nbonds, f, f_span=spans, set_name=f"percolation_{lattice}", variant=variant,
-                            aspect=[box_aspect(cell_box(lattice, L)) for L in sorted(sizes)], periodic=[True] * n)
+    samples = _check.integer("samples", samples, minimum=1)
+
+    def done(task):
+        if progress is not None and task.index == samples - 1:
+            progress(task.params["size"], samples)
+
+    tables = tables_of_spec(percolation_spec(lattice, sorted(sizes), samples, seed), f, variant, progress=done)
+    return tables[f"percolation_{lattice}"]

@@ -16,6 +16,8 @@ Boundary bits (for top-bottom spanning): 8 top layer, 4 bottom layer.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .. import _check
@@ -114,38 +116,53 @@ def run_qmodel(width, height, n_samples, seed, variant="weightless", transient=N
     return out
 
 
+def qmodel_spec(widths, n_samples, seed, aspect=1.0, variant="weightless"):
+    """The ensemble job of qmodel_table: per width W one set of `n_samples` one-network tasks of
+    height H = round(aspect W). Task k, 'qmodel/qmodel_<variant>_w<W>_h<H>/<k:06d>', is seeded by
+    forcechains.tasks.task_seed(seed, task id), so mpi_jobs/ensemble.py gives the same samples."""
+    from ..spec import parse_spec
+
+    return parse_spec({"seed": seed, "qmodel": [{"width": w, "height": _height(w, aspect), "samples": 1, "variant": variant,
+                                                 "count": n_samples} for w in widths]})
+
+
+def _height(width, aspect):
+    h = int(round(aspect * width))
+    if h < 2:
+        raise InvalidInputError(f"aspect: expected at least 2 layers at every width, got {h} for width {width} (aspect {aspect:g})")
+    return h
+
+
 def qmodel_table(widths, n_samples, seed, aspect=1.0, variant="weightless", transient=None, f_grid=None,
                  sweep_variant="sum_excl_largest_over_N", progress=None):
     """m2(f, N) table of the q-model over `widths` (height = round(aspect * width)), streamed.
 
-    Sample s of width W is seeded by SeedSequence(seed, spawn_key=(W, s)); every sample is its
-    own independent unit. The set name records the variant and aspect ratio; every size is open
-    (periodic False: lateral wrap, open top and bottom) with M2Table.aspect max(aspect, 1/aspect).
+    The tasks of qmodel_spec(widths, n_samples, seed, aspect, variant), every sample its own
+    unit (forcechains.tasks.tables_of_spec); `transient` other than the default (width) has no
+    spec key, so only then has the table no job equivalent. The set name records the variant and
+    the aspect ratio; every size is open (periodic False: lateral wrap, open top and bottom) with
+    M2Table.aspect max(aspect, 1/aspect).
     """
-    from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
+    from ..network import DEFAULT_F_GRID
+    from ..tasks import tables_of_spec
 
     grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     n_samples = _check.integer("n_samples", n_samples, minimum=1)
     seed = _check.integer("seed", seed, minimum=0)
     aspect = _check.real("aspect", aspect, 0.0, low_open=True)
+    _check.choice("variant", variant, VARIANTS)
     widths = [_check.integer("width", w, minimum=2) for w in widths]
     if len(set(widths)) != len(widths):
         raise InvalidInputError(f"widths: expected distinct widths, got {widths}")
-    m2s, nbs, spans = [], [], []
-    for w in widths:
-        h = max(1, int(round(aspect * w)))
-        rows, nb, sp = [], [], []
-        for s in range(n_samples):
-            net = run_qmodel(w, h, 1, np.random.SeedSequence(seed, spawn_key=(w, s)), variant=variant, transient=transient)[0]
-            sw = sweep_on_grid(net, grid, variant=sweep_variant)
-            rows.append(sw.m2[0])
-            nb.append(sw.n_bonds[0])
-            sp.append(sw.f_span[0])
-        m2s.append(np.array(rows))
-        nbs.append(np.array(nb))
-        spans.append(np.array(sp))
-        if progress is not None:
-            progress(w, n_samples)
-    return table_from_grids(m2s, nbs, grid, f_span=spans, set_name=f"qmodel_{variant}_aspect{aspect:g}",
-                            variant=sweep_variant, aspect=[box_aspect((1.0, aspect))] * len(widths),
-                            periodic=[False] * len(widths))
+    if transient is not None:
+        transient = _check.integer("transient", transient, minimum=0)
+
+    def done(task):
+        if progress is not None and task.index == n_samples - 1:
+            progress(task.params["width"], n_samples)
+
+    name = f"qmodel_{variant}_aspect{aspect:g}"
+    (table,) = tables_of_spec(qmodel_spec(widths, n_samples, seed, aspect, variant), grid, sweep_variant, name=name,
+                              extra=None if transient is None else {"transient": transient}, progress=done).values()
+    # the nominal aspect: rounded heights are one family, as the set name says
+    return replace(table, aspect=np.full(len(widths), box_aspect((1.0, aspect))))

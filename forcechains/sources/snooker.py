@@ -379,21 +379,33 @@ def pilot_thin(n_rows, burn_in, seed, sweeps=1000, f_grid=None) -> tuple[int, di
     return max(1, int(np.ceil(2 * ac["tau_max"]))), ac
 
 
+def snooker_spec(rows, n_samples, thin, burn_in, n_chains, seed):
+    """The ensemble job of snooker_table: per rack size n one set of `n_chains` chain tasks
+    (thin: int, or a dict n -> thin). Chain c of size n, 'snooker/snooker_n<n>/<c:06d>', is seeded
+    by forcechains.tasks.task_seed(seed, task id), so mpi_jobs/ensemble.py gives the same samples."""
+    from ..spec import parse_spec
+
+    return parse_spec({"seed": seed, "snooker": [
+        {"rows": n, "samples": n_samples, "thin": thin[n] if isinstance(thin, dict) else thin, "burn_in": burn_in,
+         "count": n_chains} for n in rows]})
+
+
 def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, variant="sum_excl_largest_over_N",
                   shuffle=False, block=10, progress=None):
     """m2(f, N) tables of the flat ensemble over rack sizes `rows`, streamed (no sample is kept).
 
-    Chain c of size n is seeded by SeedSequence(seed, spawn_key=(n, c)), so results do not depend
-    on the order of work. Per chain: `burn_in` sweeps, then `n_samples` samples `thin` sweeps
-    apart (thin: int, or a dict n -> thin). groups: consecutive blocks of `block` samples of a
-    chain form one unit of the error estimate (batch means); unit ids differ between sizes
-    (independent chains), so the collapse bootstrap resamples each size on its own. shuffle=True also returns the table
-    of the same forces randomly permuted over the bonds ('snooker_shuffled': percolation on the
-    same geometry with the same force distribution). Returns [table] or [table, shuffled];
-    every size is open with aspect RACK_ASPECT.
+    The tasks of snooker_spec(rows, n_samples, thin, burn_in, n_chains, seed), run here
+    (forcechains.tasks.tables_of_spec). Per chain: `burn_in` sweeps, then `n_samples` samples
+    `thin` sweeps apart (thin: int, or a dict n -> thin). groups: consecutive blocks of `block`
+    samples of a chain form one unit of the error estimate (batch means); unit ids differ between
+    sizes (independent chains), so the collapse bootstrap resamples each size on its own.
+    shuffle=True also returns the table of the same forces randomly permuted over the bonds
+    ('snooker_shuffled': percolation on the same geometry with the same force distribution; the
+    permutations are drawn from each chain's seed, spawned). Returns [table] or [table, shuffled];
+    every size is open with aspect RACK_ASPECT. progress : optional callable(n, chains done, n_chains).
     """
-    from ..network import DEFAULT_F_GRID, sweep_on_grid, table_from_grids
-    from .percolation import shuffled_forces
+    from ..network import DEFAULT_F_GRID
+    from ..tasks import tables_of_spec
 
     grid = DEFAULT_F_GRID if f_grid is None else _check.array("f_grid", f_grid, np.float64, (None,))
     n_samples = _check.integer("n_samples", n_samples, minimum=1)
@@ -405,36 +417,11 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     if len(set(sizes)) != len(sizes):
         raise InvalidInputError(f"rows: expected distinct rack sizes, got {list(rows)}")
     thins = {n: _check.integer(f"thin[{n}]", thin[n] if isinstance(thin, dict) else thin, minimum=1) for n in sizes}
-    kinds = ("plain", "shuffled") if shuffle else ("plain",)
-    data = {k: ([], [], [], []) for k in kinds}
-    blocks_per_chain = -(-n_samples // block)
-    for z, n in enumerate(sizes):
-        acc = {k: ([], [], [], []) for k in kinds}
-        for c in range(n_chains):
-            chain = SnookerChain(n, np.random.SeedSequence(seed, spawn_key=(n, c)))
-            shuffle_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(n, c, 1)))
-            chain.sweep(burn_in)
-            for q in range(n_samples):
-                chain.sweep(thins[n])
-                net = chain.network()
-                nets = {"plain": net}
-                if shuffle:
-                    nets["shuffled"] = shuffled_forces(net, shuffle_rng)
-                for k, x in nets.items():
-                    s = sweep_on_grid(x, grid, variant=variant)
-                    acc[k][0].append(s.m2[0])
-                    acc[k][1].append(s.n_bonds[0])
-                    acc[k][2].append((z * n_chains + c) * blocks_per_chain + q // block)
-                    acc[k][3].append(s.f_span[0])
-            if progress is not None:
-                progress(n, c + 1, n_chains)
-        for k in kinds:
-            for dst, src in zip(data[k], acc[k]):
-                dst.append(np.array(src))
-    out = []
-    for k in kinds:
-        m2, nb, groups, spans = data[k]
-        name = "snooker" if k == "plain" else "snooker_shuffled"
-        out.append(table_from_grids(m2, nb, grid, groups=groups, f_span=spans, set_name=name, variant=variant,
-                                    aspect=[RACK_ASPECT] * len(sizes), periodic=[False] * len(sizes)))
-    return out
+
+    def done(task):
+        if progress is not None:
+            progress(task.params["rows"], task.index + 1, n_chains)
+
+    out = tables_of_spec(snooker_spec(sizes, n_samples, thins, burn_in, n_chains, seed), grid, variant, name="snooker",
+                         block=block, shuffle=shuffle, progress=done)
+    return [out["snooker"]] if not shuffle else [out[0]["snooker"], out[1]["snooker_shuffled"]]

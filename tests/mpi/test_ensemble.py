@@ -323,3 +323,36 @@ def test_usage_error_is_one_line_exit_2(tmp_path):
     proc = subprocess.run(command(tmp_path / "x.toml", tmp_path / "x.h5", 2)[:-2], capture_output=True, text=True, timeout=TIMEOUT)
     assert proc.returncode == 2
     assert proc.stderr.count("error") == 1 and "--out" in proc.stderr
+
+
+def test_the_percolation_cli_and_a_two_rank_job_give_the_same_table(tmp_path):
+    """One seed derivation and one table function: `forcechains percolation` and the job of the
+    same seed and sets on 2 ranks give the same samples, units and table, bit for bit."""
+    import numpy as np
+
+    from forcechains.cli import main
+    from forcechains.io.sweeps import read_m2_tables
+
+    cli = tmp_path / "cli.h5"
+    assert main(["percolation", "--sizes", "8", "12", "--samples", "6", "--seed", "5", "--out", str(cli)]) == 0
+    (expected,) = read_m2_tables(cli)
+    spec = write_spec(tmp_path / "percolation.toml", """
+    seed = 5
+    [[percolation]]
+    size = 8
+    samples = 1
+    count = 6
+    [[percolation]]
+    size = 12
+    samples = 1
+    count = 6
+    """)
+    out = tmp_path / "job.h5"
+    proc = run_job(spec, out, 2)
+    assert proc.returncode == 0, proc.stderr
+    for table in (read_tables(out)["percolation_triangular"], read_m2_tables(out)[0]):  # recomputed, and as written
+        for name in ("sizes", "m2", "m2_err", "aspect", "periodic"):
+            assert np.array_equal(getattr(table, name), getattr(expected, name)), name
+        for name in ("samples", "groups", "f_span"):
+            for a, b in zip(getattr(table, name), getattr(expected, name), strict=True):
+                assert np.array_equal(a, b, equal_nan=True), name

@@ -1,4 +1,6 @@
 """Tasks: seeds from (root seed, task id) only, results as rows, failures as data, the job file."""
+import json
+
 import numpy as np
 import pytest
 
@@ -183,3 +185,35 @@ def test_task_spec_refuses_wrong_input():
     with pytest.raises(InvalidInputError, match="task: expected a TaskSpec"):
         run_task({"kind": "snooker"})
     assert TaskSpec("snooker", "s", 3, {}, 0).task_id == "snooker/s/000003"
+
+
+@pytest.mark.parametrize("argv, kind, sets", [
+    (["percolation", "--sizes", "8", "12", "--samples", "6", "--seed", "5"], "percolation",
+     [{"size": 8, "samples": 1, "count": 6}, {"size": 12, "samples": 1, "count": 6}]),
+    (["qmodel", "--widths", "6", "9", "--samples", "3", "--seed", "5"], "qmodel",
+     [{"width": 6, "height": 6, "samples": 1, "count": 3}, {"width": 9, "height": 9, "samples": 1, "count": 3}]),
+    (["snooker", "--rows", "6", "8", "--samples", "4", "--chains", "2", "--burn-in", "5", "--thin", "2", "--seed", "5"],
+     "snooker", [{"rows": 6, "samples": 4, "thin": 2, "burn_in": 5, "count": 2},
+                 {"rows": 8, "samples": 4, "thin": 2, "burn_in": 5, "count": 2}]),
+])
+def test_a_cli_run_is_the_job_of_its_spec(tmp_path, argv, kind, sets):
+    """One seed derivation: the CLI's samples are those of the job spec with the same seed and
+    sets, each task run through run_task (task_seed(root seed, task id), as on any MPI rank)."""
+    import h5py
+
+    from forcechains.cli import main
+    from forcechains.io.sweeps import read_m2_tables
+
+    out = tmp_path / "cli.h5"
+    assert main(argv + ["--out", str(out)]) == 0
+    table = read_m2_tables(out)[0]
+    spec = parse_spec({"seed": 5, kind: sets})  # the CLI's default grid is the spec's: 0 ... 4, 401 points
+    with h5py.File(out, "r") as f:
+        assert json.loads(f[f"tables/{table.set_name}"].attrs["provenance"])["job_spec"] == spec.to_dict()
+    for q, s in enumerate(spec.sets):  # sizes increase with the sets here
+        results = [run_task(t) for t in expand_tasks(spec) if t.set_name == s.name]
+        assert all(r.ok for r in results)
+        m2 = np.concatenate([r.arrays["m2"] for r in results])
+        assert m2.shape == table.samples[q].shape and np.array_equal(m2, table.samples[q])
+        span = np.concatenate([r.arrays["f_span"] for r in results])
+        assert np.array_equal(span, table.f_span[q], equal_nan=True)
