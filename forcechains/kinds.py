@@ -99,7 +99,7 @@ def _packing_shape(p, level):
 
 
 def _run_packings(task, f_grid):
-    from .tasks import rows_from_levels
+    from .tasks import FORCE_ARRAYS, rows_from_levels
 
     p = task.params
     kwargs = {k: p[k] for k in ("residual_tol", "pressure_tol", "max_steps", "time_limit") if p.get(k) is not None}
@@ -110,7 +110,7 @@ def _run_packings(task, f_grid):
     rows = rows_from_levels(network, p["levels"], f_grid)
     if network.tangential is not None:  # the |F| = sqrt(F_n^2 + F_t^2) thresholds (docs/science.md, Force network and clusters)
         extra = rows_from_levels(network, p["levels"], f_grid, force="magnitude")
-        rows.update({f"{key}_magnitude": extra[key] for key in ("mean_force", "f_span", "m2", "m2_clusters")})
+        rows.update({f"{key}_magnitude": extra[key] for key in FORCE_ARRAYS})
     summary = {"n_contacts": network.n_contacts, "n_rattlers": int(np.sum(network.rattler)) if network.rattler is not None else None}
     stats = getattr(importlib.import_module("forcechains.contacts"), "packing_stats", None)
     if stats is not None:

@@ -2,10 +2,11 @@
 
 A job spec (forcechains.spec) expands into tasks; one task is one packing (with its contact
 network and its sweeps at every subsystem level), one flat-ensemble chain, or one batch of
-q-model or percolation samples: what a task of each kind does is declared in forcechains.kinds,
-and this module runs any of them the same way. A task's random stream depends only on (root seed, task id):
-the seed is drawn from ``np.random.SeedSequence([root_seed, *sha256(task_id)])``, so results do
-not depend on how many processes run the job or in which order tasks finish.
+q-model or percolation samples (each kind declared in forcechains.kinds). A task's random
+stream depends only on (root seed, task id): the seed is drawn from
+``np.random.SeedSequence([root_seed, *sha256(task_id)])``, so results do not depend on how many
+processes run the job or in which order tasks finish. The CLIs' sources run their jobs here
+(tables_of_spec), so they get the same samples as the MPI job.
 
 Every task returns the same row layout: one row per sample (a subsystem piece of a packing, or a
 sample of a chain or batch) with its level, piece, number of bonds N, mean force, spanning
@@ -351,7 +352,9 @@ def tables_of_spec(spec: JobSpec, f_grid=None, variant="sum_excl_largest_over_N"
     Returns {name: M2Table}, and with shuffle a second dict of the shuffled tables.
     """
     f = spec.f_grid if f_grid is None else np.asarray(f_grid, np.float64)
-    column = COLUMNS.get(variant, "m2")
+    column = COLUMNS.get(variant)
+    if column is None:  # before any work
+        raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
     keep = [column, "level", "n_bonds", "f_span"] + ([column + "_shuffled", "f_span_shuffled"] if shuffle else [])
     entries = []
     for task in expand_tasks(spec):
@@ -364,5 +367,5 @@ def tables_of_spec(spec: JobSpec, f_grid=None, variant="sum_excl_largest_over_N"
     tables = tables_from_rows(f, entries, variant, name=name, block=block)
     if not shuffle:
         return tables
-    shuffled = {f"{k}_shuffled": t for k, t in tables_from_rows(f, entries, variant, "_shuffled", name=name, block=block).items()}
-    return tables, {k: replace(t, set_name=k) for k, t in shuffled.items()}
+    shuffled = tables_from_rows(f, entries, variant, "_shuffled", name=name, block=block)
+    return tables, {f"{k}_shuffled": replace(t, set_name=f"{k}_shuffled") for k, t in shuffled.items()}
