@@ -44,7 +44,7 @@ def _tiny_tasks(spec: JobSpec | None):
 
 
 def warm_up(spec: JobSpec | None = None) -> list:
-    """Run one tiny task per kind (and force law) of `spec`; return [(label, seconds, ok, error)].
+    """Run one tiny task per kind (and force law or lattice) of `spec`; return [(label, seconds, ok, error)].
 
     A tiny task that fails (a 32-grain packing may not converge) has still compiled what it
     reached; its error is returned, not raised.
