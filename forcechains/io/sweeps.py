@@ -84,14 +84,23 @@ def read_tables(f) -> dict[str, M2Table]:
 
 
 def read_m2_tables(path) -> list[M2Table]:
-    """The M2Tables of a table file, HDF5 (written by `forcechains sweep`) or CSV, by path."""
+    """The M2Tables of a table file, HDF5 (written by `forcechains sweep`) or CSV, by path.
+
+    A batch job file that has no /tables yet (a job still running or interrupted) gives the
+    tables of its finished tasks (forcechains.io.tasks.tables_from_tasks).
+    """
     from .store import open_store
 
     with open(os.fspath(path), "rb") if os.path.isfile(path) else _missing(path) as fh:
         magic = fh.read(8)
     if magic == HDF5_MAGIC:
         with open_store(path) as f:
-            return list(read_tables(f).values())
+            tables = read_tables(f)
+            if not tables and "job" in f and "tasks" in f:
+                from .tasks import tables_from_tasks
+
+                tables = tables_from_tasks(f)
+            return list(tables.values())
     return read_tables_csv(path)
 
 

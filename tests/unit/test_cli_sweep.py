@@ -250,6 +250,8 @@ def test_sweep_of_a_series_job_file_equals_the_job_table_and_gives_its_shuffled_
         for task in expand_tasks(spec):
             write_task(f, run_task(task))
     want = read_job_tables(job)["series"]
+    pending, = read_m2_tables(str(job))  # a job file without /tables yet: the finished tasks' tables
+    np.testing.assert_array_equal(pending.m2, want.m2)
     out = tmp_path / "t.h5"
     assert main(["sweep", str(job), "--out", str(out), "--grid", "0", "4", "81"]) == 0
     got, = read_m2_tables(str(out))
