@@ -246,6 +246,15 @@ def _families(table: M2Table):
     return [(family_label(key), idx) for key, idx in table.families()]
 
 
+def collapse_family(table: M2Table):
+    """(label, size indices) of the family the collapse uses: the most sizes, then the largest N."""
+    usable = [(lab, idx) for lab, idx in _families(table) if idx.size >= 2]
+    if not usable:
+        raise InvalidInputError(f"table {table.set_name!r}: expected at least 2 sizes of one shape family, got "
+                                + ", ".join(f"{lab}: {idx.size} size(s)" for lab, idx in _families(table)))
+    return max(usable, key=lambda li: (li[1].size, table.sizes[li[1]].max()))
+
+
 # ---------------------------------------------------------------- per-size observables
 
 
@@ -729,7 +738,7 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     fam = np.zeros(work.sizes.shape[0], dtype=np.int64)
     for k, (_, idx) in enumerate(usable):
         fam[np.searchsorted(keep, idx)] = k
-    lab, idx = max(usable, key=lambda li: (li[1].size, table.sizes[li[1]].max()))
+    lab, idx = collapse_family(table)
     collapse_idx = np.searchsorted(keep, idx)
     if len(fams) > 1:
         dropped = [f"{lab_}" for lab_, idx_ in fams if idx_.size < 2]
@@ -834,3 +843,104 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
         converged=not diagnostics, diagnostics=tuple(diagnostics), estimates=tuple(estimates), collapse=fit,
         drift=tuple(drift), family=family, n_bootstrap=bootstrap, compare=tuple(compare_rows), notes=tuple(notes),
     )
+
+
+# ---------------------------------------------------------------- several sets, one scaling function
+
+
+@dataclass(frozen=True, slots=True)
+class UniversalAnalysis:
+    """Several sets as one universality class: every set's own analysis, combined, and the joint collapse.
+
+    phi, nu and *_stat, *_sys, total(q) : the inverse-variance combination of the sets' own
+        combined estimates (independent sets), widened by the Birge ratio where they scatter
+    per_set : the sets' own Analysis, in input order
+    fit : scaling.UniversalFit of the sets' collapse families (common phi, nu; per set f_c, A,
+        B): the scaling function and amplitudes; its bootstrap errors are not the verdict's
+    converged, diagnostics, notes, compare : as in Analysis; `converged` is False when a set is
+        not converged, when the sets' exponents disagree beyond their errors (p < P_DISAGREE:
+        not one class at this precision), or when the joint collapse is poor (S > S_BAD)
+    """
+
+    phi: float
+    nu: float
+    phi_stat: float
+    nu_stat: float
+    phi_sys: float
+    nu_sys: float
+    per_set: tuple
+    fit: object
+    converged: bool
+    diagnostics: tuple
+    notes: tuple
+    compare: tuple = ()
+
+    def total(self, q) -> float:
+        return float(np.hypot(getattr(self, f"{q}_stat"), np.nan_to_num(getattr(self, f"{q}_sys"))))
+
+    def to_dict(self) -> dict:
+        out = self.fit.to_dict()  # quality, window, sets (f_c, A, B), ... of the joint collapse
+        out["collapse_phi"], out["collapse_nu"] = out["phi"], out["nu"]
+        for q in ("phi", "nu"):
+            out[q] = getattr(self, q)
+            out[f"{q}_err"] = getattr(self, f"{q}_stat")
+            out[f"{q}_sys"] = getattr(self, f"{q}_sys")
+            out[f"{q}_total_err"] = self.total(q)
+        for row, a in zip(out["sets"], self.per_set):
+            row.update({f"{q}_own": getattr(a, q) for q in QUANTITIES})
+            row.update({f"{q}_own_total_err": a.total(q) for q in QUANTITIES}, converged=a.converged, family=a.family)
+        out.update(converged=self.converged, diagnostics=list(self.diagnostics), notes=list(self.notes),
+                   compare=list(self.compare))
+        return _clean(out)
+
+
+def analyse_universal(tables, *, bootstrap: int = 100, rng=0, x_max: float = scaling.DEFAULT_X_MAX,
+                      height: float | None = None, compare=()) -> UniversalAnalysis:
+    """Are several sets one universality class? Each set's `analyse`, combined, and the joint collapse.
+
+    The exponents are the combination of the sets' own estimates (each with its total error),
+    because the joint collapse alone inherits the collapse's finite-size bias and its bootstrap
+    errors are too small for a verdict (docs/fss.md). The joint collapse (scaling.fit_universal
+    on each set's collapse family) supplies the common scaling function and the per-set f_c, A, B.
+    """
+    tables = list(tables)
+    if len(tables) < 2:
+        raise InvalidInputError(f"tables: expected at least 2 sets for a universal analysis, got {len(tables)}")
+    refs = [parse_reference(c) for c in compare]
+    per_set = tuple(analyse(t, bootstrap=bootstrap, rng=rng, x_max=x_max, height=height) for t in tables)
+    diagnostics, notes = [], []
+    for t, a in zip(tables, per_set):
+        if not a.converged:
+            diagnostics.append(f"{t.set_name} is not converged on its own: " + "; ".join(a.diagnostics))
+    result = {}
+    for q in ("phi", "nu"):
+        v = np.array([getattr(a, q) for a in per_set])
+        e = np.array([a.total(q) for a in per_set])
+        ok = np.isfinite(v) & np.isfinite(e) & (e > 0)
+        if ok.sum() == 0:
+            result[q] = (np.nan, np.nan, np.nan)
+            continue
+        w = 1.0 / e[ok] ** 2
+        mean = float(np.sum(w * v[ok]) / w.sum())
+        err = float(1.0 / np.sqrt(w.sum()))
+        c2, dof = float(np.sum(w * (v[ok] - mean) ** 2)), int(ok.sum()) - 1
+        birge = max(1.0, float(np.sqrt(c2 / dof))) if dof > 0 else 1.0
+        result[q] = (mean, err * birge, np.nan)
+        if dof > 0 and chi2_dist.sf(c2, dof) < P_DISAGREE:
+            diagnostics.append(f"the sets' {q} disagree beyond their errors (chi2 = {c2:.1f} for {dof} dof): not one "
+                               f"class at this precision")
+    used = []
+    for t in tables:
+        lab, idx = collapse_family(t)
+        used.append(subset(t, idx) if idx.size < t.sizes.shape[0] else t)
+        if idx.size < t.sizes.shape[0]:
+            notes.append(f"{t.set_name}: the joint collapse uses its {lab} family ({idx.size} of {t.sizes.shape[0]} sizes)")
+    fit = scaling.fit_universal(used, bootstrap=0, x_max=x_max, height=height)
+    if fit.quality > S_BAD:
+        diagnostics.append(f"the joint collapse is poor: S = {fit.quality:.3g} > {S_BAD:g}")
+    nu, nu_err = result["nu"][0], result["nu"][1]
+    rows = tuple(dict(quantity="nu", reference=r, sigma=abs(nu - r) / nu_err if nu_err > 0 else np.nan) for r in refs)
+    return UniversalAnalysis(phi=result["phi"][0], nu=nu, phi_stat=result["phi"][1], nu_stat=nu_err,
+                             phi_sys=result["phi"][2], nu_sys=result["nu"][2], per_set=per_set, fit=fit,
+                             converged=not diagnostics, diagnostics=tuple(diagnostics), notes=tuple(notes),
+                             compare=rows)

@@ -4,7 +4,9 @@ A single set gets the full finite-size-scaling analysis (forcechains.fss): the c
 estimators read from the samples (spanning-threshold width, shift and crossing, spanning-probability
 slope, m2 peak height and position), each with its size drift, combined into one estimate with a
 total (statistical + systematic) error and a `converged` verdict. `--collapse-only` gives the
-collapse alone. Several sets are fitted to one universal function.
+collapse alone. Several sets are fitted to one universal function (fss.analyse_universal: each
+set's own full analysis, their exponents combined with a consistency test, and the joint
+collapse of their collapse families for the scaling function and per-set f_c and amplitudes).
 
 TABLE is a CSV with header N,f,m2,m2_err (one row per size and threshold; optional `set` column:
 several sets are fitted to one universal function) or an HDF5 file written by `forcechains sweep`
@@ -64,8 +66,18 @@ def run(args):
         else:
             print(_analysis_summary(out))
         return 0
+    if len(tables) > 1 and not args.collapse_only and args.omega is None:
+        if args.drop_smallest:
+            tables = [fss.subset(t, range(args.drop_smallest, t.sizes.shape[0])) for t in tables]
+        out = fss.analyse_universal(tables, bootstrap=args.bootstrap, rng=args.seed, compare=args.compare,
+                                    **window).to_dict()
+        if args.json:
+            print(json.dumps(out, sort_keys=True))
+            return 0
+        print("\n".join([_universal_verdict(out)] + [f"note: {m}" for m in out["notes"]]))
+        return 0
     if args.compare:
-        raise InvalidInputError("compare: expected the full analysis of one set, got --collapse-only, --omega or several sets")
+        raise InvalidInputError("compare: expected the full analysis (without --collapse-only or --omega), got one of them")
     if len(tables) == 1:
         fit = scaling.fit_collapse(tables[0], systematics=not args.no_systematics, omega=args.omega, **common)
         out = fit.to_dict()
@@ -111,6 +123,21 @@ def _summary(d, n_sets):
         lines.append(f"S = {d['quality']:.3f} over {d['n_points']} points; reference set {d['reference']}")
         for s in d["sets"]:
             lines.append(f"  {s['set']}: f_c = {_pm(s, 'fc')}, A = {_pm(s, 'A')}, B = {_pm(s, 'B')}")
+    return "\n".join(lines)
+
+
+def _universal_verdict(d):
+    lines = ["the sets' own estimates (total errors) and their combination:"]
+    lines += [f"  {s['set']}: phi {_f(s.get('phi_own'))} +- {_f(s.get('phi_own_total_err'))}, nu {_f(s.get('nu_own'))} "
+              f"+- {_f(s.get('nu_own_total_err'))}, f_c {_f(s.get('fc_own'))} ({'converged' if s.get('converged') else 'not converged'})"
+              for s in d["sets"]]
+    lines.append(f"  combined: phi {_f(d['phi'])} +- {_f(d['phi_total_err'])}, nu {_f(d['nu'])} +- {_f(d['nu_total_err'])}")
+    win = f"|x| <= {d['window']:g}" if d["window_kind"] == "x" else f"m2 >= {d['window']:g} * peak"
+    lines.append(f"joint collapse ({win}): phi {_f(d['collapse_phi'])}, nu {_f(d['collapse_nu'])}, S = {d['quality']:.3f} "
+                 f"over {d['n_points']} points; reference set {d['reference']}")
+    lines += [f"  {s['set']}: f_c = {_f(s['fc'])}, A = {_f(s['A'])}, B = {_f(s['B'])}" for s in d["sets"]]
+    lines += [f"nu = {c['reference']:.4g} lies {c['sigma']:.1f} total sigma away" for c in d["compare"] if c.get("sigma") is not None]
+    lines.append("converged" if d["converged"] else "NOT converged: " + "; ".join(d["diagnostics"]))
     return "\n".join(lines)
 
 

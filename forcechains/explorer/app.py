@@ -421,7 +421,7 @@ class Explorer:
         self.u_fit_button = pn.widgets.Button(label="Universal fit (library, background)", button_type="success",
                                               width=280, css_classes=["ufit-button"])
         self.u_fit_button.on_click(self._start_universal_fit)
-        self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=0, end=1000,
+        self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                                width=140, css_classes=["ubootstrap-input"])
         self.u_quality = pn.pane.HTML("", width=620, css_classes=["u-quality"])
         self.u_fit_pane = pn.pane.HTML("", width=620, css_classes=["ufit-result"])
@@ -515,12 +515,13 @@ class Explorer:
             self.u_fit_pane.object = "choose at least two tables"
             return
         doc = pn.state.curdoc
-        k = int(self.u_bootstrap.value or 0)
+        k = max(int(self.u_bootstrap.value or 0), 2)  # every table's own analysis needs a bootstrap
         self.u_fit_button.disabled = True
-        self.u_fit_pane.object = f"<i class='ufit-running'>fitting common φ, ν and per-table f_c, A, B ({k} bootstrap)…</i>"
+        self.u_fit_pane.object = (f"<i class='ufit-running'>analysing every table ({k} bootstrap) and fitting common φ, ν "
+                                  "and per-table f_c, A, B…</i>")
         request = s.universal_request()
 
-        def done(fit, err, wall):
+        def done(analysis, err, wall):
             self.u_fit_button.disabled = False
             if not s.is_current_universal(request):
                 self.u_fit_pane.object = "<i>universal fit dropped: the file or tables changed while it ran</i>"
@@ -529,18 +530,26 @@ class Explorer:
                 self.u_fit_pane.object = f"fit failed: {err}"
                 _log_error(err)
                 return
+            fit = analysis.fit
             for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
                 if value > slider.end:
                     slider.end = float(np.ceil(value * 1.25 * 10) / 10)
-            s.apply_universal(fit)
+            s.apply_universal(analysis)
             self._sync_amplitude_sliders()
+            own = {n: a for n, a in zip(fit.set_names, analysis.per_set)}
             rows = "".join(
-                f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td></tr>"
+                f"<tr><td>{n}</td><td>{fit.f_c[q]:.4f}</td><td>{fit.amp_x[q]:.3f}</td><td>{fit.amp_y[q]:.3f}</td>"
+                f"<td>{own[n].nu:.3f} ± {own[n].total('nu'):.3f}</td></tr>"
                 for q, n in enumerate(fit.set_names))
+            verdict = ("converged" if analysis.converged else
+                       "<b>not converged</b>: " + "; ".join(html.escape(d) for d in analysis.diagnostics))
             self.u_fit_pane.object = (
-                f"<span class='ufit-done'>universal fit ({k} bootstrap, {wall:.1f} s):</span> "
-                f"φ = <b>{fit.phi:.4f}</b>, ν = <b>{fit.nu:.4f}</b>, joint S = {fit.quality:.3g}"
-                f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th></tr>{rows}</table>")
+                f"<span class='ufit-done'>universal analysis ({k} bootstrap, {wall:.1f} s; as "
+                f"<code>forcechains collapse</code>):</span> the tables' own exponents combined: "
+                f"φ = <b>{analysis.phi:.4f}</b> ± {analysis.total('phi'):.3f}, ν = <b>{analysis.nu:.4f}</b> ± "
+                f"{analysis.total('nu'):.3f}. {verdict}. Joint collapse (on the sliders): φ = {fit.phi:.4f}, "
+                f"ν = {fit.nu:.4f}, S = {fit.quality:.3g}"
+                f"<table><tr><th>table</th><th>f_c</th><th>A</th><th>B</th><th>ν alone</th></tr>{rows}</table>")
 
         _in_background("forcechains-universal-fit", doc, lambda: s.run_universal_fit(bootstrap=k, request=request),
                        done)

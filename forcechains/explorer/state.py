@@ -333,14 +333,17 @@ class ExplorerState(param.Parameterized):
         return (self.path == path and self.ensemble is not None and tuple(self.universal_sets) == names
                 and all(a is b for a, b in zip(self.universal_tables(), tables)))
 
-    def run_universal_fit(self, bootstrap=0, seed=0, request=None):
-        """The library's fit_universal on a request's tables (blocking: run it in a thread)."""
-        from ..scaling import fit_universal
+    def run_universal_fit(self, bootstrap=8, seed=0, request=None):
+        """The library's universal analysis (fss.analyse_universal, as `forcechains collapse` of
+        several sets) of a request's tables (blocking: run it in a thread)."""
+        from ..fss import analyse_universal
 
         _, _, tables, x_max = self.universal_request() if request is None else request
-        return fit_universal(tables, x_max=x_max, bootstrap=bootstrap, rng=np.random.default_rng(seed))
+        return analyse_universal(tables, x_max=x_max, bootstrap=max(int(bootstrap), 2), rng=seed, compare=("4/3", "1.6"))
 
-    def apply_universal(self, fit):
+    def apply_universal(self, analysis):
+        """Move phi, nu and every table's f_c, A, B to the joint collapse of a universal analysis."""
+        fit = analysis.fit
         with param.parameterized.batch_call_watchers(self):
             self.universal_fit = fit
             self.amplitudes = {n: {"f_c": float(fit.f_c[q]), "A": float(fit.amp_x[q]), "B": float(fit.amp_y[q])}

@@ -176,10 +176,10 @@ def test_csv_export(page, served, ensemble_file):
 
 
 def test_universal_fit_equals_cli(page, served, artifacts, console):
-    """Two parameter sets (the shipped default ensemble): the app's universal fit = `forcechains collapse`."""
+    """Two parameter sets (the shipped default ensemble): the app's universal analysis = `forcechains collapse`."""
     from forcechains.data import SHIPPED
 
-    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(SHIPPED), "--json", "--bootstrap", "0"],
+    cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(SHIPPED), "--json", "--bootstrap", "4"],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert cli.returncode == 0, cli.stderr
     want = json.loads(cli.stdout)
@@ -189,12 +189,13 @@ def test_universal_fit_equals_cli(page, served, artifacts, console):
     expect(page.locator(".size-note")).to_contain_text("2000 grains")
     page.get_by_text("Universal collapse", exact=True).click()
     expect(page.locator(".u-quality")).to_contain_text("live S per table")
-    page.locator(".ubootstrap-input input").fill("0")
+    page.locator(".ubootstrap-input input").fill("4")
     page.locator(".ubootstrap-input input").press("Enter")
     page.locator(".ufit-button button").click()
     expect(page.locator(".ufit-done")).to_be_visible(timeout=600_000)
-    assert slider_value(page, "uphi-slider") == pytest.approx(want["phi"], rel=1e-9)
-    assert slider_value(page, "unu-slider") == pytest.approx(want["nu"], rel=1e-9)
+    assert slider_value(page, "uphi-slider") == pytest.approx(want["collapse_phi"], rel=1e-9)
+    assert slider_value(page, "unu-slider") == pytest.approx(want["collapse_nu"], rel=1e-9)
+    expect(page.locator(".ufit-result")).to_contain_text(f"ν = {want['nu']:.4f} ± {want['nu_total_err']:.3f}")
     expect(page.locator(".u-joint")).to_have_text(f"{want['quality']:.4g}")
     page.wait_for_timeout(300)
     page.screenshot(path=artifacts / "universal_view.png")

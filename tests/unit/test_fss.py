@@ -179,3 +179,23 @@ def test_merge_refuses_tables_it_cannot_pool(perc):
                     samples=tuple(s[:, :-1] for s in perc.samples), groups=perc.groups)
     with pytest.raises(InvalidInputError, match="threshold grid"):
         fss.merge([perc, other], "x")
+
+
+def test_universal_analysis_combines_the_sets_own_estimates(perc):
+    """Two independent percolation tables: the exponents are the inverse-variance mean of the
+    sets' own analyses; the joint collapse gives the amplitudes; the CLI prints the same."""
+    other = percolation_table("triangular", (8, 12, 16, 24), 150, seed=6, f_grid=perc.f)
+    other = dataclasses.replace(other, set_name="other")
+    u = fss.analyse_universal([perc, other], bootstrap=8, rng=1, compare=["4/3"])
+    own = [fss.analyse(t, bootstrap=8, rng=1) for t in (perc, other)]
+    for q in ("phi", "nu"):
+        w = np.array([1 / a.total(q) ** 2 for a in own])
+        v = np.array([getattr(a, q) for a in own])
+        assert getattr(u, q) == pytest.approx(np.sum(w * v) / w.sum())
+        assert u.total(q) >= 1 / np.sqrt(w.sum()) - 1e-12  # widened by the Birge ratio only
+    assert u.compare[0]["sigma"] == pytest.approx(abs(u.nu - 4 / 3) / u.total("nu"))
+    d = u.to_dict()
+    assert d["collapse_nu"] == u.fit.nu and [s["set"] for s in d["sets"]] == [perc.set_name, "other"]
+    assert d["sets"][1]["nu_own"] == pytest.approx(own[1].nu)
+    with pytest.raises(InvalidInputError, match="at least 2 sets"):
+        fss.analyse_universal([perc])

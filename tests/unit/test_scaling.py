@@ -195,7 +195,7 @@ def test_cli_collapse_sets_use_universal_fit(tmp_path, capsys):
     t1 = synthetic_table(samples=0, sizes=(500, 2000, 8000), f=np.linspace(0.3, 2.3, 121), set_name="a")
     t2 = synthetic_table(samples=0, sizes=(500, 2000, 8000), f=np.linspace(0.3, 2.3, 121), f_c=1.4, amp_y=0.5, set_name="b")
     path = _write_csv(tmp_path / "sets.csv", [t1, t2], with_set=True)
-    assert main(["collapse", path, "--json", "--bootstrap", "0"]) == 0
+    assert main(["collapse", path, "--json", "--bootstrap", "4"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [s["set"] for s in out["sets"]] == ["a", "b"]
     assert out["sets"][1]["B"] == pytest.approx(0.5, rel=0.05)
