@@ -212,7 +212,10 @@ def merge(tables, set_name: str) -> M2Table:
             raise InvalidInputError(f"tables[{t}]: expected the m2 variant {tables[0].variant!r}, got {table.variant!r}")
         for key, idx in table.families():
             entries += [(key, float(table.sizes[q]), t, int(q)) for q in idx]
-    offsets = np.cumsum([0] + [max(int(g.max()) for g in table.groups) + 1 if table.groups else 0 for table in tables])
+    # one past each table's largest unit id (a table without groups: one unit per sample)
+    spans_ = [max(int(g.max()) for g in table.groups) + 1 if table.groups is not None
+              else max(a.shape[0] for a in table.samples) for table in tables]
+    offsets = np.cumsum([0] + spans_)
     pools = []
     for entry in sorted(entries, key=lambda e: (str(e[0]), e[1])):
         if pools and pools[-1][0][0] == entry[0] and entry[1] <= POOL_RATIO * pools[-1][0][1]:

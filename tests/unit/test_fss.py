@@ -172,6 +172,12 @@ def test_merge_pools_sizes_of_one_shape_and_keeps_units_apart(perc):
     assert len(m.sizes) == len(perc.sizes) + 1 and sorted(m.periodic.tolist()) == [False] + [True] * len(perc.sizes)
 
 
+def test_merge_keeps_tables_without_groups_apart(perc):
+    bare = dataclasses.replace(perc, groups=None)
+    m = fss.merge([bare, bare], "x")
+    assert all(len(set(g.tolist())) == g.shape[0] for g in m.groups)  # every sample its own unit
+
+
 def test_merge_refuses_tables_it_cannot_pool(perc):
     with pytest.raises(InvalidInputError, match="per-sample"):
         fss.merge([perc, M2Table(f=perc.f, sizes=perc.sizes, m2=perc.m2, m2_err=perc.m2_err)], "x")
