@@ -1,15 +1,18 @@
 """Private numba kernels of the force-network sweep (Newman-Ziff union-find over sorted bonds).
 
-Plain arrays in, plain arrays out, no validation: forcechains.network validates and wraps.
+Arrays (and namedtuples of arrays) in and out, no validation: forcechains.network validates and
+wraps.
 Cluster size = number of bonds. Every subsystem level of one packing is swept in one pass over
 one global force order: pieces nest, so the clusters inside the finest pieces (one union-find
 over grains) are the clusters of every level, joined at coarser levels only through the few
 bonds cut by the finer pieces (small quick-find groups per level, see _sweep_kernel).
 """
 
+from collections import namedtuple
+
 import numpy as np
 
-from ._numba import njit, njit_inline
+from ._numba import njit, njit_inline, njit_no_refcount
 
 # Spanning modes of _sweep_kernel.
 SPAN_NONE = 0
@@ -187,17 +190,79 @@ def _prepare_kernel(positions, origin, box, diameter, levels, bi, bj, image, cut
     return hid, masks, depth
 
 
+# ---------------------------------------------------------------- the sweep of every level
+
+#: Bonds of _sweep_kernel, in the network's bond order: grains i, j and swept force (m,); image
+#: (m, 2) (needed when level 0 wraps, or when it is the only level) or (0, 2); depth (m,) the
+#: finest level of each bond (_prepare_kernel; 0 across the boundary).
+SweepBonds = namedtuple("SweepBonds", ["i", "j", "force", "image", "depth"])
+#: Per-step outputs of _sweep_kernel, filled in place, (R,) each with R >= m * levels, or (0,)
+#: with a grid: thresholds (step force / the piece's mean), m2 (s^2 summed over the clusters but
+#: the largest, / N), m2_clusters (the same / (n_clusters - 1), 0 below 2 clusters), float64;
+#: s_max, n_clusters, int64.
+StepColumns = namedtuple("StepColumns", ["thresholds", "m2", "m2_clusters", "s_max", "n_clusters"])
+#: Per-piece results of _sweep_kernel, pieces in hierarchical order: start, n_steps (rows of
+#: the step outputs); m2_grid, m2_clusters_grid (P, G), the state of the last step whose
+#: threshold exceeds the grid value; mean_force (summed in bond order), n_bonds; span_force,
+#: the force of the first spanning step (nan if none).
+PieceArrays = namedtuple("PieceArrays", ["start", "n_steps", "m2_grid", "m2_clusters_grid", "mean_force", "n_bonds",
+                                         "span_force"])
+
+# The state of the sweep, one record per role.
+# Per piece: n_bonds, mean force, start (first row of its step outputs), n_steps (rows so far).
+_Pieces = namedtuple("_Pieces", ["n_bonds", "mean", "start", "n_steps"])
+# The union-find over grains ("base"): parent, size (bonds), packed side masks of each root,
+# and group_depth: a base root is in groups at levels 0..group_depth (-1: none).
+_Base = namedtuple("_Base", ["parent", "size", "sides", "group_depth"])
+# Groups of base roots, quick-find per level: slot (n, L) of a base root's group and next (n, L)
+# member circles; per slot its size (bonds), sides (side mask at its level), count (base roots)
+# and first member; image (n, 2) of a base root within its level-0 group (when level 0 wraps).
+_Groups = namedtuple("_Groups", ["slot", "next", "size", "sides", "count", "first", "image"])
+# Cluster sums. Per finest piece, over its base clusters: s2 (sum of s^2), n_clusters, s_max;
+# per piece, what its groups change: s2_corr, n_clusters_corr, and group_max (largest group).
+_Sums = namedtuple("_Sums", ["s2", "n_clusters", "s_max", "s2_corr", "n_clusters_corr", "group_max"])
+# Spanning: known (F,), bit 4k set when the level-k piece holding this finest piece spans;
+# force (P,), the force at which each piece first spans.
+_Spans = namedtuple("_Spans", ["known", "force"])
+# Grid outputs: next (P,) grid point to fill, from the top; cutoff (P,) (_grid_cut); m2,
+# m2_clusters (P, G).
+_Grid = namedtuple("_Grid", ["next", "cutoff", "m2", "m2_clusters"])
+# Everything _add_bonds changes; touched, touched_list: the pieces the current step changed.
+_State = namedtuple("_State", ["base", "groups", "sums", "spans", "grid", "touched", "touched_list"])
+
+
 @njit_inline
-def _piece_state(k, q, top, p, s2f, nclf, smaxf, corr, ncorr, gmax):
+def _piece(k, h, top):
+    """Global index of the level-k piece holding finest piece h."""
+    return (1 << k) - 1 + (h >> (top - k))
+
+
+@njit_inline
+def _level(p):
+    """Level of the piece of global index p."""
+    k = 0
+    while (1 << (k + 1)) - 1 <= p:
+        k += 1
+    return k
+
+
+@njit_inline
+def _is_cut(b, d, top, image):
+    """Bond b (finest level d) is cut by the finest pieces or, with one level, has an image."""
+    return d < top or (top == 0 and image.shape[0] > 0 and (image[b, 0] != 0 or image[b, 1] != 0))
+
+
+@njit_inline
+def _piece_state(k, q, top, p, sums):
     """sum of s^2, number of clusters and largest cluster of piece q of level k (global p)."""
-    s2 = corr[p]
-    ncl = ncorr[p]
-    smax = gmax[p]
+    s2 = sums.s2_corr[p]
+    ncl = sums.n_clusters_corr[p]
+    smax = sums.group_max[p]
     for fq in range(q << (top - k), (q + 1) << (top - k)):
-        s2 += s2f[fq]
-        ncl += nclf[fq]
-        if smaxf[fq] > smax:
-            smax = smaxf[fq]
+        s2 += sums.s2[fq]
+        ncl += sums.n_clusters[fq]
+        if sums.s_max[fq] > smax:
+            smax = sums.s_max[fq]
     return s2, ncl, smax
 
 
@@ -213,108 +278,58 @@ def _grid_cut(grid, g, mean):
 
 
 @njit_inline
-def _span(p, k, q, top, f, span_force, known):
-    """Record that piece q of level k (global p) spans at force f (first time only)."""
+def _span(k, h, top, f, spans):
+    """Record that the level-k piece holding finest piece h spans at force f (first time only)."""
+    q = h >> (top - k)
     lo = q << (top - k)
-    if (known[lo] >> (4 * k)) & 1:
+    if (spans.known[lo] >> (4 * k)) & 1:
         return
-    span_force[p] = f
+    spans.force[(1 << k) - 1 + q] = f
     for fq in range(lo, (q + 1) << (top - k)):
-        known[fq] |= np.int64(1) << (4 * k)
+        spans.known[fq] |= np.int64(1) << (4 * k)
 
 
 @njit_inline
-def _span_plain(mk, gdep, h, top, levels, f, span_force, known):
+def _span_plain(mk, gdep, h, top, levels, f, spans):
     """Record the levels above gdep at which a base cluster with packed sides mk spans."""
-    sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~known[h]
+    sp = (mk & (mk >> 1) | (mk >> 2) & (mk >> 3)) & _NIBBLE_ONES & ~spans.known[h]
     sp &= ~((np.int64(1) << (4 * (gdep + 1))) - 1)
     if sp != 0:
         for k in range(gdep + 1, levels):
             if (sp >> (4 * k)) & 1:
-                _span((1 << k) - 1 + (h >> (top - k)), k, h >> (top - k), top, f, span_force, known)
+                _span(k, h, top, f, spans)
 
 
 @njit_inline
-def _merge_groups_kernel(big, small, k, groot, gnext, gfirst, gcnt, goff, dx, dy):
-    """Move the base roots of group slot `small` into `big` at level k (quick-find: every
-    member points at its slot), shifting their images by (dx, dy) when goff is tracked."""
-    y = gfirst[small]
-    for _ in range(gcnt[small]):
-        groot[y, k] = big
-        if goff.shape[0] > 0:
-            goff[y, 0] += dx
-            goff[y, 1] += dy
-        y = gnext[y, k]
-    # splice the two member circles
-    fb = gfirst[big]
-    fs = gfirst[small]
-    nb = gnext[fb, k]
-    gnext[fb, k] = gnext[fs, k]
-    gnext[fs, k] = nb
-    gcnt[big] += gcnt[small]
+def _across(sides):
+    """A side mask holding two opposite sides."""
+    return (sides & 3) == 3 or (sides & 12) == 12
 
 
 @njit
-def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, grid, thresholds, m2, m2c,
-                  smax_out, ncl_out):
-    """Add bonds in decreasing force order, tied forces as one step, for every piece of every
-    level at once.
+def _piece_totals(bonds, hid, top):
+    """The _Pieces record (n_steps zero) and the number of (cut bond, level) joins, which
+    bounds the group slots.
 
-    One union-find over grains ("base") takes the bonds inside a finest piece; its clusters are
-    the clusters of every coarser level too, except where cut bonds join them: a bond cut at the
-    finest level (or, at level 0, one with a periodic image) whose finest level is d joins, at
-    each level k <= d, the groups holding its two base clusters. Groups are quick-find sets of
-    base roots, one slot per group, so a base root reaches its group at each level in one load;
-    a base root is in groups at levels 0..gdep (a prefix: a bond of level d lies in every
-    coarser level). A level's sum of s^2 and cluster count are the sums over its finest pieces
-    plus a per-piece correction kept by the group events; its largest cluster is the largest
-    base cluster or group. A base bond in a cluster no cut bond touches costs one union-find
-    step for all levels.
-
-    Parameters (plain arrays in the network's bond order)
-    order : (m,) bond indices in order of non-increasing force; bi, bj : (m,) grains;
-    bf : (m,) forces; bimage : (m, 2) bond images (needed when level 0 wraps, or when it is the
-    only level) or (0, 2); depth : (m,) finest level of each bond (_prepare_kernel; 0 across
-    the boundary); hid : (n,) finest piece of each grain; masks : (n,) packed side masks
-    (nibble 0: level 0's own, zero unless level 0 is open); levels : number of levels;
-    wrap0 : level 0 spans by wrapping (images tracked) instead of by masks;
-    grid : (G,) non-decreasing thresholds in units of each piece's mean force, or (0,);
-    thresholds, m2, m2c : float64, smax_out, ncl_out : int64, the step outputs: (R,) with R >=
-        m * levels, or (0,) when G > 0.
-
-    Returns, per piece in hierarchical order, start, n_steps (rows of the step outputs),
-    m2g, m2cg (P, G) (the state of the last step with threshold > grid value), mean force
-    (summed in bond order), n_bonds and span_force (force of the first spanning step, nan if
-    none). The step outputs hold thresholds (step force / the piece's mean), m2 (sum over
-    clusters but the largest of s^2, / N), m2c (the same / (n_clusters - 1), 0 below 2
-    clusters), s_max and n_clusters.
+    Forces are summed in the network's bond order: a piece of halve() keeps that order, so a
+    piece swept alone gives the same bits.
     """
-    m = order.shape[0]
-    n = hid.shape[0]
-    L = levels
-    top = L - 1
-    F = 1 << top
-    P = (1 << L) - 1
-    G = grid.shape[0]
-    use_image = bimage.shape[0] > 0
-    # bonds and mean force of every piece, summed in the network's bond order (a piece of
-    # halve() keeps that order, so a piece swept alone gives the same bits); cut bonds per level
+    m = bonds.i.shape[0]
+    P = (1 << (top + 1)) - 1
     n_bonds = np.zeros(P, np.int64)
     force_sum = np.zeros(P, np.float64)
     n_cut = 0
     sum0 = 0.0
     for b in range(m):
-        d = depth[b]
-        f = bf[b]
+        d = bonds.depth[b]
+        f = bonds.force[b]
         sum0 += f
-        if d < top:
+        if _is_cut(b, d, top, bonds.image):
             n_cut += d + 1
-        elif top == 0 and use_image and (bimage[b, 0] != 0 or bimage[b, 1] != 0):
-            n_cut += 1
         if d > 0:
-            h = hid[bi[b]]
+            h = hid[bonds.i[b]]
             for k in range(1, d + 1):
-                p = (1 << k) - 1 + (h >> (top - k))
+                p = _piece(k, h, top)
                 n_bonds[p] += 1
                 force_sum[p] += f
     n_bonds[0] = m
@@ -327,258 +342,344 @@ def _sweep_kernel(order, bi, bj, bf, bimage, depth, hid, masks, levels, wrap0, g
         acc += n_bonds[p]
         if n_bonds[p] > 0:
             mean[p] = force_sum[p] / np.float64(n_bonds[p])
-    # base union-find over grains (uint32 ids)
-    bpar = np.arange(n).astype(np.uint32)
-    bsize = np.zeros(n, np.int64)
-    bmask = masks.copy()
-    gdep = np.full(n, -1, np.int64)  # base root: in groups at levels 0..gdep
-    # groups: slot of each base root per level, member circles, and per-slot size, sides
-    groot = np.empty((n, L), np.int64)
-    gnext = np.empty((n, L), np.int64)
+    return _Pieces(n_bonds, mean, start, np.zeros(P, np.int64)), n_cut
+
+
+@njit
+def _new_state(masks, levels, n_cut, wrap0, grid, mean):
+    """The _State before the first bond."""
+    n = masks.shape[0]
+    F = 1 << (levels - 1)
+    P = mean.shape[0]
+    G = grid.shape[0]
+    base = _Base(np.arange(n).astype(np.uint32), np.zeros(n, np.int64), masks.copy(), np.full(n, -1, np.int64))
     n_slots = 2 * n_cut + 1
-    gsz = np.empty(n_slots, np.int64)
-    gmk = np.empty(n_slots, np.int64)
-    gcnt = np.empty(n_slots, np.int64)
-    gfirst = np.empty(n_slots, np.int64)
-    goff = np.zeros((n if wrap0 else 0, 2), np.int64)  # image of a base root in its level-0 group
-    used = 0
-    # per finest piece: base sums; per piece: group corrections, largest group
-    s2f = np.zeros(F, np.int64)
-    nclf = np.zeros(F, np.int64)
-    smaxf = np.zeros(F, np.int64)
-    known = np.zeros(F, np.int64)  # bit 4k: the level-k piece holding this finest piece spans
-    corr = np.zeros(P, np.int64)
-    ncorr = np.zeros(P, np.int64)
-    gmax = np.zeros(P, np.int64)
-    span_force = np.full(P, np.nan)
-    n_steps = np.zeros(P, np.int64)
-    m2g = np.empty((P, G), np.float64)
-    m2cg = np.empty((P, G), np.float64)
-    gpos = np.full(P, G - 1, np.int64)  # next grid point to fill, from the top
+    groups = _Groups(np.empty((n, levels), np.int64), np.empty((n, levels), np.int64), np.empty(n_slots, np.int64),
+                     np.empty(n_slots, np.int64), np.empty(n_slots, np.int64), np.empty(n_slots, np.int64),
+                     np.zeros((n if wrap0 else 0, 2), np.int64))
+    sums = _Sums(np.zeros(F, np.int64), np.zeros(F, np.int64), np.zeros(F, np.int64), np.zeros(P, np.int64),
+                 np.zeros(P, np.int64), np.zeros(P, np.int64))
+    spans = _Spans(np.zeros(F, np.int64), np.full(P, np.nan))
     cutoff = np.empty(P, np.float64)
     for p in range(P):
         cutoff[p] = _grid_cut(grid, G - 1, mean[p])
-    touched = np.zeros(P, np.bool_)
-    touched_list = np.empty(P, np.int64)
+    gridded = _Grid(np.full(P, G - 1, np.int64), cutoff, np.empty((P, G), np.float64), np.empty((P, G), np.float64))
+    return _State(base, groups, sums, spans, gridded, np.zeros(P, np.bool_), np.empty(P, np.int64))
+
+
+@njit_inline
+def _grid_before_bond(f, h, d, top, grid, pieces, sums, gridded):
+    """Give the grid points at or above f / mean of every piece holding the bond (levels 0..d)
+    the state before it."""
+    for k in range(d + 1):
+        p = _piece(k, h, top)
+        if f <= gridded.cutoff[p]:
+            thr = f / pieces.mean[p]
+            g = gridded.next[p]
+            if g >= 0 and grid[g] >= thr:
+                s2, ncl, smx = _piece_state(k, h >> (top - k), top, p, sums)
+                rest = np.float64(s2 - smx * smx)
+                v = rest / np.float64(pieces.n_bonds[p])
+                vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+                while g >= 0 and grid[g] >= thr:
+                    gridded.m2[p, g] = v
+                    gridded.m2_clusters[p, g] = vc
+                    g -= 1
+                gridded.next[p] = g
+                gridded.cutoff[p] = _grid_cut(grid, g, pieces.mean[p])
+
+
+@njit
+def _grid_after_last(top, grid, pieces, sums, gridded):
+    """Give the grid points below every threshold of a piece its final state."""
+    for p in range(pieces.n_bonds.shape[0]):
+        k = _level(p)
+        s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, sums)
+        rest = np.float64(s2 - smx * smx)
+        v = rest / np.float64(pieces.n_bonds[p]) if pieces.n_bonds[p] > 0 else 0.0
+        vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+        for g in range(gridded.next[p] + 1):
+            gridded.m2[p, g] = v
+            gridded.m2_clusters[p, g] = vc
+
+
+@njit_inline
+def _touch(h, d, top, touched, touched_list, n_touched):
+    """Note the pieces holding the bond (levels 0..d) as changed by this step; returns their count."""
+    for k in range(d + 1):
+        p = _piece(k, h, top)
+        if not touched[p]:
+            touched[p] = True
+            touched_list[n_touched] = p
+            n_touched += 1
+    return n_touched
+
+
+@njit_inline
+def _write_steps(f, top, touched, touched_list, n_touched, pieces, sums, steps):
+    """One row of step outputs for every piece the step at force f changed."""
+    for i in range(n_touched):
+        p = touched_list[i]
+        touched[p] = False
+        k = _level(p)
+        s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, sums)
+        rest = np.float64(s2 - smx * smx)
+        row = pieces.start[p] + pieces.n_steps[p]
+        mean = pieces.mean[p]
+        steps.thresholds[row] = f / mean if mean > 0.0 else 0.0  # all-zero forces: refused by the caller
+        steps.m2[row] = rest / np.float64(pieces.n_bonds[p])
+        steps.m2_clusters[row] = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
+        steps.s_max[row] = smx
+        steps.n_clusters[row] = ncl
+        pieces.n_steps[p] += 1
+
+
+@njit_inline
+def _merge_groups(big, small, k, groups, track_image, dx, dy):
+    """Move the base roots of group slot `small` into `big` at level k (quick-find: every
+    member points at its slot), shifting their images by (dx, dy) when tracked."""
+    y = groups.first[small]
+    for _ in range(groups.count[small]):
+        groups.slot[y, k] = big
+        if track_image:
+            groups.image[y, 0] += dx
+            groups.image[y, 1] += dy
+        y = groups.next[y, k]
+    # splice the two member circles
+    fb = groups.first[big]
+    fs = groups.first[small]
+    nb = groups.next[fb, k]
+    groups.next[fb, k] = groups.next[fs, k]
+    groups.next[fs, k] = nb
+    groups.count[big] += groups.count[small]
+
+
+@njit_inline
+def _open_group(x, k, g, wrap, base, groups):
+    """Group slot g at level k, holding base root x alone."""
+    groups.slot[x, k] = g
+    groups.next[x, k] = x
+    groups.first[g] = x
+    groups.count[g] = 1
+    groups.size[g] = base.size[x]
+    groups.sides[g] = 0 if wrap else (base.sides[x] >> (4 * k)) & 15
+    if wrap:
+        groups.image[x, 0] = 0
+        groups.image[x, 1] = 0
+
+
+@njit_inline
+def _join_groups(k, h, top, ra, rc, ix, iy, wrap, df2, dfn, groups, sums):
+    """Join, at level k, the groups of base roots ra and rc through one bond (image (ix, iy)
+    from ra to rc), given the change df2 of sum s^2 and dfn of the cluster count that the
+    finest piece already counts. Returns the joined group's slot, and whether the bond closes a
+    cycle that winds the torus."""
+    p = _piece(k, h, top)
+    g = groups.slot[ra, k]
+    g2 = groups.slot[rc, k]
+    SG = groups.size[g]
+    winds = False
+    if g == g2:
+        S = SG + 1
+        groups.size[g] = S
+        sums.s2_corr[p] += 2 * SG + 1 - df2
+        sums.n_clusters_corr[p] += (1 if SG == 0 else 0) - dfn
+        winds = wrap and (groups.image[ra, 0] + ix != groups.image[rc, 0]
+                          or groups.image[ra, 1] + iy != groups.image[rc, 1])
+    else:
+        SH = groups.size[g2]
+        S = SG + SH + 1
+        sums.s2_corr[p] += S * S - SG * SG - SH * SH - df2
+        sums.n_clusters_corr[p] += 1 - (1 if SG > 0 else 0) - (1 if SH > 0 else 0) - dfn
+        # rc's image becomes ra's plus the bond's
+        dx = groups.image[ra, 0] + ix - groups.image[rc, 0] if wrap else 0
+        dy = groups.image[ra, 1] + iy - groups.image[rc, 1] if wrap else 0
+        sides = groups.sides[g] | groups.sides[g2]
+        if groups.count[g] < groups.count[g2]:
+            g, g2, dx, dy = g2, g, -dx, -dy  # the group with more base roots takes the other in
+        _merge_groups(g, g2, k, groups, wrap, dx, dy)
+        groups.size[g] = S
+        groups.sides[g] = sides
+    sums.group_max[p] = max(sums.group_max[p], S)
+    return g, winds
+
+
+@njit_inline
+def _group_takes_cluster(k, h, top, o, u, su, so, z, df2, wrap, base, groups, sums):
+    """At level k, the group of base root o takes in base cluster u (in no group at this
+    level; so, su: the bonds of o and u) through a base bond that made z their root. Returns
+    the group's slot."""
+    p = _piece(k, h, top)
+    g = groups.slot[o, k]
+    SG = groups.size[g]
+    S = SG + su + 1
+    sums.s2_corr[p] += S * S - SG * SG - su * su - df2
+    sums.n_clusters_corr[p] += (1 if so > 0 else 0) - 1
+    sums.group_max[p] = max(sums.group_max[p], S)
+    groups.size[g] = S
+    groups.sides[g] |= (base.sides[u] >> (4 * k)) & 15
+    if z == u:
+        # the new base root joins the group's member circle
+        groups.slot[u, k] = g
+        fg = groups.first[g]
+        groups.next[u, k] = groups.next[fg, k]
+        groups.next[fg, k] = u
+        groups.count[g] += 1
+        if wrap:
+            groups.image[u, 0] = groups.image[o, 0]
+            groups.image[u, 1] = groups.image[o, 1]
+    return g
+
+
+@njit_inline
+def _add_bond_in_cluster(r, h, f, top, levels, base, groups, sums, spans):
+    """A base bond inside base cluster r: one more bond there and in its groups; on a lone
+    grain (a self-loop) a new cluster, whose sides now count."""
+    sx = base.size[r]
+    base.size[r] = sx + 1
+    sums.s2[h] += 2 * sx + 1
+    sums.s_max[h] = max(sums.s_max[h], sx + 1)
+    gx = base.group_depth[r]
+    for k in range(gx + 1):
+        p = _piece(k, h, top)
+        g = groups.slot[r, k]
+        S = groups.size[g]
+        groups.size[g] = S + 1
+        sums.s2_corr[p] += 2 * (S - sx)
+        sums.group_max[p] = max(sums.group_max[p], S + 1)
+    if sx == 0:
+        sums.n_clusters[h] += 1
+        for k in range(gx + 1):
+            sums.n_clusters_corr[_piece(k, h, top)] -= 1
+        _span_plain(base.sides[r], gx, h, top, levels, f, spans)
+
+
+@njit_inline
+def _join_base_clusters(ra, rc, h, f, top, levels, wrap0, base, groups, sums, spans):
+    """A base bond joining base clusters ra and rc: union by size, then their groups join at
+    the levels where both are in one, and one's group takes the other in where only it is."""
+    sx = base.size[ra]
+    sy = base.size[rc]
+    snew = sx + sy + 1
+    df2 = snew * snew - sx * sx - sy * sy
+    dfn = 1 - (1 if sx > 0 else 0) - (1 if sy > 0 else 0)
+    sums.s2[h] += df2
+    sums.n_clusters[h] += dfn
+    sums.s_max[h] = max(sums.s_max[h], snew)
+    if sx >= sy:
+        z = ra
+        base.parent[rc] = ra
+    else:
+        z = rc
+        base.parent[ra] = rc
+    base.size[z] = snew
+    mk = base.sides[ra] | base.sides[rc]
+    base.sides[z] = mk
+    gx = base.group_depth[ra]
+    gy = base.group_depth[rc]
+    lo = min(gx, gy)
+    hi = max(gx, gy)
+    for k in range(lo + 1):  # a base bond has no image
+        g, winds = _join_groups(k, h, top, ra, rc, 0, 0, k == 0 and wrap0, df2, dfn, groups, sums)
+        if winds or _across(groups.sides[g]):
+            _span(k, h, top, f, spans)
+    o, u, su, so = (ra, rc, sy, sx) if gx > gy else (rc, ra, sx, sy)
+    for k in range(lo + 1, hi + 1):
+        g = _group_takes_cluster(k, h, top, o, u, su, so, z, df2, k == 0 and wrap0, base, groups, sums)
+        if _across(groups.sides[g]):
+            _span(k, h, top, f, spans)
+    base.group_depth[z] = hi
+    _span_plain(mk, hi, h, top, levels, f, spans)
+
+
+@njit_inline
+def _add_cut_bond(ra, rc, d, h, f, ix, iy, top, wrap0, used, base, groups, sums, spans):
+    """A cut bond (image (ix, iy)) joins the groups of base roots ra and rc at levels 0..d,
+    opening a group for a root that has none there yet. Returns the group slots used."""
+    for k in range(d + 1):
+        wrap = k == 0 and wrap0
+        if base.group_depth[ra] < k:
+            _open_group(ra, k, used, wrap, base, groups)
+            used += 1
+        if base.group_depth[rc] < k and rc != ra:
+            _open_group(rc, k, used, wrap, base, groups)
+            used += 1
+        g, winds = _join_groups(k, h, top, ra, rc, ix, iy, wrap, 0, 0, groups, sums)
+        if winds or _across(groups.sides[g]):
+            _span(k, h, top, f, spans)
+    base.group_depth[ra] = max(base.group_depth[ra], d)
+    base.group_depth[rc] = max(base.group_depth[rc], d)
+    return used
+
+
+@njit_no_refcount
+def _add_bonds(order, bonds, hid, top, wrap0, grid, pieces, state, steps):
+    """The sweep proper: every bond in force order into `state`, with per-step outputs at the
+    end of each step of tied forces, or grid points filled before each bond."""
+    base, groups, sums, spans, gridded = state.base, state.groups, state.sums, state.spans, state.grid
+    touched, touched_list = state.touched, state.touched_list
+    m = order.shape[0]
+    G = grid.shape[0]
+    use_image = bonds.image.shape[0] > 0
+    used = 0  # group slots
     n_touched = 0
     for t in range(m):
         b = order[t]
-        f = bf[b]
-        a = np.uint32(bi[b])
-        c = np.uint32(bj[b])
-        d = depth[b]
-        cut = d < top or (top == 0 and use_image and (bimage[b, 0] != 0 or bimage[b, 1] != 0))
+        f = bonds.force[b]
+        a = np.uint32(bonds.i[b])
+        c = np.uint32(bonds.j[b])
+        d = bonds.depth[b]
         h = hid[a]
-        for k in range(d + 1):
-            p = (1 << k) - 1 + (h >> (top - k))
-            if G > 0:
-                # grid values at or above this bond's threshold keep the state before it
-                if f <= cutoff[p]:
-                    thr = f / mean[p]
-                    g = gpos[p]
-                    if g >= 0 and grid[g] >= thr:
-                        s2, ncl, smx = _piece_state(k, h >> (top - k), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
-                        rest = np.float64(s2 - smx * smx)
-                        v = rest / np.float64(n_bonds[p])
-                        vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
-                        while g >= 0 and grid[g] >= thr:
-                            m2g[p, g] = v
-                            m2cg[p, g] = vc
-                            g -= 1
-                        gpos[p] = g
-                        cutoff[p] = _grid_cut(grid, g, mean[p])
-            elif not touched[p]:
-                touched[p] = True
-                touched_list[n_touched] = p
-                n_touched += 1
-        ra = _find_kernel(bpar, a)
-        rc = _find_kernel(bpar, c)
-        sx = bsize[ra]
-        sy = bsize[rc]
-        if not cut and ra == rc:
-            # base bond inside a base cluster: +1 there and in its groups
-            bsize[ra] = sx + 1
-            s2f[h] += 2 * sx + 1
-            smaxf[h] = max(smaxf[h], sx + 1)
-            gx = gdep[ra]
-            for k in range(gx + 1):
-                p = (1 << k) - 1 + (h >> (top - k))
-                g = groot[ra, k]
-                S = gsz[g]
-                gsz[g] = S + 1
-                corr[p] += 2 * (S - sx)
-                gmax[p] = max(gmax[p], S + 1)
-            if sx == 0:
-                # a self-loop on a lone grain: a new cluster, and its sides now count
-                nclf[h] += 1
-                for k in range(gx + 1):
-                    ncorr[(1 << k) - 1 + (h >> (top - k))] -= 1
-                _span_plain(bmask[ra], gx, h, top, L, f, span_force, known)
-        elif not cut:
-            # base bond joining base clusters ra and rc into z
-            snew = sx + sy + 1
-            df2 = snew * snew - sx * sx - sy * sy
-            dfn = 1 - (1 if sx > 0 else 0) - (1 if sy > 0 else 0)
-            s2f[h] += df2
-            nclf[h] += dfn
-            smaxf[h] = max(smaxf[h], snew)
-            if sx >= sy:
-                z = ra
-                bpar[rc] = ra
-            else:
-                z = rc
-                bpar[ra] = rc
-            bsize[z] = snew
-            mk = bmask[ra] | bmask[rc]
-            bmask[z] = mk
-            gx = gdep[ra]
-            gy = gdep[rc]
-            lo = min(gx, gy)
-            hi = max(gx, gy)
-            for k in range(hi + 1):
-                p = (1 << k) - 1 + (h >> (top - k))
-                wrap = k == 0 and wrap0
-                if k <= lo:
-                    # both in groups at this level
-                    g = groot[ra, k]
-                    g2 = groot[rc, k]
-                    SG = gsz[g]
-                    if g == g2:
-                        S = SG + 1
-                        gsz[g] = S
-                        corr[p] += 2 * SG + 1 - df2
-                        ncorr[p] -= dfn
-                        if wrap and (goff[ra, 0] != goff[rc, 0] or goff[ra, 1] != goff[rc, 1]):
-                            _span(p, k, h >> (top - k), top, f, span_force, known)
-                    else:
-                        SH = gsz[g2]
-                        S = SG + SH + 1
-                        corr[p] += S * S - SG * SG - SH * SH - df2
-                        ncorr[p] += -1 - dfn
-                        # a base bond has no image: rc's image becomes ra's
-                        dx = goff[ra, 0] - goff[rc, 0] if wrap else 0
-                        dy = goff[ra, 1] - goff[rc, 1] if wrap else 0
-                        mk2 = gmk[g] | gmk[g2]
-                        if gcnt[g] >= gcnt[g2]:
-                            _merge_groups_kernel(g, g2, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], dx, dy)
-                        else:
-                            _merge_groups_kernel(g2, g, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], -dx,
-                                                 -dy)
-                            g = g2
-                        gsz[g] = S
-                        gmk[g] = mk2
-                else:
-                    # one in a group (o), the other (u) plain: the group takes u in
-                    o = ra if gx > gy else rc
-                    u = rc if gx > gy else ra
-                    su = sy if gx > gy else sx
-                    so = sx if gx > gy else sy
-                    g = groot[o, k]
-                    SG = gsz[g]
-                    S = SG + su + 1
-                    corr[p] += S * S - SG * SG - su * su - df2
-                    ncorr[p] += (1 if so > 0 else 0) - 1
-                    gsz[g] = S
-                    gmk[g] |= (bmask[u] >> (4 * k)) & 15
-                    if z == u:
-                        groot[u, k] = g
-                        fg = gfirst[g]
-                        gnext[u, k] = gnext[fg, k]
-                        gnext[fg, k] = u
-                        gcnt[g] += 1
-                        if wrap:
-                            goff[u, 0] = goff[o, 0]
-                            goff[u, 1] = goff[o, 1]
-                gmax[p] = max(gmax[p], S)
-                gm_ = gmk[g]
-                if (gm_ & 3) == 3 or (gm_ & 12) == 12:
-                    _span(p, k, h >> (top - k), top, f, span_force, known)
-            gdep[z] = hi
-            _span_plain(mk, hi, h, top, L, f, span_force, known)
+        if G > 0:
+            _grid_before_bond(f, h, d, top, grid, pieces, sums, gridded)
         else:
-            # a cut bond: joins the groups of its base clusters at levels 0..d
-            ix = bimage[b, 0] if use_image else 0
-            iy = bimage[b, 1] if use_image else 0
-            for k in range(d + 1):
-                p = (1 << k) - 1 + (h >> (top - k))
-                wrap = k == 0 and wrap0
-                for e in range(2):
-                    x = ra if e == 0 else rc
-                    if gdep[x] < k and (e == 0 or rc != ra):
-                        g = used
-                        used += 1
-                        groot[x, k] = g
-                        gnext[x, k] = x
-                        gfirst[g] = x
-                        gcnt[g] = 1
-                        gsz[g] = bsize[x]
-                        gmk[g] = 0 if wrap else (bmask[x] >> (4 * k)) & 15
-                        if wrap:
-                            goff[x, 0] = 0
-                            goff[x, 1] = 0
-                g = groot[ra, k]
-                g2 = groot[rc, k]
-                SG = gsz[g]
-                if g == g2:
-                    S = SG + 1
-                    gsz[g] = S
-                    corr[p] += 2 * SG + 1
-                    if SG == 0:
-                        ncorr[p] += 1
-                    if wrap and (goff[ra, 0] + ix != goff[rc, 0] or goff[ra, 1] + iy != goff[rc, 1]):
-                        _span(p, k, h >> (top - k), top, f, span_force, known)
-                else:
-                    SH = gsz[g2]
-                    S = SG + SH + 1
-                    corr[p] += S * S - SG * SG - SH * SH
-                    ncorr[p] += 1 - (1 if SG > 0 else 0) - (1 if SH > 0 else 0)
-                    # rc's image becomes ra's plus the bond's
-                    dx = goff[ra, 0] + ix - goff[rc, 0] if wrap else 0
-                    dy = goff[ra, 1] + iy - goff[rc, 1] if wrap else 0
-                    mk2 = gmk[g] | gmk[g2]
-                    if gcnt[g] >= gcnt[g2]:
-                        _merge_groups_kernel(g, g2, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], dx, dy)
-                    else:
-                        _merge_groups_kernel(g2, g, k, groot, gnext, gfirst, gcnt, goff if wrap else goff[:0], -dx, -dy)
-                        g = g2
-                    gsz[g] = S
-                    gmk[g] = mk2
-                gmax[p] = max(gmax[p], S)
-                gm_ = gmk[g]
-                if (gm_ & 3) == 3 or (gm_ & 12) == 12:
-                    _span(p, k, h >> (top - k), top, f, span_force, known)
-            gdep[ra] = max(gdep[ra], d)
-            gdep[rc] = max(gdep[rc], d)
-        if G == 0 and (t + 1 == m or bf[order[t + 1]] != f):
-            for i in range(n_touched):
-                p = touched_list[i]
-                touched[p] = False
-                k = 0
-                while (1 << (k + 1)) - 1 <= p:
-                    k += 1
-                s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
-                rest = np.float64(s2 - smx * smx)
-                row = start[p] + n_steps[p]
-                thresholds[row] = f / mean[p] if mean[p] > 0.0 else 0.0  # all-zero forces: refused by the caller
-                m2[row] = rest / np.float64(n_bonds[p])
-                m2c[row] = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
-                smax_out[row] = smx
-                ncl_out[row] = ncl
-                n_steps[p] += 1
+            n_touched = _touch(h, d, top, touched, touched_list, n_touched)
+        ra = _find_kernel(base.parent, a)
+        rc = _find_kernel(base.parent, c)
+        if _is_cut(b, d, top, bonds.image):
+            ix = bonds.image[b, 0] if use_image else 0
+            iy = bonds.image[b, 1] if use_image else 0
+            used = _add_cut_bond(ra, rc, d, h, f, ix, iy, top, wrap0, used, base, groups, sums, spans)
+        elif ra == rc:
+            _add_bond_in_cluster(ra, h, f, top, top + 1, base, groups, sums, spans)
+        else:
+            _join_base_clusters(ra, rc, h, f, top, top + 1, wrap0, base, groups, sums, spans)
+        if G == 0 and (t + 1 == m or bonds.force[order[t + 1]] != f):
+            _write_steps(f, top, touched, touched_list, n_touched, pieces, sums, steps)
             n_touched = 0
-    if G > 0:
-        for p in range(P):
-            k = 0
-            while (1 << (k + 1)) - 1 <= p:
-                k += 1
-            s2, ncl, smx = _piece_state(k, p - ((1 << k) - 1), top, p, s2f, nclf, smaxf, corr, ncorr, gmax)
-            rest = np.float64(s2 - smx * smx)
-            v = rest / np.float64(n_bonds[p]) if n_bonds[p] > 0 else 0.0
-            vc = rest / np.float64(ncl - 1) if ncl > 1 else 0.0
-            for g in range(gpos[p] + 1):
-                m2g[p, g] = v
-                m2cg[p, g] = vc
-    return start, n_steps, m2g, m2cg, mean, n_bonds, span_force
+
+
+@njit
+def _sweep_kernel(order, bonds, hid, masks, levels, wrap0, grid, steps):
+    """Add bonds in decreasing force order, tied forces as one step, for every piece of every
+    level at once.
+
+    One union-find over grains ("base") takes the bonds inside a finest piece; its clusters are
+    the clusters of every coarser level too, except where cut bonds join them: a bond cut at the
+    finest level (or, at level 0, one with a periodic image) whose finest level is d joins, at
+    each level k <= d, the groups holding its two base clusters. Groups are quick-find sets of
+    base roots, one slot per group, so a base root reaches its group at each level in one load;
+    a base root is in groups at levels 0..group_depth (a prefix: a bond of level d lies in every
+    coarser level). A level's sum of s^2 and cluster count are the sums over its finest pieces
+    plus a per-piece correction kept by the group events; its largest cluster is the largest
+    base cluster or group. A base bond in a cluster no cut bond touches costs one union-find
+    step for all levels.
+
+    order : (m,) bond indices in order of non-increasing force; bonds : SweepBonds; hid : (n,)
+    finest piece of each grain; masks : (n,) packed side masks (nibble 0: level 0's own, zero
+    unless level 0 is open); levels : number of levels; wrap0 : level 0 spans by wrapping
+    (images tracked) instead of by masks; grid : (G,) non-decreasing thresholds in units of each
+    piece's mean force, or (0,) for per-step outputs; steps : StepColumns, written when G = 0.
+    Returns PieceArrays.
+    """
+    top = levels - 1
+    pieces, n_cut = _piece_totals(bonds, hid, top)
+    state = _new_state(masks, levels, n_cut, wrap0, grid, pieces.mean)
+    _add_bonds(order, bonds, hid, top, wrap0, grid, pieces, state, steps)
+    if grid.shape[0] > 0:
+        _grid_after_last(top, grid, pieces, state.sums, state.grid)
+    return PieceArrays(pieces.start, pieces.n_steps, state.grid.m2, state.grid.m2_clusters, pieces.mean,
+                       pieces.n_bonds, state.spans.force)
 
 
 @njit

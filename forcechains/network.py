@@ -22,13 +22,14 @@ altered). Otherwise f_span is nan.
 from __future__ import annotations
 
 import functools
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import _check
-from ._network_kernels import (SPAN_NONE, SPAN_OPEN, SPAN_WRAP, _labels_kernel, _order_from_keys_kernel,
-                               _sort_keys_kernel, _sweep_kernel)
+from ._network_kernels import (SPAN_NONE, SPAN_OPEN, SPAN_WRAP, PieceArrays, StepColumns, SweepBonds, _labels_kernel,
+                               _order_from_keys_kernel, _sort_keys_kernel, _sweep_kernel)
 from .errors import InvalidInputError
 from .records import ContactNetwork, M2Table
 
@@ -145,31 +146,34 @@ def _halve_order(levels):
     return out
 
 
+#: What _run_levels returns: the step columns (StepColumns) and the per-piece arrays (PieceArrays).
+LevelSweeps = namedtuple("LevelSweeps", StepColumns._fields + PieceArrays._fields)
+
+
 def _run_levels(network, forces, order, hid, masks, depth, levels, mode0, grid=None):
     """Sweep every piece of every level in one pass over the sorted bonds (_sweep_kernel).
 
     forces : (m,) the swept force of each bond; order : from _force_order (one sort serves
     every level); hid, masks, depth : grains' finest pieces, packed side masks and bonds' finest
     levels (subsystems._level_arrays or _one_level); mode0 : span mode of level 0; grid : (G,)
-    non-decreasing thresholds for m2 on a grid instead of per-step outputs, or None. Returns the
-    step outputs and the kernel's per-piece arrays, pieces in halve() order; raises for a piece
-    with bonds but zero mean force.
+    non-decreasing thresholds for m2 on a grid instead of per-step outputs, or None. Returns
+    LevelSweeps, pieces in halve() order; raises for a piece with bonds but zero mean force.
     """
     wrap = mode0 == SPAN_WRAP
     image = network.image if wrap else np.zeros((0, 2), np.int64)
     # the step outputs in one block (rows: thresholds, m2, m2c, s_max, n_clusters), sized for
     # every bond in every level: one large allocation is faulted in far faster than five
-    steps = np.empty((5, 0 if grid is not None else order.shape[0] * levels))
+    block = np.empty((5, 0 if grid is not None else order.shape[0] * levels))
     grid = np.zeros(0) if grid is None else grid
-    cols = (steps[0], steps[1], steps[2], steps[3].view(np.int64), steps[4].view(np.int64))
-    out = _sweep_kernel(order, network.i, network.j, forces, image, depth, hid, masks, levels, wrap, grid, *cols)
+    steps = StepColumns(block[0], block[1], block[2], block[3].view(np.int64), block[4].view(np.int64))
+    bonds = SweepBonds(network.i, network.j, forces, image, depth)
+    pieces = _sweep_kernel(order, bonds, hid, masks, levels, wrap, grid, steps)
     if levels > 1:
         slot = _halve_order(levels)
-        out = tuple(a[slot] for a in out)
-    mean, nb = out[4], out[5]
-    if np.any((nb > 0) & (mean <= 0.0)):
+        pieces = PieceArrays(*(a[slot] for a in pieces))
+    if np.any((pieces.n_bonds > 0) & (pieces.mean_force <= 0.0)):
         raise InvalidInputError("force: expected a positive mean force per sample, got all forces 0")
-    return cols + out
+    return LevelSweeps(*steps, *pieces)
 
 
 def _f_span(span, mean, n):
@@ -178,7 +182,8 @@ def _f_span(span, mean, n):
 
 def _sweeps_from(out, n_pieces, variant):
     """Per level, the list of Sweep records of _run_levels' per-step outputs (views, read-only)."""
-    thresholds, m2, m2c, smax, ncl, start, n_steps, _, _, mean, nb, span = out
+    thresholds, m2, m2c, smax, ncl = out.thresholds, out.m2, out.m2_clusters, out.s_max, out.n_clusters
+    start, n_steps, mean, nb, span = out.start, out.n_steps, out.mean_force, out.n_bonds, out.span_force
     for a in (thresholds, m2, m2c, smax, ncl):
         a.setflags(write=False)
     levels, p = [], 0
@@ -197,8 +202,8 @@ def _sweeps_from(out, n_pieces, variant):
 
 def _grids_from(out, n_pieces, f_grid, variant):
     """Per level, the GridSweep of _run_levels' grid outputs."""
-    m2g, m2cg, mean, nb, span = out[7], out[8], out[9], out[10], out[11]
-    values = m2g if variant == VARIANTS[0] else m2cg
+    mean, nb, span = out.mean_force, out.n_bonds, out.span_force
+    values = out.m2_grid if variant == VARIANTS[0] else out.m2_clusters_grid
     f_span = np.array([_f_span(span[p], mean[p], int(nb[p])) for p in range(nb.shape[0])])
     f_grid = _readonly(f_grid)
     levels, lo = [], 0

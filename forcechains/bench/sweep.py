@@ -115,21 +115,26 @@ def _timed(cases):
     return rows
 
 
-def _kernel_stage(name, cut_at, replacement):
-    """A copy of _sweep_kernel with one stage removed (profiling only; not cached)."""
+def _kernel_stage(cut_at, replacement):
+    """A copy of _sweep_kernel with one stage removed (profiling only; not cached): the cut is
+    made in _sweep_kernel or in its bond loop _add_bonds, whichever holds `cut_at`."""
     import inspect
 
     import numba
 
     from .. import _network_kernels as kernels
 
-    src = inspect.getsource(kernels._sweep_kernel.py_func).replace("@njit\n", "", 1)
-    if src.count(cut_at) != 1:
-        raise RuntimeError(f"bench: kernel source changed, cannot cut it at {cut_at.strip()!r}")
-    src = src.replace(cut_at, replacement).replace("def _sweep_kernel(", f"def {name}(", 1)
     scope = dict(kernels.__dict__)
-    exec(src, scope)
-    return numba.njit(nogil=True)(scope[name])
+    sources = {}
+    for name in ("_add_bonds", "_sweep_kernel"):
+        src = inspect.getsource(getattr(kernels, name).py_func)
+        sources[name] = src[src.index("def "):]  # without the decorator
+    if sum(src.count(cut_at) for src in sources.values()) != 1:
+        raise RuntimeError(f"bench: kernel source changed, cannot cut it at {cut_at.strip()!r}")
+    for name, options in (("_add_bonds", {"_nrt": False}), ("_sweep_kernel", {})):
+        exec(sources[name].replace(cut_at, replacement), scope)
+        scope[name] = numba.njit(nogil=True, **options)(scope[name])
+    return scope["_sweep_kernel"]
 
 
 def phases(net, repeats=7):
@@ -138,42 +143,40 @@ def phases(net, repeats=7):
     short after a stage (timing only; the cut copies compute wrong numbers)."""
     from .. import network as nw
     from .. import subsystems as sub
-    from .._network_kernels import _sweep_kernel
+    from .._network_kernels import StepColumns, SweepBonds, _sweep_kernel
 
-    first = _kernel_stage("_first_pass_only", "    mean = np.zeros(P, np.float64)\n",
-                          "    return n_bonds\n    mean = np.zeros(P, np.float64)\n")
-    setup = _kernel_stage("_setup_only", "    n_touched = 0\n    for t in range(m):\n",
-                          "    n_touched = 0\n    return n_bonds\n    for t in range(m):\n")
-    no_union = _kernel_stage("_no_union_find", "        ra = _find_kernel(bpar, a)\n",
-                             "        continue\n        ra = _find_kernel(bpar, a)\n")
-    no_groups = _kernel_stage("_no_groups", "        else:\n            # a cut bond", "        elif False:\n            # a cut bond")
+    first = _kernel_stage("    state = _new_state(", "    return pieces.n_bonds\n    state = _new_state(")
+    setup = _kernel_stage("    _add_bonds(", "    return pieces.n_bonds\n    _add_bonds(")
+    no_union = _kernel_stage("        ra = _find_kernel(base.parent, a)\n",
+                             "        continue\n        ra = _find_kernel(base.parent, a)\n")
+    no_groups = _kernel_stage("            used = _add_cut_bond(", "            pass\n        elif False:\n            used = _add_cut_bond(")
     forces = net.force
     order = nw._force_order(forces)
     hid, masks, depth, mode0 = sub._level_arrays(net, 5)
     wrap = mode0 == nw.SPAN_WRAP
     image = net.image if wrap else np.zeros((0, 2), np.int64)
     m = order.shape[0]
-    e = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    e = StepColumns(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
     grid = nw.DEFAULT_F_GRID
 
     def block():
         b = np.empty((5, 5 * m))
-        return b[0], b[1], b[2], b[3].view(np.int64), b[4].view(np.int64)
+        return StepColumns(b[0], b[1], b[2], b[3].view(np.int64), b[4].view(np.int64))
 
-    args = (order, net.i, net.j, forces, image, depth, hid, masks, 5, wrap)
+    args = (order, SweepBonds(net.i, net.j, forces, image, depth), hid, masks, 5, wrap)
     for fn in (first, setup, no_union, no_groups):
-        fn(*args, grid, *e)
+        fn(*args, grid, e)
     out = nw._run_levels(net, forces, order, hid, masks, depth, 5, mode0)
     cases = [
         ("np.argsort(force) (baseline)", lambda: np.argsort(forces), repeats),
         ("sort: packed keys, np.sort (network._force_order)", lambda: nw._force_order(forces), repeats),
         ("pieces, side masks, bond levels", lambda: sub._level_arrays(net, 5), repeats),
-        ("kernel: piece bond counts and means", lambda: first(*args, grid, *e), repeats),
-        ("kernel: + state", lambda: setup(*args, grid, *e), repeats),
-        ("kernel: + grid points, no union-find", lambda: no_union(*args, grid, *e), repeats),
-        ("kernel: + base union-find, no groups", lambda: no_groups(*args, grid, *e), repeats),
-        ("kernel: full, grid outputs", lambda: _sweep_kernel(*args, grid, *e), repeats),
-        ("kernel: full, per-step outputs", lambda: _sweep_kernel(*args, np.zeros(0), *block()), repeats),
+        ("kernel: piece bond counts and means", lambda: first(*args, grid, e), repeats),
+        ("kernel: + state", lambda: setup(*args, grid, e), repeats),
+        ("kernel: + grid points, no union-find", lambda: no_union(*args, grid, e), repeats),
+        ("kernel: + base union-find, no groups", lambda: no_groups(*args, grid, e), repeats),
+        ("kernel: full, grid outputs", lambda: _sweep_kernel(*args, grid, e), repeats),
+        ("kernel: full, per-step outputs", lambda: _sweep_kernel(*args, np.zeros(0), block()), repeats),
         ("31 Sweep records", lambda: nw._sweeps_from(out, [1, 2, 4, 8, 16], nw.VARIANTS[0]), repeats),
         ("sweep_levels_on_grid(net, 5), all phases", lambda: sub.sweep_levels_on_grid(net, 5), repeats),
         ("sweep_levels(net, 5), all phases", lambda: sub.sweep_levels(net, 5), repeats),
