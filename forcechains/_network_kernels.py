@@ -1,11 +1,10 @@
 """Private numba kernels of the force-network sweep (Newman-Ziff union-find over sorted bonds).
 
-Arrays (and namedtuples of arrays) in and out, no validation: forcechains.network validates and
-wraps.
-Cluster size = number of bonds. Every subsystem level of one packing is swept in one pass over
-one global force order: pieces nest, so the clusters inside the finest pieces (one union-find
-over grains) are the clusters of every level, joined at coarser levels only through the few
-bonds cut by the finer pieces (small quick-find groups per level, see _sweep_kernel).
+Arrays (and namedtuples of arrays) in and out, no validation: forcechains.network validates
+and wraps. Cluster size = number of bonds. Every subsystem level of one packing is swept in one
+pass over one global force order: pieces nest, so the clusters inside the finest pieces (one
+union-find over grains) are the clusters of every level, joined at coarser levels only through
+the few bonds cut by the finer pieces (small quick-find groups per level, see _sweep_kernel).
 """
 
 from collections import namedtuple
