@@ -305,7 +305,7 @@ def _across(sides):
     return (sides & 3) == 3 or (sides & 12) == 12
 
 
-@njit
+@njit_inline
 def _piece_totals(bonds, hid, top):
     """The _Pieces record (n_steps zero) and the number of (cut bond, level) joins, which
     bounds the group slots.
@@ -344,7 +344,7 @@ def _piece_totals(bonds, hid, top):
     return _Pieces(n_bonds, mean, start, np.zeros(P, np.int64)), n_cut
 
 
-@njit
+@njit_inline
 def _new_state(masks, levels, n_cut, wrap0, grid, mean):
     """The _State before the first bond."""
     n = masks.shape[0]
@@ -669,7 +669,8 @@ def _sweep_kernel(order, bonds, hid, masks, levels, wrap0, grid, steps):
     unless level 0 is open); levels : number of levels; wrap0 : level 0 spans by wrapping
     (images tracked) instead of by masks; grid : (G,) non-decreasing thresholds in units of each
     piece's mean force, or (0,) for per-step outputs; steps : StepColumns, written when G = 0.
-    Returns PieceArrays.
+    Returns PieceArrays. (_piece_totals, _new_state and _add_bonds are inlined here: as in one
+    function, the optimiser sees that the state arrays are distinct allocations.)
     """
     top = levels - 1
     pieces, n_cut = _piece_totals(bonds, hid, top)

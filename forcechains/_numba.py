@@ -18,5 +18,6 @@ njit_inline = numba.njit(cache=True, nogil=True, fastmath=False, inline="always"
 
 #: For the inner loop of a kernel that only reads and writes arrays it is given (no allocation):
 #: compiled without reference counting, so the arrays handed to the helpers inlined into the loop
-#: cost nothing per call (numba's pruning of those counts gives up on large helpers).
-njit_no_refcount = numba.njit(cache=True, nogil=True, fastmath=False, _nrt=False)
+#: cost nothing per call (numba's pruning of those counts gives up on large helpers); inlined into
+#: its caller by LLVM, where the arrays' allocations tell the optimiser that they do not overlap.
+njit_no_refcount = numba.njit(cache=True, nogil=True, fastmath=False, _nrt=False, forceinline=True)

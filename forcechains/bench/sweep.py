@@ -131,7 +131,7 @@ def _kernel_stage(cut_at, replacement):
         sources[name] = src[src.index("def "):]  # without the decorator
     if sum(src.count(cut_at) for src in sources.values()) != 1:
         raise RuntimeError(f"bench: kernel source changed, cannot cut it at {cut_at.strip()!r}")
-    for name, options in (("_add_bonds", {"_nrt": False}), ("_sweep_kernel", {})):
+    for name, options in (("_add_bonds", {"_nrt": False, "forceinline": True}), ("_sweep_kernel", {})):
         exec(sources[name].replace(cut_at, replacement), scope)
         scope[name] = numba.njit(nogil=True, **options)(scope[name])
     return scope["_sweep_kernel"]
