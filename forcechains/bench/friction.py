@@ -48,12 +48,14 @@ def _static_at(rec, t):
 def _step_cost(packing, mu, n_steps=1000):
     """Seconds per DEM step on `packing` at fixed cell: with its pairs, and with none."""
     from ..packing import dem
-    from ..packing._dem_kernels import _dem_steps_kernel
+    from ..packing._dem_kernels import DemCoefficients, _dem_steps_kernel
 
     st = dem._State(packing.positions, packing.radii, packing.box_length, packing.params["skin"])
-    coef = np.array([packing.info["dt_final"], mu, dem.shear_stiffness_factor(packing.params["poisson"]),
-                     1.0, 1.0, 0.0, packing.params["pressure"], 0.0, 0.1, packing.params["skin"],
-                     packing.radii.max(), packing.radii.min(), 0.0])
+    coef = DemCoefficients(dt=float(packing.info["dt_final"]), mu=float(mu),
+                           kt_factor=dem.shear_stiffness_factor(packing.params["poisson"]), tau_n=1.0, tau_t=1.0,
+                           drag=0.0, p_target=float(packing.params["pressure"]), rate_max=0.0, err_width=0.1,
+                           skin=float(packing.params["skin"]), r_max=float(packing.radii.max()),
+                           r_min=float(packing.radii.min()))
     out = {}
     for label, pi, pj in (("full", st.pi, st.pj), ("grains_only", st.pi[:0], st.pj[:0])):
         ft = np.zeros(pi.shape[0])

@@ -1,13 +1,22 @@
-"""numba kernels of the Hertz-Mindlin DEM (private; plain arrays in and out, no validation).
+"""numba kernels of the Hertz-Mindlin DEM (private; arrays and a record of coefficients in, no validation).
 
 Units as in forcechains.packing.dem: lengths in R, forces in E'R^2, mass density 1 per area,
 so time is in R sqrt(rho / E'). The caller (dem.py) validates, allocates and owns the loop.
 """
 import math
+from collections import namedtuple
 
 import numpy as np
 
 from .._numba import njit
+
+#: The scalar coefficients of _dem_steps_kernel (floats, units of forcechains.packing.dem): dt the
+#: time step; mu the Coulomb coefficient; kt_factor = 8 G* / E' (k_t = kt_factor a); tau_n, tau_t
+#: the dashpot times; drag the background drag rate; p_target the target pressure; rate_max the
+#: largest |dL / (L dt)| and err_width the relative pressure error at which the rate saturates;
+#: skin the Verlet skin; r_max, r_min the largest and smallest radius (list validity).
+DemCoefficients = namedtuple("DemCoefficients", ["dt", "mu", "kt_factor", "tau_n", "tau_t", "drag", "p_target",
+                                                 "rate_max", "err_width", "skin", "r_max", "r_min"])
 
 
 @njit
@@ -23,8 +32,7 @@ def _dem_steps_kernel(
     box : (3,) [L, strain rate dL/(L dt), L at list build] (in place)
     pi, pj : (m,) neighbour-list pairs i < j; ft, ap : (m,) scalar tangential spring force on
         i along t = z x n_ij and the contact radius a at its last update (in place)
-    coef : (13,) [dt, mu, kt_factor, tau_n, tau_t, drag, p_target, rate_max, err_width,
-        skin, r_max, r_min, unused]
+    coef : DemCoefficients
     fixed_rate : if True the strain rate box[1] is held, otherwise set by the pressure loop
 
     Returns (steps done, list invalid, kinetic energy, pressure, Hertz energy, max |static
@@ -32,18 +40,18 @@ def _dem_steps_kernel(
     done. The static force and torque are the elastic normal plus spring parts (no dashpot, no
     drag); they are evaluated only if all n_steps were done (else -1).
     """
-    dt = coef[0]
-    mu = coef[1]
-    ktf = coef[2]
-    tau_n = coef[3]
-    tau_t = coef[4]
-    drag = coef[5]
-    p_target = coef[6]
-    rate_max = coef[7]
-    err_width = coef[8]
-    skin = coef[9]
-    r_max = coef[10]
-    r_min = coef[11]
+    dt = coef.dt
+    mu = coef.mu
+    ktf = coef.kt_factor
+    tau_n = coef.tau_n
+    tau_t = coef.tau_t
+    drag = coef.drag
+    p_target = coef.p_target
+    rate_max = coef.rate_max
+    err_width = coef.err_width
+    skin = coef.skin
+    r_max = coef.r_max
+    r_min = coef.r_min
     n = pos.shape[0]
     m = pi.shape[0]
     half = 0.5 * dt

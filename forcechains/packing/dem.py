@@ -47,7 +47,7 @@ from .. import _check
 from ..errors import ConvergenceError, ForceChainsError, InvalidInputError
 from ..geometry import _neighbor_pairs_kernel
 from ..records import Packing
-from ._dem_kernels import _dem_steps_kernel
+from ._dem_kernels import DemCoefficients, _dem_steps_kernel
 
 __all__ = ["make_frictional_packing", "shear_stiffness_factor", "frictional_rattlers"]
 
@@ -281,10 +281,11 @@ def make_frictional_packing(
         k_max = math.sqrt(rstar_max * max(2.5 * n_est, 1.2 * max_overlap))
         return dt_factor * math.sqrt(m_star_min / k_max)
 
-    coef = np.array([
-        0.0, mu, ktf, tau, tau, drag * omega0, pressure,
-        compress_rate * omega0, err_width, skin, radii.max(), radii.min(), 0.0,
-    ])
+    coef = DemCoefficients(
+        dt=0.0, mu=mu, kt_factor=ktf, tau_n=tau, tau_t=tau, drag=drag * omega0, p_target=pressure,
+        rate_max=compress_rate * omega0, err_width=err_width, skin=skin, r_max=float(radii.max()),
+        r_min=float(radii.min()),
+    )
     kernel_s = 0.0
     steps = 0
     last = {}
@@ -309,13 +310,11 @@ def make_frictional_packing(
         return float(ov.max()) if ov.size else 0.0
 
     # Phase 1: relax the random overlaps at fixed cell, frictionless, strongly damped.
-    relax = coef.copy()
-    relax[1] = 0.0
-    relax[5] = max(drag, 0.2) * omega0
+    relax = coef._replace(mu=0.0, drag=max(drag, 0.2) * omega0)
     st.box[1] = 0.0
     relax_steps = 0
     while True:
-        relax[0] = time_step(max_overlap())
+        relax = relax._replace(dt=time_step(max_overlap()))
         out = advance(steps_per_call, True, relax)
         relax_steps += out[0]
         if out[0] == steps_per_call and out[3] < 1e-2 * pressure:
@@ -332,7 +331,7 @@ def make_frictional_packing(
     first_close = None
     relax_wall = time.perf_counter() - t_start
     while steps < max_steps:
-        coef[0] = time_step(max_overlap())
+        coef = coef._replace(dt=time_step(max_overlap()))
         done, invalid, ke, p, upot, fmax, tmax, fsum, ncon, nslide = advance(steps_per_call, False, coef)
         if done < steps_per_call:
             continue
@@ -364,7 +363,7 @@ def make_frictional_packing(
         relax_wall_s=relax_wall,
         steps_to_pressure_1pct=int(first_close[0]) if first_close else -1,
         wall_to_pressure_1pct=float(first_close[1]) if first_close else -1.0,
-        dt_final=float(coef[0]), wall_s=time.perf_counter() - t_start, kernel_s=kernel_s,
+        dt_final=coef.dt, wall_s=time.perf_counter() - t_start, kernel_s=kernel_s,
         cpu_s=time.process_time() - cpu_start,
         rebuild_s=st.rebuild_s, converged=ok,
     )

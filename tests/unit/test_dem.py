@@ -7,7 +7,7 @@ import pytest
 
 from forcechains.errors import ConvergenceError, InvalidInputError
 from forcechains.packing import dem
-from forcechains.packing._dem_kernels import _dem_steps_kernel
+from forcechains.packing._dem_kernels import DemCoefficients, _dem_steps_kernel
 
 
 def static_forces(packing):
@@ -177,9 +177,9 @@ def _state(positions, radii, length, velocities, omegas):
 
 
 def _coef(dt, mu, damping_time=0.0, drag=0.0):
-    # [dt, mu, kt_factor, tau_n, tau_t, drag, p_target, rate_max, err_width, skin, r_max, r_min, -]
-    return np.array([dt, mu, dem.shear_stiffness_factor(0.3), damping_time, damping_time, drag,
-                     1e-3, 0.0, 0.1, 0.5, 1.2, 0.8, 0.0])
+    return DemCoefficients(dt=dt, mu=mu, kt_factor=dem.shear_stiffness_factor(0.3), tau_n=damping_time,
+                           tau_t=damping_time, drag=drag, p_target=1e-3, rate_max=0.0, err_width=0.1, skin=0.5,
+                           r_max=1.2, r_min=0.8)
 
 
 def _run(st, coef, n_steps, chunk=100):
@@ -248,7 +248,7 @@ def test_energy_conserved_without_damping_and_friction():
     k_max = math.sqrt(0.5 * pk.radii.max() * 2 * ov_max)
     dt = 0.05 * math.sqrt(0.5 * math.pi * pk.radii.min() ** 2 / k_max)
     coef = _coef(dt, 0.0)
-    coef[10], coef[11] = pk.radii.max(), pk.radii.min()
+    coef = coef._replace(r_max=float(pk.radii.max()), r_min=float(pk.radii.min()))
     _run(st, coef, 1)  # forces of the start
     energies = []
     for res in _run(st, coef, 100_000, chunk=1000):
@@ -282,7 +282,7 @@ def test_friction_without_damping_never_creates_energy():
     ktf = dem.shear_stiffness_factor(0.3)
     k_max = math.sqrt(0.5 * pk.radii.max() * 2 * st.contacts()[3].max())
     coef = _coef(0.05 * math.sqrt(0.5 * math.pi * pk.radii.min() ** 2 / k_max), 0.5)
-    coef[10], coef[11] = pk.radii.max(), pk.radii.min()
+    coef = coef._replace(r_max=float(pk.radii.max()), r_min=float(pk.radii.min()))
     _run(st, coef, 1)
     energies = []
     for _ in range(50):
