@@ -55,11 +55,58 @@ HEIGHT_SCAN = (0.3, 0.4, 0.5, 0.6, 0.7)
 #: the global grid search collapses the points with m2 >= START_HEIGHT * peak of their size: a
 #: window that does not move with (nu, f_c), so small windows (nu -> 0) cannot win by luck.
 START_HEIGHT = 0.5
+# A fit needs at least this many points in its window (fewer collapse trivially).
 _MIN_POINTS = 10
 # Every size must have this many points in the window: otherwise tiny windows (nu -> 0) where
 # a few noisy points happen to agree win the fit.
 _MIN_PER_SIZE = 3
+# _polish recomputes a window at most this many times (a window that keeps moving stops there).
 _MAX_WINDOW_ITERATIONS = 8
+# A recomputed window keeping fewer than this fraction of the first window's points is refused:
+# it can otherwise run away to ever narrower windows (nu -> 0), see _polish.
+_MIN_WINDOW_KEPT = 0.8
+# S counts only if this fraction of the window's points have a bracketing pair of another size:
+# pulling the curves apart (nu -> 0) otherwise leaves a few overlapping points that fit trivially.
+_MIN_BRACKETED = 0.8
+# Points of the global grid in f_c (over _fc_range), a = 1/(2 nu) (over NU_BOX) and phi (over
+# PHI_BOX); a grid step is also the initial simplex step of the polish.
+_GRID_FC = 21
+_GRID_A = 19
+_GRID_PHI = 31
+# The polish starts from this many best grid minima: S has several minima and valleys.
+_GRID_STARTS = 3
+# Grid minima within this many steps of a chosen one (in every coordinate) are not distinct starts.
+_GRID_SEPARATION = 2
+# A warm start (bootstrap, systematics) takes the best of a 7^3 grid at these multiples of the
+# global grid steps around it: polished directly it stays too close to its start.
+_WARM_OFFSETS = np.linspace(-3.0, 3.0, 7)
+# Half-width of the f_c search interval (_fc_range): this many spreads of the size peaks and
+# spanning medians, plus this many threshold steps.
+_FC_SPREADS = 2.0
+_FC_STEPS = 5.0
+# Nelder-Mead stops at these changes of the parameters (far below their errors) and of S, or after
+# these numbers of iterations and of S evaluations per parameter.
+_NM_XATOL = 1e-6
+_NM_FATOL = 1e-9
+_NM_ITERATIONS = 400
+_NM_EVALUATIONS = 600
+# Initial simplex step of the correction amplitude c and of the shift d.
+_CORRECTION_STEP = 0.5
+# Initial simplex steps of the universal fit: common phi and a = 1/(2 nu); per-set f_c, this many
+# median threshold spacings but at least _JOINT_FC_MIN_STEP; per-set log A and log B.
+_JOINT_STEPS = (0.05, 0.03)
+_JOINT_FC_SPACINGS = 2
+_JOINT_FC_MIN_STEP = 1e-4
+_JOINT_LOG_AMP_STEP = 0.1
+# The universal fit's second polish (Nelder-Mead stalls in 3n - 2 dimensions) scales the steps so.
+_JOINT_RESTART_STEPS = 0.5
+# A universal-fit replica restarts from the best of a 5 x 5 (phi, a) grid at these multiples of
+# the polish steps around the central fit (see _joint_local_start) ...
+_JOINT_OFFSETS = np.linspace(-2.0, 2.0, 5)
+# ... skipping grid points with a = 1/(2 nu) outside this open range (nu outside (0.25, 25)).
+_JOINT_A_RANGE = (0.02, 2.0)
+# Percentiles bounding the central 68.27 % (one standard deviation of a normal) of the bootstrap.
+_ONE_SIGMA_PERCENTILES = (15.865, 84.135)
 
 
 @dataclass(frozen=True, slots=True)
@@ -318,7 +365,8 @@ def _window_single(data, p, x_max, omega=None, shift=False):
 def _nelder_mead(fn, x0, steps):
     simplex = np.vstack([x0] + [x0 + np.eye(len(x0))[i] * steps[i] for i in range(len(x0))])
     res = minimize(fn, x0, method="Nelder-Mead",
-                   options=dict(initial_simplex=simplex, xatol=1e-6, fatol=1e-9, maxiter=400 * len(x0), maxfev=600 * len(x0)))
+                   options=dict(initial_simplex=simplex, xatol=_NM_XATOL, fatol=_NM_FATOL,
+                                maxiter=_NM_ITERATIONS * len(x0), maxfev=_NM_EVALUATIONS * len(x0)))
     return np.asarray(res.x, dtype=np.float64), float(res.fun)
 
 
@@ -336,9 +384,10 @@ def _polish(objective, window, x0, steps, starts):
     seen = []
     best = (p, np.inf, mask)
     for _ in range(_MAX_WINDOW_ITERATIONS):
-        if mask.sum() < max(_MIN_POINTS, 0.8 * first) or np.min(np.add.reduceat(mask, starts[:-1])) < _MIN_PER_SIZE:
+        if (mask.sum() < max(_MIN_POINTS, _MIN_WINDOW_KEPT * first)
+                or np.min(np.add.reduceat(mask, starts[:-1])) < _MIN_PER_SIZE):
             break
-        fn = objective(mask, int(np.ceil(0.8 * mask.sum())))
+        fn = objective(mask, int(np.ceil(_MIN_BRACKETED * mask.sum())))
         if not np.isfinite(fn(p)):
             break
         p, s = _nelder_mead(fn, p, steps)
@@ -366,7 +415,7 @@ def _fc_range(table, drop_smallest):
             spread = max(spread, abs(med - centre))
             centre = 0.5 * (centre + med)
     step = np.median(np.diff(f))
-    half = 2.0 * spread + 5.0 * step
+    half = _FC_SPREADS * spread + _FC_STEPS * step
     return max(f[0], centre - half), min(f[-1], centre + half), step
 
 
@@ -378,15 +427,16 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
     its start on the rough S surface and makes the bootstrap spread too small.
     """
     lo, hi, step = _fc_range(table, drop_smallest)
-    fc_step = max((hi - lo) / 20.0, step)
-    steps = np.array([(PHI_BOX[1] - PHI_BOX[0]) / 30.0, (0.5 / NU_BOX[0] - 0.5 / NU_BOX[1]) / 18.0, fc_step])
+    fc_step = max((hi - lo) / (_GRID_FC - 1), step)
+    steps = np.array([(PHI_BOX[1] - PHI_BOX[0]) / (_GRID_PHI - 1), (0.5 / NU_BOX[0] - 0.5 / NU_BOX[1]) / (_GRID_A - 1),
+                      fc_step])
     if around is None:
-        fcs = np.linspace(lo, hi, 21)
-        avals = np.linspace(0.5 / NU_BOX[1], 0.5 / NU_BOX[0], 19)
-        phis = np.linspace(PHI_BOX[0], PHI_BOX[1], 31)
-        keep = 3
+        fcs = np.linspace(lo, hi, _GRID_FC)
+        avals = np.linspace(0.5 / NU_BOX[1], 0.5 / NU_BOX[0], _GRID_A)
+        phis = np.linspace(PHI_BOX[0], PHI_BOX[1], _GRID_PHI)
+        keep = _GRID_STARTS
     else:
-        offsets = np.linspace(-3.0, 3.0, 7)
+        offsets = _WARM_OFFSETS
         around = np.asarray(around[:3], dtype=np.float64)
         phis = around[0] + offsets * steps[0]
         avals = np.maximum(around[1] + offsets * steps[1], 0.5 / NU_BOX[1])
@@ -396,7 +446,7 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
     start_mask = data.height_mask(START_HEIGHT, m2)
     # As in _polish: at least 80 % of the window must keep neighbours, or pulling the curves
     # apart (nu -> 0) leaves a few overlapping points that collapse trivially.
-    min_points = max(_MIN_POINTS, int(np.ceil(0.8 * start_mask.sum())))
+    min_points = max(_MIN_POINTS, int(np.ceil(_MIN_BRACKETED * start_mask.sum())))
     grid = _grid_kernel(data.f, m2, data.err, data.starts, data.logn, fcs, avals, phis, x_max,
                         start_mask, True, min_points, _MIN_PER_SIZE)
     order = np.argsort(grid, axis=None)
@@ -405,7 +455,7 @@ def _grid_start(data, m2, table, drop_smallest, x_max, around=None):
         if not np.isfinite(grid.flat[flat]) or len(chosen) == keep:
             break
         idx = np.array(np.unravel_index(flat, grid.shape))
-        if all(np.max(np.abs(idx - c)) > 2 for c in chosen):
+        if all(np.max(np.abs(idx - c)) > _GRID_SEPARATION for c in chosen):
             chosen.append(idx)
     starts = [np.array([phis[k], avals[j], fcs[i]]) for i, j, k in chosen]
     if around is not None:
@@ -441,7 +491,7 @@ def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, 
         if start is not None and len(start) > 3:
             extra[:len(start) - 3] = np.asarray(start[3:3 + n_extra])
         starts = [np.concatenate([q[:3], extra]) for q in starts]
-        steps = np.concatenate([steps, np.full(n_extra, 0.5)])
+        steps = np.concatenate([steps, np.full(n_extra, _CORRECTION_STEP)])
     if fixed is None:
         # The |x| window starts from the collapse of the fixed height window, so that the
         # first window it sees is already centred on the right (nu, f_c).
@@ -512,7 +562,7 @@ def _as_phys(p):
 
 
 def _half_width(values):
-    lo, hi = np.percentile(values, [15.865, 84.135], axis=0)
+    lo, hi = np.percentile(values, list(_ONE_SIGMA_PERCENTILES), axis=0)
     return 0.5 * (hi - lo)
 
 
@@ -721,7 +771,7 @@ def _fit_joint(data, m2, n, ref, x_max, height, p0, steps):
 
     p, s, mask = _polish(objective, window, p0, steps, data.starts)
     # Nelder-Mead in 3n - 2 dimensions stalls easily: restart it once from its own result.
-    q, s2, mask2 = _polish(objective, window, p, steps * 0.5, data.starts)
+    q, s2, mask2 = _polish(objective, window, p, steps * _JOINT_RESTART_STEPS, data.starts)
     return (q, s2, mask2) if s2 <= s else (p, s, mask)
 
 
@@ -735,15 +785,15 @@ def _joint_local_start(data, m2, n, ref, x_max, height, p, steps):
     _, a0, fc, ax, by = _unpack(p, n, ref)
     owner = data.owner
     mask = data.height_mask(height, m2) if height is not None else np.abs(data.x(a0, fc[owner], ax[owner])) <= x_max
-    min_count = max(_MIN_POINTS, int(np.ceil(0.8 * mask.sum())))
+    min_count = max(_MIN_POINTS, int(np.ceil(_MIN_BRACKETED * mask.sum())))
     best, best_s = p, np.inf
-    offsets = np.linspace(-2.0, 2.0, 5)
+    offsets = _JOINT_OFFSETS
     for dphi in offsets:
         for da in offsets:
             q = p.copy()
             q[0] += dphi * steps[0]
             q[1] += da * steps[1]
-            if not (0.02 < q[1] < 2.0):
+            if not (_JOINT_A_RANGE[0] < q[1] < _JOINT_A_RANGE[1]):
                 continue
             total, count = data.sum_quality(m2, q[0], q[1], fc[owner], ax[owner], by[owner], x_max, mask)
             if count >= min_count and total / count < best_s:
@@ -812,8 +862,8 @@ def fit_universal(tables, *, x_max: float = DEFAULT_X_MAX, height: float | None 
     la0 = [np.log(scales[i][1] / w_ref) for i in others]
     lb0 = [np.log(h_ref / scales[i][0]) for i in others]
     p0 = np.concatenate([[phi0, a0], fc0, la0, lb0])
-    fc_steps = [max(float(np.median(np.diff(t.f))) * 2, 1e-4) for t in tables]
-    steps = np.concatenate([[0.05, 0.03], fc_steps, np.full(2 * (n - 1), 0.1)])
+    fc_steps = [max(float(np.median(np.diff(t.f))) * _JOINT_FC_SPACINGS, _JOINT_FC_MIN_STEP) for t in tables]
+    steps = np.concatenate([_JOINT_STEPS, fc_steps, np.full(2 * (n - 1), _JOINT_LOG_AMP_STEP)])
     data = _Curves(tables, drop_smallest, err_floor)
     p, s, mask = _fit_joint(data, data.m2, n, reference, x_max, height, p0, steps)
     if not np.isfinite(s):
