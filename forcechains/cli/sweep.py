@@ -2,9 +2,9 @@
 
 INPUT is a forcechains packings HDF5 file (contact networks by forcechains.contacts, cut into
 --levels subsystem sizes, one table per parameter set; for a batch job file, each set's levels
-default to its spec's, and sets that share a spec `table` form one size series) or one or more bond-list CSV files with
-header `i,j,force` (one sample per file; files whose bond counts are within a factor 1.25 of the
-smallest of a group form one size). Thresholds f are in units of each sample's own mean force.
+default to its spec's, and sets that share a spec `table` form one size series) or one or more
+bond-list CSV files with header `i,j,force` (one sample per file; files whose bond counts are
+within a factor 1.25 of the smallest of a group form one size). Thresholds f are in units of each sample's own mean force.
 """
 from __future__ import annotations
 
