@@ -147,22 +147,113 @@ def collapse_figure(md, inches=4.8):
     return hv.Layout(panels).cols(2).opts(sublabel_format="")
 
 
-def force_distribution_figure(histograms, inches=6.0):
-    """Supplementary: P(F/⟨F⟩) on a log-linear plot, one curve per set.
-
-    histograms : list of (label, edges, density)
-    """
-    hv = _hv()
-
+def _distribution_panel(hv, histograms, title, xlabel, ylabel, inches):
     curves = []
     for q, (label, edges, density) in enumerate(histograms):
         centres = 0.5 * (edges[1:] + edges[:-1])
         keep = density > 0
         c = SIZE_COLOURS[q % len(SIZE_COLOURS)]
-        curves.append(hv.Curve((centres[keep], density[keep]), "F / ⟨F⟩", "P(F / ⟨F⟩)", label=label).opts(
+        curves.append(hv.Curve((centres[keep], density[keep]), xlabel, ylabel, label=label).opts(
             color=c, linewidth=1.5))
-        curves.append(hv.Scatter((centres[keep], density[keep]), "F / ⟨F⟩", "P(F / ⟨F⟩)", label=label).opts(
-            color=c, s=10))
+        curves.append(hv.Scatter((centres[keep], density[keep]), xlabel, ylabel, label=label).opts(color=c, s=10))
     return hv.Overlay(curves).opts(
-        title="Normal-force distribution of the MD packings", logy=True, fig_inches=(inches, 0.75 * inches), aspect=1.33, xlim=(0, None),
-        legend_position="bottom_left", fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 9})
+        title=title, logy=True, fig_inches=(inches, 0.75 * inches), aspect=1.33, xlim=(0, None),
+        legend_position="bottom_left", fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 8})
+
+
+def force_distribution_figure(histograms, tangential=(), inches=6.0):
+    """Supplementary: P(F/⟨F⟩) on a log-linear plot, one curve per set; with `tangential`, a second
+    panel of P(|F_t|/⟨F_n⟩) for the frictional sets.
+
+    histograms, tangential : lists of (label, edges, density)
+    """
+    hv = _hv()
+    normal = _distribution_panel(hv, histograms, "Normal force, MD packings", "F_n / ⟨F_n⟩", "P(F_n / ⟨F_n⟩)",
+                                 inches)
+    if not tangential:
+        return normal
+    tang = _distribution_panel(hv, tangential, "Tangential force, frictional packings", "|F_t| / ⟨F_n⟩",
+                               "P(|F_t| / ⟨F_n⟩)", inches)
+    return hv.Layout([normal, tang]).cols(2).opts(sublabel_format="")
+
+
+def universal_figure(curves, fit, reference, inches=5.2):
+    """Fig. 3: every set on the one scaling function of `fit` (common φ, ν; per set f_c, A, B), with
+    the uncollapsed m2(f, N) of the reference set beside it (the paper's inset).
+
+    curves : list of (label, M2Table, black) in the order of fit.set_names; black draws that set
+        in black (the snooker ensemble, as in the paper)
+    fit : scaling.UniversalFit; reference : index into curves of the set drawn uncollapsed
+    """
+    hv = _hv()
+    font = {"title": 10, "labels": 11, "ticks": 9, "legend": 8}
+    xlab, ylab = r"$A\,(f - f_c)\,N^{1/(2\nu)}$", r"$B\,N^{-\phi}\,m_2$"
+    layers, colour = [], 0
+    x_lo, x_hi = np.inf, -np.inf
+    for k, (label, table, black) in enumerate(curves):
+        c = "#000000" if black else SIZE_COLOURS[colour % len(SIZE_COLOURS)]
+        colour += 0 if black else 1
+        for q in range(table.sizes.shape[0]):
+            n, m2 = table.sizes[q], table.m2[q]
+            x = fit.amp_x[k] * (table.f - fit.f_c[k]) * n ** (1.0 / (2.0 * fit.nu))
+            y = fit.amp_y[k] * m2 * n ** (-fit.phi)
+            keep = m2 >= 0.05 * m2.max()
+            if keep.any():
+                x_lo, x_hi = min(x_lo, x[keep].min()), max(x_hi, x[keep].max())
+            layers.append(hv.Curve((x, y), xlab, ylab, label=label if q == 0 else "").opts(
+                color=c, linewidth=1.8 if black else 1.1, alpha=0.9))
+    pad = 0.1 * (x_hi - x_lo) if np.isfinite(x_lo) else 1.0
+    xlim = (x_lo - pad, x_hi + pad) if np.isfinite(x_lo) else (None, None)
+    collapse = hv.Overlay(layers).opts(
+        title=f"universal collapse: φ = {fit.phi:.3f}, ν = {fit.nu:.3f}, S = {fit.quality:.2f}",
+        fig_inches=inches, aspect=1.25, legend_position="top_left", fontsize=font, xlim=xlim)
+    label, table, _ = curves[reference]
+    raw = [hv.Curve((table.f, table.m2[q]), "f / ⟨F⟩", "$m_2$", label=_size_label(table, q)).opts(
+        color=SIZE_COLOURS[q % len(SIZE_COLOURS)], linewidth=1.5) for q in range(table.sizes.shape[0])]
+    big = table.m2[-1] >= 0.01 * table.m2[-1].max()
+    flim = (max(0.0, table.f[big].min() - 0.3), table.f[big].max() + 0.3) if big.any() else (0, 4)
+    inset = hv.Overlay(raw).opts(title=f"{label}: m2(f, N), uncollapsed", fig_inches=0.7 * inches, aspect=1.25,
+                                 legend_position="top_right", fontsize=font, xlim=flim)
+    return hv.Layout([collapse, inset]).cols(2).opts(sublabel_format="", shared_axes=False)
+
+
+def _no_minor_labels(plot, element):
+    """matplotlib hook: no minor tick labels on a log x axis (they overlap the chosen ticks)."""
+    from matplotlib.ticker import NullFormatter
+
+    plot.handles["axis"].xaxis.set_minor_formatter(NullFormatter())
+
+
+def drift_figure(sets, references, inches=4.6):
+    """Supplementary: each estimator's value against the smallest size kept, per quantity.
+
+    sets : list of (label, {quantity: [(estimator, n_min, value, stat), ...]}); references :
+        {quantity: [(label, value), ...]} drawn as dashed horizontal lines
+    """
+    hv = _hv()
+    font = {"title": 10, "labels": 11, "ticks": 9, "legend": 8}
+    symbol = {"nu": "ν", "phi": "φ"}
+    panels = []
+    for label, per_q in sets:
+        for q in ("nu", "phi"):
+            rows = per_q.get(q, [])
+            layers = []
+            xlab = "smallest size kept, N_min (bonds)"
+            for k, name in enumerate(sorted({r[0] for r in rows})):
+                pts = sorted((r[1], r[2], r[3]) for r in rows if r[0] == name)
+                n, v, e = (np.array(a, dtype=float) for a in zip(*pts))
+                c = SIZE_COLOURS[k % len(SIZE_COLOURS)]
+                e = np.where(np.isfinite(e), e, 0.0)
+                layers.append(hv.ErrorBars((n, v, e), xlab, [symbol[q], "err"]).opts(edgecolor=c, capsize=3))
+                layers.append(hv.Curve((n, v), xlab, symbol[q], label=name).opts(color=c, linewidth=1.2))
+                layers.append(hv.Scatter((n, v), xlab, symbol[q]).opts(color=c, s=25))
+            for ref_label, value in references.get(q, []):
+                layers.append(hv.HLine(value).opts(color="#555555", linestyle="--", linewidth=1))
+            if not layers:
+                continue
+            refs = ", ".join(lab for lab, _ in references.get(q, []))
+            panels.append(hv.Overlay(layers).opts(
+                title=f"{label}: {symbol[q]}" + (f" (dashed: {refs})" if refs else ""),
+                logx=True, xticks=[(n, f"{n:,.0f}") for n in sorted({r[1] for r in rows})], hooks=[_no_minor_labels],
+                fig_inches=inches, aspect=1.3, legend_position="best", fontsize=font))
+    return hv.Layout(panels).cols(2).opts(sublabel_format="", shared_axes=False)

@@ -898,8 +898,11 @@ class UniversalAnalysis:
 
 
 def analyse_universal(tables, *, bootstrap: int = 100, rng=0, x_max: float = scaling.DEFAULT_X_MAX,
-                      height: float | None = None, compare=()) -> UniversalAnalysis:
+                      height: float | None = None, compare=(), analyses=None) -> UniversalAnalysis:
     """Are several sets one universality class? Each set's `analyse`, combined, and the joint collapse.
+
+    analyses : the sets' own Analysis, in the order of `tables`, when already computed (with the
+        same bootstrap, rng, x_max and height); None runs them here.
 
     The exponents are the combination of the sets' own estimates (each with its total error),
     because the joint collapse alone inherits the collapse's finite-size bias and its bootstrap
@@ -910,7 +913,12 @@ def analyse_universal(tables, *, bootstrap: int = 100, rng=0, x_max: float = sca
     if len(tables) < 2:
         raise InvalidInputError(f"tables: expected at least 2 sets for a universal analysis, got {len(tables)}")
     refs = [parse_reference(c) for c in compare]
-    per_set = tuple(analyse(t, bootstrap=bootstrap, rng=rng, x_max=x_max, height=height) for t in tables)
+    if analyses is None:
+        per_set = tuple(analyse(t, bootstrap=bootstrap, rng=rng, x_max=x_max, height=height) for t in tables)
+    else:
+        per_set = tuple(analyses)
+        if len(per_set) != len(tables) or not all(isinstance(a, Analysis) for a in per_set):
+            raise InvalidInputError(f"analyses: expected one Analysis per table ({len(tables)}), got {len(per_set)} items")
     diagnostics, notes = [], []
     for t, a in zip(tables, per_set):
         if not a.converged:

@@ -104,14 +104,46 @@ def check_out(out, force=False):
     parent = os.path.dirname(out)
     if not os.path.isdir(parent):
         raise InvalidInputError(f"out: expected a directory whose parent exists, got {out!r}")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InvalidInputError(f"out: expected a writable parent directory, got {parent!r}")
+    probe = os.path.join(parent, f".{os.path.basename(out)}.probe{os.getpid()}")
+    try:  # by trying: os.access says yes to root, also on /proc or a read-only mount
+        os.mkdir(probe)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise InvalidInputError(f"out: expected a writable parent directory, got {parent!r} ({exc.strerror})") from None
     if os.path.exists(out):
         if not os.path.isdir(out):
             raise InvalidInputError(f"out: expected a directory, got the existing file {out!r}")
         if os.listdir(out) and not force:
             raise InvalidInputError(f"out: expected a new or empty directory, got non-empty {out!r} (use --force)")
     return out
+
+
+def _check_job_complete(path):
+    """Refuse a batch job file whose spec has sets with tasks not yet run (an interrupted job):
+    its tables would silently hold fewer samples than the spec says."""
+    from .errors import SchemaError
+    from .io.tasks import read_job
+
+    try:
+        job = read_job(path)
+    except SchemaError:
+        return  # not a job file: a tables file
+    if job is None:
+        return
+    missing = []
+    for kind, sets in job["spec"].items():
+        if not isinstance(sets, list):
+            continue
+        for p in sets:
+            if not isinstance(p, dict) or "name" not in p or "count" not in p:
+                continue
+            n = sum(1 for t in job["done"] if t.startswith(f"{kind}/{p['name']}/"))
+            if n < int(p["count"]):
+                missing.append(f"{p['name']} ({n} of {p['count']} tasks)")
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise InvalidInputError(f"from: expected a finished job file, got {path!r} missing tasks of "
+                                f"{', '.join(missing[:3])}{more} (resume it: mpi_jobs/ensemble.py SPEC --out FILE)")
 
 
 def read_inputs(path) -> Inputs:
@@ -126,6 +158,7 @@ def read_inputs(path) -> Inputs:
     with open(path, "rb") as fh:
         if fh.read(8) != HDF5_MAGIC:
             raise InvalidInputError(f"from: expected an HDF5 file, got {path!r} (not HDF5)")
+    _check_job_complete(path)
     with open_store(path) as f:
         tables = read_tables(f) if "tables" in f else {}
         if not tables and "job" in f:
@@ -238,7 +271,7 @@ def build_quick(workdir, cfg=QUICK, progress=True) -> Inputs:
 
 
 def write_inputs(path, inputs: Inputs, provenance: dict):
-    """tables.h5: every table the report used, and the MD packings."""
+    """tables.h5: every table the report used, and the MD packings its figures used (FIGURE_PACKINGS per set)."""
     from .io import open_store, write_packing
     from .io.sweeps import write_table
 
@@ -246,28 +279,60 @@ def write_inputs(path, inputs: Inputs, provenance: dict):
         for name in sorted(inputs.tables):
             write_table(f, inputs.tables[name], provenance=dict(provenance, origin=inputs.origin.get(name, "")))
         for s, packs in sorted(inputs.packings.items()):
-            for k, p in enumerate(packs):
+            for k, p in enumerate(packs[:FIGURE_PACKINGS]):
                 write_packing(f, s, k, p)
 
 
 # --- analysis --------------------------------------------------------------------------------
 
-def analyse_all(tables, bootstrap, seed, progress=True) -> dict:
-    """{name: Analysis.to_dict() or {'error': ...}} for every table, with rng=seed and COMPARE."""
+def analyse_all(tables, bootstrap, seed, progress=True):
+    """Every table through fss.analyse (rng=seed, COMPARE).
+
+    Returns ({name: Analysis.to_dict() or {'error': ...}}, {name: Analysis} of those that ran).
+    """
     from . import fss
 
-    out = {}
+    out, objects = {}, {}
     for name in sorted(tables):
         t0 = time.perf_counter()
         try:
-            out[name] = fss.analyse(tables[name], bootstrap=bootstrap, rng=seed, compare=list(COMPARE)).to_dict()
+            objects[name] = fss.analyse(tables[name], bootstrap=bootstrap, rng=seed, compare=list(COMPARE))
+            out[name] = objects[name].to_dict()
         except ForceChainsError as exc:
             out[name] = {"error": str(exc)}
         d = out[name]
         msg = d.get("error") or (f"phi {_fmt(d['phi'])}, nu {_fmt(d['nu'])}, f_c {_fmt(d['fc'])}, "
                                  f"converged {d['converged']}")
         _say(progress, f"[analysis] {name}: {msg} ({time.perf_counter() - t0:.1f} s)")
-    return out
+    return out, objects
+
+
+def universal_names(results) -> list[str]:
+    """The tables of the universal collapse (paper Fig. 3): the MD sets, then the snooker ensemble,
+    each where its own analysis ran (a set without a finite estimate still joins the joint collapse,
+    and the combination of exponents leaves it out)."""
+    ok = [n for n in sorted(results) if "error" not in results[n]]
+    return [n for n in ok if kind_of(n) == "md"] + [n for n in ok if kind_of(n) == "snooker"]
+
+
+def analyse_universal(tables, objects, results, bootstrap, seed, progress=True):
+    """fss.analyse_universal of universal_names (reusing the per-set analyses): (to_dict, the object),
+    or ({'error': ...}, None) when fewer than two sets qualify or the joint fit fails."""
+    from . import fss
+
+    names = universal_names(results)
+    if len(names) < 2:
+        return {"error": f"expected at least 2 analysed MD or snooker tables, got {len(names)}", "sets": names}, None
+    t0 = time.perf_counter()
+    try:
+        u = fss.analyse_universal([tables[n] for n in names], bootstrap=bootstrap, rng=seed, compare=list(COMPARE),
+                                  analyses=[objects[n] for n in names])
+    except ForceChainsError as exc:
+        return {"error": str(exc), "sets": names}, None
+    d = u.to_dict()
+    _say(progress, f"[analysis] universal ({len(names)} sets): phi {_fmt(d['phi'])}, nu {_fmt(d['nu'])}, "
+                   f"joint S {_fmt(d.get('quality'), 2)}, converged {d['converged']} ({time.perf_counter() - t0:.1f} s)")
+    return d, u
 
 
 def _finite(v):
@@ -305,12 +370,35 @@ def table_rows(tables, results) -> list[dict]:
     return rows
 
 
+def universal_rows(universal) -> list[dict]:
+    """The report rows of the universal analysis (phi, nu), against the paper's MD values."""
+    if not universal or "error" in universal:
+        return []
+    ref = PAPER["md"]
+    names = [row["set"] for row in universal.get("sets", [])]
+    rows = []
+    for q in ("phi", "nu"):
+        row = {"set": f"universal: {len(names)} sets (MD + snooker)", "kind": "universal", "quantity": q,
+               "paper": ref[q][0], "paper_err": ref[q][1], "paper_source": ref["source"],
+               "sizes": ", ".join(names), "n_samples": None, "n_units": None,
+               "value": universal[q], "stat": universal[f"{q}_err"], "sys": universal[f"{q}_sys"],
+               "total": universal[f"{q}_total_err"], "converged": bool(universal["converged"]), "sigma": None}
+        if _finite(row["value"]) and _finite(row["total"]):
+            scale = math.hypot(row["total"], row["paper_err"])
+            row["sigma"] = (row["value"] - row["paper"]) / scale if scale > 0 else None
+        rows.append(row)
+    return rows
+
+
 # --- figures ---------------------------------------------------------------------------------
+
+FIGURE_PACKINGS = 20  # packings per set whose networks the figures use (Fig. 1, 2 and P(F))
+
 
 def _md_networks(inputs):
     from .contacts import find_contacts
 
-    return {s: [find_contacts(p) for p in packs] for s, packs in inputs.packings.items() if packs}
+    return {s: [find_contacts(p) for p in packs[:FIGURE_PACKINGS]] for s, packs in inputs.packings.items() if packs}
 
 
 def _set_title(name):
@@ -321,8 +409,34 @@ def _set_title(name):
     return name
 
 
-def make_figures(directory, inputs, results, progress=True) -> dict:
-    """Draw every figure into `directory`; returns {figure key: [png, svg]} and skips those without data."""
+def _drift_rows(d):
+    """{quantity: [(estimator, n_min, value, stat)]} of one analysis dict (phi, nu): each estimator's
+    and the collapse's refits with the smallest sizes dropped (largest size kept)."""
+    out = {}
+
+    def add(name, quantity, rows, value_key="value", stat_key="stat"):
+        rows = [r for r in rows if _finite(r.get("n_min")) and _finite(r.get(value_key))]
+        if not rows:
+            return
+        n_max = max(r.get("n_max") or 0 for r in rows)
+        for r in rows:
+            if (r.get("n_max") or 0) == n_max:
+                out.setdefault(quantity, []).append((name, r["n_min"], r[value_key], r.get(stat_key)))
+
+    for e in d.get("estimators", []):
+        if e.get("available") and e["quantity"] in ("phi", "nu"):
+            add(e["name"], e["quantity"], e.get("drift", []))
+    for q in ("phi", "nu"):
+        add("collapse", q, d.get("drift", []), q, f"{q}_err")
+    return out
+
+
+def make_figures(directory, inputs, results, universal=None, progress=True):
+    """Draw every figure into `directory`; returns ({figure key: [png, svg]}, notes) and skips those without data.
+
+    universal : the fss.UniversalAnalysis of universal_names(results), or None (Fig. 3 then shows
+        each MD set's own collapse).
+    """
     from . import figures
     from .network import LabelIndex, force_histogram
 
@@ -344,30 +458,57 @@ def make_figures(directory, inputs, results, progress=True) -> dict:
                                       ["below f_c", "near f_c", "above f_c"])
         made["fig2_clusters"] = figures.save(obj, directory, "fig2_clusters")
         _say(progress, "[figures] fig2_clusters")
-        hists = []
+        normal, tangential = [], []
         for s2 in sorted(nets):
-            edges, density = force_histogram(nets[s2], bins=50, f_max=6.0)
-            hists.append((_set_title(s2), edges, density))
-        made["figS_force_distribution"] = figures.save(figures.force_distribution_figure(hists), directory,
-                                                       "figS_force_distribution")
+            normal.append((_set_title(s2), *force_histogram(nets[s2], bins=50, f_max=6.0)))
+            if all(n.tangential is not None for n in nets[s2]):
+                tangential.append((_set_title(s2), *force_histogram(nets[s2], bins=50, component="tangential",
+                                                                    f_max=3.0)))
+        made["figS_force_distribution"] = figures.save(figures.force_distribution_figure(normal, tangential),
+                                                       directory, "figS_force_distribution")
         _say(progress, "[figures] figS_force_distribution")
     else:
         notes.append("no packings in the input: Fig. 1, Fig. 2 and P(F/<F>) are not drawn")
-    if md_ok:
-        md = [(_set_title(s), inputs.tables[s], results[s]["phi"], results[s]["nu"], results[s]["fc"]) for s in md_ok]
-        made["fig3_collapse"] = figures.save(figures.collapse_figure(md), directory, "fig3_collapse")
+    if universal is not None:
+        names = list(universal.fit.set_names)
+        curves = [(_set_title(n), inputs.tables[n], kind_of(n) == "snooker") for n in names]
+        reference = next((k for k, n in enumerate(names) if kind_of(n) == "md"), 0)
+        made["fig3_collapse"] = figures.save(figures.universal_figure(curves, universal.fit, reference), directory,
+                                             "fig3_collapse")
         _say(progress, "[figures] fig3_collapse")
     else:
+        notes.append("no universal analysis (fewer than two analysed MD or snooker tables): Fig. 3 shows each MD "
+                     "set's own collapse")
+    if md_ok:
+        md = [(_set_title(s), inputs.tables[s], results[s]["phi"], results[s]["nu"], results[s]["fc"]) for s in md_ok]
+        key = "figS_collapse_sets" if universal is not None else "fig3_collapse"
+        made[key] = figures.save(figures.collapse_figure(md), directory, key)
+        _say(progress, f"[figures] {key}")
+    elif universal is None:
         notes.append("no analysed MD table: Fig. 3 is not drawn")
+    drift_sets = [n for n in sorted(results) if kind_of(n) == "md" and "error" not in results[n]][:1]
+    drift_sets += [n for n in sorted(results) if kind_of(n) == "percolation" and "error" not in results[n]][:1]
+    rows = [(_set_title(n), _drift_rows(results[n])) for n in drift_sets]
+    rows = [r for r in rows if r[1]]
+    if rows:
+        refs = {"nu": [("4/3", 4 / 3), ("1.6", 1.6)], "phi": [("43/48", 43 / 48)]}
+        made["figS_drift"] = figures.save(figures.drift_figure(rows, refs), directory, "figS_drift")
+        _say(progress, "[figures] figS_drift")
     return made, notes
 
 
 CAPTIONS = {
     "fig1_packing": "Fig. 1. A packing and its force network: every bond a segment of width ∝ F/⟨F⟩.",
     "fig2_clusters": "Fig. 2. Bonds with F > f at three thresholds around the fitted f_c; the largest cluster in red.",
-    "fig3_collapse": "Fig. 3. m2(f, N) of the MD sets (left) and the collapse N^{−φ} m2 against "
-                     "(f − f_c) N^{1/(2ν)} at the fitted φ, ν, f_c (right).",
-    "figS_force_distribution": "Supplementary. P(F/⟨F⟩) of the MD packings, log-linear.",
+    "fig3_collapse": "Fig. 3. The universal collapse: B N^{−φ} m2 against A (f − f_c) N^{1/(2ν)} for every size "
+                     "of every MD set (colours) and the snooker flat ensemble (black), common φ and ν, per set "
+                     "f_c, A, B (fss.analyse_universal); right, m2(f, N) of one MD set uncollapsed.",
+    "figS_collapse_sets": "Supplementary. Each MD set on its own: m2(f, N) (left) and N^{−φ} m2 against "
+                          "(f − f_c) N^{1/(2ν)} at that set's own estimate (right).",
+    "figS_force_distribution": "Supplementary. P(F_n/⟨F_n⟩) of the MD packings and, for the frictional sets, "
+                               "P(|F_t|/⟨F_n⟩), log-linear.",
+    "figS_drift": "Supplementary. Each estimator's ν and φ against the smallest size kept (the size drift), "
+                  "for one MD set and the percolation control; dashed: 4/3 and 1.6 (ν), 43/48 (φ).",
 }
 
 
@@ -399,22 +540,41 @@ HEADER = ["quantity", "data set", "paper value", "ours (stat, sys, total)", "dis
           "converged"]
 
 
-def report_markdown(rows, results, made, notes, provenance) -> str:
-    lines = ["# forcechains reproduce: Ostojic, Somfai & Nienhuis, Nature 439, 828 (2006)", "",
-             f"Mode: **{provenance['mode']}**. Every table analysed by `forcechains.fss.analyse` "
-             f"({provenance['bootstrap']} bootstrap replicas, seed {provenance['seed']}). Distance = "
-             "(ours − paper) / √(total² + paper error²). Quick sizes are far below the paper's: the numbers "
-             "test the pipeline, not the physics.", "",
-             "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
-    lines += ["| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |" for r in rows]
-    lines += ["", "## Why not converged", ""]
+def _intro(provenance) -> str:
+    """The report's opening paragraph (plain text)."""
+    text = (f"Mode: {provenance['mode']}. Every table analysed by forcechains.fss.analyse "
+            f"({provenance['bootstrap']} bootstrap replicas, seed {provenance['seed']}); the universal rows "
+            "combine the MD and snooker sets (fss.analyse_universal). Distance = (ours − paper) / "
+            "√(total² + paper error²).")
+    if provenance["mode"] == "quick":
+        text += " Quick sizes are far below the paper's: the numbers test the pipeline, not the physics."
+    return text
+
+
+def _why(results, universal) -> list[str]:
+    """'name: reason' for every analysis that failed or did not converge."""
+    out = []
     for name, d in sorted(results.items()):
         if d.get("error"):
-            lines.append(f"- {name}: {d['error']}")
+            out.append(f"{name}: {d['error']}")
         elif not d["converged"]:
-            lines.append(f"- {name}: " + "; ".join(d["diagnostics"]))
+            out.append(f"{name}: " + "; ".join(d["diagnostics"]))
+    if universal and universal.get("error"):
+        out.append(f"universal: {universal['error']}")
+    elif universal and not universal["converged"]:
+        out.append("universal: " + "; ".join(universal["diagnostics"]))
+    return out
+
+
+def report_markdown(rows, results, made, notes, provenance, universal=None) -> str:
+    lines = ["# forcechains reproduce: Ostojic, Somfai & Nienhuis, Nature 439, 828 (2006)", "",
+             _intro(provenance).replace("forcechains.fss.analyse ", "`forcechains.fss.analyse` "), "",
+             "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |" for r in rows]
+    lines += ["", "## Why not converged", ""] + [f"- {w}" for w in _why(results, universal)]
     lines += ["", "## Distance of ν from 4/3 and 1.6 (total σ)", ""]
-    for name, d in sorted(results.items()):
+    for name, d in sorted(results.items()) + ([("universal", universal)] if universal and not universal.get("error")
+                                               else []):
         if not d.get("error"):
             lines.append(f"- {name}: " + ", ".join(f"ν = {c['reference']:.4g}: {_fmt(c['sigma'], 1)} σ"
                                                   for c in d["compare"]))
@@ -426,7 +586,7 @@ def report_markdown(rows, results, made, notes, provenance) -> str:
     return "\n".join(lines)
 
 
-def report_html(rows, results, made, notes, provenance) -> str:
+def report_html(rows, results, made, notes, provenance, universal=None) -> str:
     from html import escape
 
     head = "".join(f"<th>{escape(h)}</th>" for h in HEADER)
@@ -437,12 +597,7 @@ def report_html(rows, results, made, notes, provenance) -> str:
             data = base64.b64encode(fh.read()).decode("ascii")
         figs.append(f'<figure><img alt="{key}" src="data:image/png;base64,{data}">'
                     f"<figcaption>{escape(CAPTIONS[key])}</figcaption></figure>")
-    why = []
-    for name, d in sorted(results.items()):
-        if d.get("error"):
-            why.append(f"<li>{escape(name)}: {escape(d['error'])}</li>")
-        elif not d["converged"]:
-            why.append(f"<li>{escape(name)}: {escape('; '.join(d['diagnostics']))}</li>")
+    why = "".join(f"<li>{escape(w)}</li>" for w in _why(results, universal))
     style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
              "table{border-collapse:collapse;font-size:0.9em}td,th{border:1px solid #bbb;padding:3px 6px;"
              "text-align:left}th{background:#eee}img{max-width:100%}figure{margin:2em 0}pre{background:#f6f6f6;"
@@ -450,11 +605,8 @@ def report_html(rows, results, made, notes, provenance) -> str:
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>forcechains reproduce</title>"
             f"<style>{style}</style></head><body>"
             f"<h1>forcechains reproduce: Ostojic, Somfai &amp; Nienhuis, Nature 439, 828 (2006)</h1>"
-            f"<p>Mode: <b>{escape(provenance['mode'])}</b>. Every table analysed by <code>forcechains.fss.analyse"
-            f"</code> ({provenance['bootstrap']} bootstrap replicas, seed {provenance['seed']}). Distance = "
-            f"(ours − paper) / √(total² + paper error²). Quick sizes are far below the paper's: the numbers "
-            f"test the pipeline, not the physics.</p><table><tr>{head}</tr>{body}</table>"
-            f"<h2>Why not converged</h2><ul>{''.join(why)}</ul><h2>Figures</h2>{''.join(figs)}"
+            f"<p>{escape(_intro(provenance))}</p><table><tr>{head}</tr>{body}</table>"
+            f"<h2>Why not converged</h2><ul>{why}</ul><h2>Figures</h2>{''.join(figs)}"
             f"<ul>{''.join(f'<li>{escape(n)}</li>' for n in notes)}</ul>"
             f"<h2>Provenance</h2><pre>{escape(json.dumps(provenance, indent=2, sort_keys=True))}</pre>"
             f"</body></html>")
@@ -573,22 +725,23 @@ def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0
             _say(progress, f"[data] {len(inputs.tables)} tables from {job or from_file}")
         options = {"quick": bool(quick), "from": None if from_file is None else os.path.abspath(from_file),
                    "force": bool(force), "bootstrap": int(bootstrap), "seed": int(seed)}
-        results = analyse_all(inputs.tables, int(bootstrap), int(seed), progress)
-        rows = table_rows(inputs.tables, results)
-        made, notes = make_figures(tmp, inputs, results, progress)
+        results, analyses = analyse_all(inputs.tables, int(bootstrap), int(seed), progress)
+        universal, u_obj = analyse_universal(inputs.tables, analyses, results, int(bootstrap), int(seed), progress)
+        rows = table_rows(inputs.tables, results) + universal_rows(universal)
+        made, notes = make_figures(tmp, inputs, results, u_obj, progress)
         if job is not None and (summary.get("failed") or summary.get("failed_before")):
             notes.append(f"the batch job has failed tasks ({summary.get('failed', 0)} this run, "
                          f"{summary.get('failed_before', 0)} before); the tables leave them out")
         provenance = _provenance(mode, options, cfg, round(time.perf_counter() - t0, 2))
         write_inputs(os.path.join(tmp, "tables.h5"), inputs, {"reproduce": mode, "version": provenance["version"]})
-        doc = {"provenance": provenance, "rows": rows, "sets": results,
+        doc = {"provenance": provenance, "rows": rows, "sets": results, "universal": universal,
                "figures": {k: [os.path.basename(p) for p in v] for k, v in made.items()}, "notes": notes}
         with open(os.path.join(tmp, "results.json"), "w") as fh:
             json.dump(doc, fh, indent=1, sort_keys=True)
         with open(os.path.join(tmp, "report.md"), "w") as fh:
-            fh.write(report_markdown(rows, results, made, notes, provenance))
+            fh.write(report_markdown(rows, results, made, notes, provenance, universal))
         with open(os.path.join(tmp, "report.html"), "w") as fh:
-            fh.write(report_html(rows, results, made, notes, provenance))
+            fh.write(report_html(rows, results, made, notes, provenance, universal))
         if os.path.exists(out):
             shutil.rmtree(out)  # empty, or --force
         os.rename(tmp, out)

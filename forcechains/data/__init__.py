@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import _check
-from ..errors import InvalidInputError
+from ..errors import ForceChainsError, InvalidInputError
 
 DEFAULT_SETS = (
     {"law": "hertz", "pressure": 1e-3, "polydispersity": 0.2},
@@ -122,3 +122,73 @@ def default_ensemble(progress=True) -> str:
         if tmp.exists():
             tmp.unlink()
     return str(target)
+
+
+ESTIMATE_BOOTSTRAP = 20  # the explorer's default auto-fit: pressing it reproduces the stored estimate
+
+
+def build_default(source, path, *, packings_per_set=2, bootstrap=ESTIMATE_BOOTSTRAP, progress=False):
+    """Write the explorer's default file from a study: every m2 table, a few packings, the estimates.
+
+    source : an HDF5 file with m2 tables (a `forcechains reproduce` tables.h5, a sweep or a batch
+        job file), and packings for the sets that have them
+    path : output file (must not exist); written under a temporary name and renamed at the end
+    packings_per_set : the first packings of each set with packings, for the packing view
+    bootstrap : replicas of the stored estimates (fss.analyse, rng 0, the library's window)
+
+    Tables are stored in float32 (m2, errors, per-sample m2 and f_span; about 7 significant
+    digits), so the file stays small; the estimates under /estimates/<table> (attributes phi, nu,
+    f_c, x_max, S, converged, source) are computed from the stored float32 tables themselves, so
+    the explorer's auto-fit with `bootstrap` replicas gives the same numbers.
+    Returns the path.
+    """
+    from .. import fss, scaling
+    from ..io import open_store, read_packing, write_packing
+    from ..io.store import group_names, write_group
+    from ..io.sweeps import read_tables, write_table
+
+    path = os.fspath(path)
+    packings_per_set = _check.integer("packings_per_set", packings_per_set, minimum=0)
+    bootstrap = _check.integer("bootstrap", bootstrap, minimum=2)
+    if os.path.exists(path):
+        raise InvalidInputError(f"path: expected a new file, got existing {path!r}")
+    with open_store(os.fspath(source)) as f:
+        tables = read_tables(f) if "tables" in f else {}
+        if not tables:
+            raise InvalidInputError(f"source: expected m2 tables in {os.fspath(source)!r}, got none")
+        packings = {}
+        if "packings" in f:
+            for s in group_names(f, "packings"):
+                keys = group_names(f, f"packings/{s}")[:packings_per_set]
+                packings[s] = [read_packing(f, f"packings/{s}/{k}") for k in keys]
+    tmp = f"{path}.tmp{os.getpid()}"
+    try:
+        with open_store(tmp, "a") as f:
+            for name in sorted(tables):
+                write_table(f, tables[name], provenance={"source": os.path.abspath(os.fspath(source))},
+                            dtype=np.float32)
+            for s, packs in sorted(packings.items()):
+                for k, p in enumerate(packs):
+                    write_packing(f, s, k, p)
+            stored = read_tables(f)
+            bar = _progress(len(stored), progress, "estimates")
+            for name, table in stored.items():
+                try:
+                    a = fss.analyse(table, bootstrap=bootstrap, rng=0, x_max=scaling.DEFAULT_X_MAX)
+                except ForceChainsError:
+                    a = None  # a table the analysis refuses gets no stored estimate
+                if a is not None and all(np.isfinite(v) for v in (a.phi, a.nu, a.fc)):
+                    quality = a.collapse.quality if a.collapse is not None else float("nan")
+                    write_group(f, f"estimates/{name}", {}, {
+                        "phi": float(a.phi), "nu": float(a.nu), "f_c": float(a.fc),
+                        "x_max": float(scaling.DEFAULT_X_MAX), "S": float(quality), "converged": bool(a.converged),
+                        "source": f"forcechains.fss.analyse of this table, {bootstrap} bootstrap replicas, seed 0"})
+                if bar is not None:
+                    bar.update(1)
+            if bar is not None:
+                bar.close()
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

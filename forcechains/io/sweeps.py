@@ -31,11 +31,16 @@ DEFAULT_VARIANT = "sum_excl_largest_over_N"
 VARIANTS = (DEFAULT_VARIANT, "mean_s2_over_clusters")
 
 
-def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool = False) -> str:
-    """Write one M2Table atomically to /tables/<set_name>; returns the group path."""
+def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool = False, dtype=None) -> str:
+    """Write one M2Table atomically to /tables/<set_name>; returns the group path.
+
+    dtype : store m2, m2_err and the per-sample m2 and f_span in this float type (e.g. float32 for
+        a compact file; read back as float64); None keeps float64.
+    """
     if not isinstance(table, M2Table):
         raise InvalidInputError(f"table: expected an M2Table, got {type(table).__name__}")
-    arrays = {"f": table.f, "sizes": table.sizes, "m2": table.m2, "m2_err": table.m2_err}
+    cast = (lambda a: a) if dtype is None else (lambda a: np.asarray(a).astype(dtype))
+    arrays = {"f": table.f, "sizes": table.sizes, "m2": cast(table.m2), "m2_err": cast(table.m2_err)}
     for name in ("aspect", "periodic"):
         if getattr(table, name) is not None:
             arrays[name] = getattr(table, name)
@@ -43,7 +48,7 @@ def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool
         value = getattr(table, name)
         if value is not None:
             for q, a in enumerate(value):
-                arrays[f"{name}_{q:03d}"] = a
+                arrays[f"{name}_{q:03d}"] = cast(a) if name != "groups" else a
     path = f"tables/{table.set_name}"
     write_group(
         f, path, arrays,

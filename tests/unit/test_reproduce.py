@@ -10,7 +10,8 @@ from forcechains.cli import main
 from forcechains.io.sweeps import read_m2_tables
 
 BOOTSTRAP = 8  # the method is that of --quick; only the replica count is smaller
-FIGURES = ("fig1_packing", "fig2_clusters", "fig3_collapse", "figS_force_distribution")
+FIGURES = ("fig1_packing", "fig2_clusters", "fig3_collapse", "figS_collapse_sets", "figS_force_distribution",
+           "figS_drift")
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def test_results_equal_analysis_of_tables(quick):
     md = tables["hertz_p1e-03_d0.20_n2000"]  # the shipped store has no shapes: the halving levels' are attached
     assert md.periodic.tolist() == [False, False, False, True] and md.aspect.tolist() == [2.0, 1.0, 2.0, 1.0]
     kinds = {r["kind"] for r in doc["rows"]}
-    assert kinds == {"md", "snooker", "control", "qmodel", "percolation"}
+    assert kinds == {"md", "snooker", "control", "qmodel", "percolation", "universal"}
     for name in ("percolation_triangular", "hertz_p1e-02_d0.20_n2000"):
         a = fss.analyse(tables[name], bootstrap=BOOTSTRAP, rng=0, compare=["4/3", "1.6"]).to_dict()
         for q in ("phi", "nu", "fc", "phi_total_err", "nu_total_err", "fc_total_err"):
@@ -60,6 +61,18 @@ def test_results_equal_analysis_of_tables(quick):
     assert html.count("data:image/png;base64,") == len(FIGURES)
     md = (quick / "report.md").read_text()
     assert "| quantity |" in md and "0.89 ± 0.01" in md and "platform" in md
+
+
+def test_universal_rows_equal_the_universal_analysis_of_tables(quick):
+    doc = json.loads((quick / "results.json").read_text())
+    tables = {t.set_name: t for t in read_m2_tables(quick / "tables.h5")}
+    names = ["hertz_p1e-02_d0.20_n2000", "hertz_p1e-03_d0.20_n2000", "snooker"]  # MD, then snooker; no controls
+    assert [r["set"] for r in doc["universal"]["sets"]] == names
+    u = fss.analyse_universal([tables[n] for n in names], bootstrap=BOOTSTRAP, rng=0, compare=["4/3", "1.6"]).to_dict()
+    for q in ("phi", "nu"):
+        row = next(r for r in doc["rows"] if r["kind"] == "universal" and r["quantity"] == q)
+        assert row["value"] == u[q] and row["total"] == u[f"{q}_total_err"]
+    assert doc["universal"]["quality"] == u["quality"]
 
 
 def test_from_reuses_tables(quick, tmp_path):
@@ -98,6 +111,7 @@ def test_bad_input(tmp_path, capsys):
     assert "--spec only in full mode" in _bad(["reproduce", "--out", str(out), "--quick", "--spec", str(spec)], capsys, out)
     spec.unlink()
     assert "parent" in _bad(["reproduce", "--out", str(text / "sub"), "--quick"], capsys, out)
+    assert "writable parent" in _bad(["reproduce", "--out", "/proc/forcechains-test-out", "--quick"], capsys, out)
     assert not out.exists()
     full = tmp_path / "full"
     full.mkdir()
@@ -125,15 +139,25 @@ def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     from forcechains import fss
     from forcechains.io.tasks import read_tables
 
+    import subprocess
+    import sys
+
+    from forcechains.reproduce import ENSEMBLE
+
     spec = tmp_path / "study.toml"
     spec.write_text(TINY_STUDY)
     out = tmp_path / "out"
+    job = tmp_path / "out.job.h5"
+    # an interrupted job: --from refuses it in one line; full mode resumes it
+    subprocess.run([sys.executable, ENSEMBLE, str(spec), "--out", str(job), "--max-tasks", "3", "--no-warmup"],
+                   check=True, capture_output=True)
+    err = _bad(["reproduce", "--out", str(out), "--from", str(job)], capsys, out)
+    assert "expected a finished job file" in err and "of 4 tasks" in err
     assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4"]) == 0
     text = capsys.readouterr().out
-    assert "[job] ensemble: 10 tasks" in text and "ETA" in text
-    job = tmp_path / "out.job.h5"
+    assert "[job] ensemble: 10 tasks" in text and "3 done" in text and "ETA" in text
     doc = json.loads((out / "results.json").read_text())
-    assert doc["provenance"]["recipe"]["job_summary"]["done"] == 10
+    assert doc["provenance"]["recipe"]["job_summary"]["done"] == 7
     tables = read_tables(job)
     t = tables["percolation_triangular"]
     want = fss.analyse(t, bootstrap=4, rng=0, compare=["4/3", "1.6"]).to_dict()
