@@ -50,6 +50,14 @@ def task_seed(root_seed: int, task_id: str) -> int:
     return int(state >> np.uint64(1))
 
 
+def control_rng(seed: int) -> np.random.Generator:
+    """The generator of a task's control forces (shuffled or i.i.d. over its bonds): the task's
+    seed `seed` (task_seed) spawned once, so the control never reuses the task's own stream.
+    task_rows(shuffle=True) and `forcechains sweep --control` draw from it, network after network
+    (or draw after draw) in order."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+
+
 @dataclass(frozen=True, slots=True)
 class TaskSpec:
     """One unit of work: parameter set `set_name` of task kind `kind`, task number `index`.
@@ -214,7 +222,7 @@ def task_rows(task: TaskSpec, f_grid=None, shuffle=False):
         if shuffle:
             raise InvalidInputError(f"shuffle: expected a kind of independent samples, got {task.kind!r}")
         return kind.run(task, f)
-    rng = np.random.default_rng(np.random.SeedSequence(task.seed, spawn_key=(1,))) if shuffle else None
+    rng = control_rng(task.seed) if shuffle else None
     rows = rows_from_networks(kind.networks(task.params, task.seed), f, shuffle_rng=rng)
     return rows, {"n_samples": task.params["samples"]}, None
 

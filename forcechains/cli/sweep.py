@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io.store import group_names
 from ..io.sweeps import HDF5_MAGIC
 
 SIZE_GAP = 1.25
@@ -90,29 +91,59 @@ def _is_hdf5(path):
         raise InvalidInputError(f"INPUT: expected a readable file, got {path!r} ({exc.strerror})") from None
 
 
-def _control(net, args, index, repeat=0):
+def _control(net, control, rng):
     from ..sources.percolation import iid_forces, shuffled_forces
 
-    if args.control == "none":
+    if control == "none":
         return net
-    rng = np.random.default_rng([args.seed, index, repeat])
-    return shuffled_forces(net, rng) if args.control == "shuffled" else iid_forces(net, rng)
+    return shuffled_forces(net, rng) if control == "shuffled" else iid_forces(net, rng)
+
+
+def _control_rng(args, root, task_id):
+    """The generator of one sample's control forces: forcechains.tasks.control_rng of
+    task_seed(root seed, task id), as for the shuffled rows of a job's tasks (None without --control)."""
+    from ..tasks import control_rng, task_seed
+
+    return None if args.control == "none" else control_rng(task_seed(root, task_id))
+
+
+def _job_tasks(f):
+    """(root seed, {(set, index): params}) of a job file's ok packing tasks; None for a plain
+    packings file (no /job)."""
+    import json
+
+    if "job" not in f or "spec" not in f["job"].attrs:
+        return None
+    spec = f["job"].attrs["spec"]
+    seed = int((json.loads(spec) if isinstance(spec, str) else spec)["seed"])
+    tasks = {}
+    for set_ in group_names(f, "tasks/packings"):
+        for index in group_names(f, f"tasks/packings/{set_}"):
+            attrs = f[f"tasks/packings/{set_}/{index}"].attrs
+            if bool(attrs["ok"]):
+                task = attrs["task"]
+                tasks[(set_, int(index))] = (json.loads(task) if isinstance(task, str) else task)["params"]
+    return seed, tasks
 
 
 def _tables_from_packings(path, args, f_grid):
-    from ..io.packings import read_packings
-    from ..io.store import group_names, open_store
-    from ..network import table_from_grids
-    from ..subsystems import level_shapes, sweep_levels_on_grid
+    """(tables, root seed): per packing the rows of a packing task (forcechains.tasks
+    rows_from_levels), pooled into tables by forcechains.tasks.tables_from_rows."""
+    from dataclasses import replace
+
+    from ..io.packings import read_packing
+    from ..io.store import open_store
+    from ..tasks import rows_from_levels, tables_from_rows
 
     try:
         from ..contacts import find_contacts
     except ImportError as exc:
         raise InvalidInputError(f"INPUT: expected forcechains.contacts to build contact networks, got {exc}") from None
-    series = {}  # table name -> per-set tables (a job's `table` key joins sets into one series)
-    tables = []
+    keep = ("level", "n_bonds", "f_span", "m2", "m2_clusters")  # all tables_from_rows reads
+    entries = []
     with open_store(path) as f:
-        recorded = _job_sets(f)
+        job = _job_tasks(f)
+        root = args.seed if args.seed is not None else job[0] if job is not None else 0
         sets = group_names(f, "packings")
         if args.set is not None:
             if args.set not in sets:
@@ -121,59 +152,27 @@ def _tables_from_packings(path, args, f_grid):
         if not sets:
             raise InvalidInputError(f"INPUT: expected packings in {path!r}, got none")
         for set_ in sets:
-            levels = args.levels or recorded.get(set_, {}).get("levels", 5)
-            grids = [[] for _ in range(levels)]
-            nbonds = [[] for _ in range(levels)]
-            spans = [[] for _ in range(levels)]
-            groups = [[] for _ in range(levels)]
-            shapes = None
-            for _, index, packing in read_packings(f, set_):
+            for name in group_names(f, f"packings/{set_}"):
+                index = int(name)
+                if job is not None and (set_, index) not in job[1]:
+                    continue  # no ok task group (an interrupted task): the job's tables leave it out too
+                packing = read_packing(f, f"packings/{set_}/{name}")
+                # a job's task parameters (table, levels, n_particles); a plain file's set is its own table
+                params = dict(job[1][(set_, index)]) if job is not None else {
+                    "name": set_, "table": None, "n_particles": packing.n_particles, "levels": 5}
+                levels = args.levels or params["levels"]
                 network = find_contacts(packing)
-                if shapes is None:  # every packing is a periodic square cell: one shape per level
-                    shapes = level_shapes(network.box, network.periodic, levels)
-                for r in range(args.repeat):
-                    net = _control(network, args, index, r)
-                    by_level = sweep_levels_on_grid(net, levels, f_grid, variant=args.variant, force=args.force)
-                    for k, level in enumerate(by_level):
-                        if args.square_only and (k == 0 or k % 2):
-                            continue  # open square pieces only: not the periodic cell, not the 2:1 halves
-                        grids[k].extend(level.m2)
-                        nbonds[k].extend(level.n_bonds.tolist())
-                        spans[k].extend(level.f_span.tolist())
-                        groups[k].extend([index] * level.m2.shape[0])  # force draws on one geometry: one unit
-            if not any(grids):
-                continue
-            name = set_ if args.control == "none" else f"{set_}_{args.control}"
-            keep = [k for k in range(levels) if grids[k]]
-            tables.append(table_from_grids([np.array(grids[k]) for k in keep], [nbonds[k] for k in keep], f_grid,
-                                           groups=[groups[k] for k in keep], f_span=[spans[k] for k in keep],
-                                           set_name=name, variant=args.variant, aspect=shapes[0][keep],
-                                           periodic=shapes[1][keep]))
-            series.setdefault(recorded.get(set_, {}).get("table") or set_, []).append(tables[-1])
-    return _series(series, args)
-
-
-def _job_sets(f):
-    """{set name: params} of a batch job file's recorded spec (empty for a plain packings file)."""
-    import json
-
-    if "job" not in f or "spec" not in f["job"].attrs:
-        return {}
-    spec = json.loads(f["job"].attrs["spec"])
-    return {p["name"]: p for p in spec.get("packings", [])}
-
-
-def _series(series, args):
-    """The tables, with the packing sets of one job `table` merged into one size series."""
-    from ..fss import merge
-
-    out = []
-    for name, tables in series.items():
-        if len(tables) == 1:
-            out.extend(tables)
-        else:
-            out.append(merge(tables, name if args.control == "none" else f"{name}_{args.control}"))
-    return out
+                rng = _control_rng(args, root, f"packings/{set_}/{index:06d}")
+                draws = [rows_from_levels(_control(network, args.control, rng), levels, f_grid, force=args.force)
+                         for _ in range(args.repeat)]  # the draws on one geometry share its bootstrap unit
+                rows = {k: np.concatenate([d[k] for d in draws]) for k in keep}
+                if args.square_only:  # open square pieces only: not the periodic cell, not the 2:1 halves
+                    even = (rows["level"] > 0) & (rows["level"] % 2 == 0)
+                    rows = {k: v[even] for k, v in rows.items()}
+                entries.append(("packings", set_, index, dict(params, levels=levels), rows))
+    suffix = "" if args.control == "none" else f"_{args.control}"
+    tables = tables_from_rows(f_grid, entries, args.variant)
+    return [replace(t, set_name=key + suffix) for key, t in tables.items()], root
 
 
 def _tables_from_csv(paths, args, f_grid):
@@ -184,11 +183,14 @@ def _tables_from_csv(paths, args, f_grid):
         raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
     if args.force != "normal":
         raise InvalidInputError(f"force: expected 'normal' for bond-list CSV input (one force per bond), got {args.force!r}")
+    name = args.set or os.path.splitext(os.path.basename(paths[0]))[0]
+    root = 0 if args.seed is None else args.seed
     samples = []
     for q, path in enumerate(paths):
         network = read_bonds_csv(path)
-        for r in range(args.repeat):
-            samples.append(sweep(_control(network, args, q, r), variant=args.variant, force="normal"))
+        rng = _control_rng(args, root, f"csv/{name}/{q:06d}")
+        for _ in range(args.repeat):
+            samples.append(sweep(_control(network, args.control, rng), variant=args.variant, force="normal"))
     samples.sort(key=lambda s: s.n_bonds)
     sizes = []
     for s in samples:
@@ -196,10 +198,9 @@ def _tables_from_csv(paths, args, f_grid):
             sizes[-1].append(s)
         else:
             sizes.append([s])
-    name = args.set or os.path.splitext(os.path.basename(paths[0]))[0]
     if args.control != "none":
         name += f"_{args.control}"
-    return [ensemble_table(sizes, f_grid, set_name=name, variant=args.variant)]
+    return [ensemble_table(sizes, f_grid, set_name=name, variant=args.variant)], root
 
 
 def run(args):
@@ -212,16 +213,16 @@ def run(args):
     if kinds == {True}:
         if len(args.input) > 1:
             raise InvalidInputError(f"INPUT: expected one packings HDF5 file, got {len(args.input)}")
-        tables = _tables_from_packings(args.input[0], args, f_grid)
+        tables, root = _tables_from_packings(args.input[0], args, f_grid)
     else:
-        tables = _tables_from_csv(args.input, args, f_grid)
+        tables, root = _tables_from_csv(args.input, args, f_grid)
     if not tables:
         raise InvalidInputError("INPUT: expected at least one packing, got none")
     from .. import __version__
 
     provenance = {"command": "forcechains sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] else "sweep",
                   "inputs": [os.path.abspath(p) for p in args.input], "levels": args.levels, "force": args.force,
-                  "control": args.control, "square_only": args.square_only, "seed": args.seed, "repeat": args.repeat, "package_version": __version__}
+                  "control": args.control, "square_only": args.square_only, "seed": root, "repeat": args.repeat, "package_version": __version__}
     write_outputs(args, tables, provenance)
     print_summary(tables)
     print(f"# {sum(int(sum(s.shape[0] for s in t.samples)) for t in tables)} samples in {time.perf_counter() - t0:.2f} s",
@@ -242,8 +243,9 @@ def register(sub):
                    help="normal force (default) or |F| with the tangential part (frictional packings)")
     p.add_argument("--control", default="none", choices=("none", "shuffled", "iid"),
                    help="replace the forces: shuffled among the bonds, or i.i.d. U(0,1) (percolation control)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seed of --control (per sample: [seed, packing or file index, repeat])")
+    p.add_argument("--seed", type=int, default=None,
+                   help="root seed of --control (default: a job file's own seed, else 0); each packing draws from "
+                        "forcechains.tasks.task_seed(seed, 'packings/<set>/<index>'), as a job's task")
     p.add_argument("--repeat", type=int, default=1,
                    help="with --control: force draws per network (they share the packing's bootstrap unit)")
     add_table_options(p)
@@ -254,7 +256,7 @@ def _validated(fn):
     def wrapper(args):
         if args.levels is not None and not 1 <= args.levels <= 12:
             raise InvalidInputError(f"levels: expected an integer in [1, 12], got {args.levels}")
-        if args.seed < 0:
+        if args.seed is not None and args.seed < 0:
             raise InvalidInputError(f"seed: expected an integer >= 0, got {args.seed}")
         if args.repeat < 1 or (args.repeat > 1 and args.control == "none"):
             raise InvalidInputError(f"repeat: expected 1, or >= 1 with --control shuffled/iid, got {args.repeat}")

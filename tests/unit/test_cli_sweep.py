@@ -1,6 +1,7 @@
 """`forcechains sweep` and `forcechains percolation`, and the table / bond-list files they use."""
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -190,6 +191,7 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     from forcechains.packing import make_packing
     from forcechains.sources.percolation import shuffled_forces
     from forcechains.subsystems import sweep_levels
+    from forcechains.tasks import control_rng, task_seed
 
     packing = make_packing(200, 1e-2, 0.2, "hertz", 3, residual_tol=1e-6, pressure_tol=1e-4)
     with open_store(tmp_path / "p.h5", "a") as h:
@@ -206,7 +208,10 @@ def test_sweep_cli_on_packings_with_shuffled_control(tmp_path):
     np.testing.assert_array_equal(real.samples[2][0], m2_on_grid(levels[0][0], f))
     assert [x.shape[0] for x in real.samples] == [4, 2, 1] and [x.shape[0] for x in shuffled.samples] == [8, 4, 2]
     np.testing.assert_array_equal(shuffled.groups[0], [0] * 8)  # draws on one geometry share its unit
-    again = sweep_levels(shuffled_forces(net, np.random.default_rng([5, 0, 1])), 3)
+    # the control stream of a job's task 'packings/s/000000' under root seed 5; draw 2 is its second permutation
+    rng = control_rng(task_seed(5, "packings/s/000000"))
+    first, again = (sweep_levels(shuffled_forces(net, rng), 3) for _ in range(2))
+    np.testing.assert_array_equal(shuffled.samples[2][0], m2_on_grid(first[0][0], f))
     np.testing.assert_array_equal(shuffled.samples[2][1], m2_on_grid(again[0][0], f))
     assert main(["sweep", str(tmp_path / "p.h5"), "--levels", "3", "--square-only", "--csv", str(tmp_path / "q.csv"),
                  "--grid", "0", "4", "81"]) == 0
@@ -232,37 +237,170 @@ def test_bench_sweep_runs_and_reports_ratios(tmp_path, capsys):
     assert {r["what"] for r in data["phases"]} >= {"kernel: full, grid outputs", "31 Sweep records"}
 
 
-def test_sweep_of_a_series_job_file_equals_the_job_table_and_gives_its_shuffled_control(tmp_path, capsys):
-    """A job whose packing sets share a `table`: the sweep re-derives the job's size series
-    (per-set levels from the recorded spec, sets merged by fss.merge), and --control shuffled
-    gives the same series with shuffled forces."""
-    from forcechains.io.tasks import read_tables as read_job_tables
-    from forcechains.io.tasks import record_job, write_task
+# A tiny real job: two size series (sets sharing a `table`) and a set of its own. "near" pools
+# 64- and 68-grain cells: mean N within 10 %, which the job keeps as two sizes (grains per piece
+# differ) where fss.merge's POOL_RATIO rule would pool them into one.
+JOB_SPEC = {"seed": 4, "grid": {"n_f": 81}, "packings": [
+    {"law": "hertz", "pressure": 1e-2, "table": "series", "n_particles": 64, "count": 2, "levels": 1},
+    {"law": "hertz", "pressure": 1e-2, "table": "series", "n_particles": 256, "count": 2, "levels": 3},
+    {"law": "hertz", "pressure": 1e-2, "table": "near", "name": "near64", "n_particles": 64, "count": 2, "levels": 1},
+    {"law": "hertz", "pressure": 1e-2, "table": "near", "name": "near68", "n_particles": 68, "count": 2, "levels": 1},
+    {"law": "hertz", "pressure": 1e-2, "n_particles": 96, "count": 2, "levels": 2},
+]}
+GRID = ["--grid", "0", "4", "81"]  # the job's grid
+
+
+@pytest.fixture(scope="module")
+def job_file(tmp_path_factory):
+    """A job file as mpi_jobs/writer.py leaves it: /job, every task group, /packings and /tables."""
+    from forcechains.io.tasks import record_job, write_tables, write_task
     from forcechains.spec import parse_spec
     from forcechains.tasks import expand_tasks, run_task
 
-    common = {"law": "hertz", "pressure": 1e-2, "table": "series"}
-    spec = parse_spec({"seed": 4, "grid": {"n_f": 81}, "packings": [dict(common, n_particles=64, count=2, levels=1),
-                                                                     dict(common, n_particles=256, count=2, levels=3)]})
-    job = tmp_path / "job.h5"
-    with open_store(job, "a") as f:
+    spec = parse_spec(JOB_SPEC)
+    path = tmp_path_factory.mktemp("job") / "job.h5"
+    with open_store(path, "a") as f:
         record_job(f, spec.to_json(), spec.f_grid)
         for task in expand_tasks(spec):
-            write_task(f, run_task(task))
-    want = read_job_tables(job)["series"]
-    pending, = read_m2_tables(str(job))  # a job file without /tables yet: the finished tasks' tables
-    np.testing.assert_array_equal(pending.m2, want.m2)
+            result = run_task(task)
+            assert result.ok, result.error
+            write_task(f, result)
+        write_tables(f)
+    return path
+
+
+def _assert_same_tables(got, want):
+    """Every field of two lists of M2Tables, bit for bit."""
+    assert [t.set_name for t in got] == [t.set_name for t in want]
+    for a, b in zip(got, want):
+        assert (a.set_name, a.variant) == (b.set_name, b.variant)
+        for key in ("f", "sizes", "m2", "m2_err", "aspect", "periodic"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=f"{a.set_name}.{key}")
+        for key in ("samples", "groups", "f_span"):
+            assert len(getattr(a, key)) == len(getattr(b, key))
+            for x, y in zip(getattr(a, key), getattr(b, key)):
+                np.testing.assert_array_equal(x, y, err_msg=f"{a.set_name}.{key}")
+
+
+def _shuffled_job_tables(path, root, control="shuffled", repeat=1):
+    """The tables a job would record for the control forces of its packing tasks: the task
+    rows' `_shuffled` columns, drawn as task_rows(shuffle=True) draws them (control_rng of the
+    task's seed under root seed `root`), pooled by tables_from_rows(suffix='_shuffled');
+    `repeat` draws per task are entries of one task (one bootstrap unit)."""
+    from forcechains.contacts import find_contacts
+    from forcechains.io.packings import read_packing
+    from forcechains.io.tasks import read_job, read_task
+    from forcechains.sources.percolation import iid_forces, shuffled_forces
+    from forcechains.spec import spec_from_dict
+    from forcechains.tasks import control_rng, expand_tasks, rows_from_levels, tables_from_rows
+
+    spec = spec_from_dict(read_job(path)["spec"])
+    draw = shuffled_forces if control == "shuffled" else iid_forces
+    entries = []
+    with open_store(path) as f:
+        for task in expand_tasks(replace(spec, seed=root)):  # task.seed: the control's seed under root `root`
+            arrays, _ = read_task(f, task.task_id)
+            net = find_contacts(read_packing(f, f"packings/{task.set_name}/{task.index:06d}"))
+            rng = control_rng(task.seed)
+            for _ in range(repeat):
+                rows = rows_from_levels(draw(net, rng), task.params["levels"], spec.f_grid)
+                np.testing.assert_array_equal(rows["n_bonds"], arrays["n_bonds"])  # the job's own pieces
+                extra = {f"{k}_shuffled": rows[k] for k in ("m2", "f_span")}
+                entries.append((task.kind, task.set_name, task.index, task.params, dict(arrays, **extra)))
+    tables = tables_from_rows(spec.f_grid, entries, suffix="_shuffled")
+    return [replace(t, set_name=f"{k}_{control}") for k, t in tables.items()]
+
+
+def test_sweep_of_a_series_job_file_equals_the_job_table_and_gives_its_shuffled_control(job_file, tmp_path, capsys):
+    """`forcechains sweep JOB.h5` gives the job's /tables bit for bit (one pooling rule:
+    forcechains.tasks.tables_from_rows), for both m2 variants; --control shuffled gives the
+    tables the job's tasks would record for their shuffled forces."""
+    from forcechains.io.tasks import read_tables as read_job_tables
+
+    want = read_m2_tables(str(job_file))  # the job's /tables
+    assert [t.set_name for t in want] == ["hertz_p1e-02_d0.20_n96", "near", "series"]
     out = tmp_path / "t.h5"
-    assert main(["sweep", str(job), "--out", str(out), "--grid", "0", "4", "81"]) == 0
-    got, = read_m2_tables(str(out))
-    np.testing.assert_allclose(got.sizes, want.sizes, rtol=1e-12)
-    for a, b in zip(got.samples, want.samples):
-        np.testing.assert_array_equal(np.sort(a, axis=0), np.sort(b, axis=0))
-    assert [len(set(g.tolist())) for g in got.groups] == [len(set(g.tolist())) for g in want.groups]
-    assert got.periodic.tolist() == want.periodic.tolist()
-    assert main(["sweep", str(job), "--out", str(tmp_path / "s.h5"), "--control", "shuffled", "--grid", "0", "4", "81"]) == 0
-    shuffled, = read_m2_tables(str(tmp_path / "s.h5"))
-    assert shuffled.set_name == "series_shuffled"
-    np.testing.assert_allclose(shuffled.sizes, want.sizes, rtol=1e-12)
-    assert not np.array_equal(shuffled.m2, want.m2)
+    assert main(["sweep", str(job_file), "--out", str(out), *GRID]) == 0
+    _assert_same_tables(read_m2_tables(str(out)), want)
+    near = next(t for t in want if t.set_name == "near")
+    assert near.sizes.shape == (2,) and near.sizes[1] / near.sizes[0] < 1.1  # two sizes, not pooled by mean N
+    assert main(["sweep", str(job_file), "--out", str(tmp_path / "c.h5"), "--variant", "mean_s2_over_clusters", *GRID]) == 0
+    clusters = read_job_tables(job_file, variant="mean_s2_over_clusters")
+    _assert_same_tables(read_m2_tables(str(tmp_path / "c.h5")), [clusters[t.set_name] for t in want])
+
+    assert main(["sweep", str(job_file), "--out", str(tmp_path / "s.h5"), "--control", "shuffled", *GRID]) == 0
+    shuffled = read_m2_tables(str(tmp_path / "s.h5"))
+    assert [t.set_name for t in shuffled] == ["hertz_p1e-02_d0.20_n96_shuffled", "near_shuffled", "series_shuffled"]
+    _assert_same_tables(shuffled, _shuffled_job_tables(job_file, root=4))  # default: the job's own seed
+    for a, b in zip(shuffled, want):
+        np.testing.assert_array_equal(a.sizes, b.sizes)
+        assert not np.array_equal(a.m2, b.m2)
+    # an explicit --seed is the root seed of the same derivation
+    assert main(["sweep", str(job_file), "--out", str(tmp_path / "s4.h5"), "--control", "shuffled", "--seed", "4", *GRID]) == 0
+    _assert_same_tables(read_m2_tables(str(tmp_path / "s4.h5")), shuffled)
+    capsys.readouterr()
+
+
+def test_sweep_control_of_a_job_file_draws_from_the_task_seeds(job_file, tmp_path, capsys):
+    """--control iid / --repeat / --set / --seed: each packing's draws come from
+    control_rng(task_seed(seed, task id)) in order, so selecting a set or another root seed
+    changes nothing else."""
+    out = tmp_path / "i.h5"
+    assert main(["sweep", str(job_file), "--out", str(out), "--control", "iid", "--repeat", "2", "--seed", "9", *GRID]) == 0
+    got = read_m2_tables(str(out))
+    _assert_same_tables(got, _shuffled_job_tables(job_file, root=9, control="iid", repeat=2))
+    series = next(t for t in got if t.set_name == "series_iid")
+    assert [len(g) for g in series.groups] == [2 * 2 * 4, 2 * 2, 2 * 2 * 2, 2 * 2 * 1]
+    # one set of a series: the job's table name, that set's sizes, the same draws
+    assert main(["sweep", str(job_file), "--out", str(tmp_path / "one.h5"), "--control", "iid", "--repeat", "2",
+                 "--seed", "9", "--set", "hertz_p1e-02_d0.20_n256", *GRID]) == 0
+    one, = read_m2_tables(str(tmp_path / "one.h5"))
+    assert one.set_name == "series_iid"
+    # the 256-grain set's sizes: its open pieces and the larger of the two periodic cells
+    keep = [q for q, n in enumerate(series.sizes) if not series.periodic[q] or n == series.sizes[series.periodic].max()]
+    assert len(keep) == 3
+    np.testing.assert_array_equal(one.sizes, series.sizes[keep])
+    np.testing.assert_array_equal(one.m2, series.m2[keep])
+    capsys.readouterr()
+
+
+def test_sweep_of_a_job_file_leaves_out_packings_without_their_task(job_file, tmp_path, capsys):
+    """A packing whose task group is missing (a crash between the two writes) is not in the
+    job's tables, nor in the sweep's."""
+    import shutil
+
+    from forcechains.io.tasks import write_tables
+
+    path = tmp_path / "cut.h5"
+    shutil.copy(job_file, path)
+    with open_store(path, "a") as f:
+        del f["tasks/packings/hertz_p1e-02_d0.20_n256/000001"]
+        write_tables(f)
+        assert "packings/hertz_p1e-02_d0.20_n256/000001" in f
+    want = read_m2_tables(str(path))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "t.h5"), *GRID]) == 0
+    _assert_same_tables(read_m2_tables(str(tmp_path / "t.h5")), want)
+    capsys.readouterr()
+
+
+def test_sweep_control_of_bond_lists_draws_from_the_task_seeds(tmp_path, capsys):
+    """CSV input: file q of table NAME draws from control_rng(task_seed(seed, 'csv/NAME/<q>'))."""
+    from forcechains.sources.percolation import shuffled_forces
+    from forcechains.tasks import control_rng, task_seed
+
+    files = []
+    for q in range(2):
+        net = lattice_network("square", 4, q)
+        files.append(str(_bond_csv(tmp_path / f"s{q}.csv", net.i, net.j, net.force)))
+    out = tmp_path / "m2.h5"
+    assert main(["sweep", *files, "--out", str(out), "--grid", "0", "4", "41", "--control", "shuffled",
+                 "--repeat", "2", "--seed", "3", "--set", "run"]) == 0
+    (t,) = read_m2_tables(str(out))
+    assert t.set_name == "run_shuffled"
+    samples = []
+    for q, path in enumerate(files):
+        rng = control_rng(task_seed(3, f"csv/run/{q:06d}"))
+        samples += [sweep(shuffled_forces(read_bonds_csv(path), rng)) for _ in range(2)]
+    ref = ensemble_table([samples], np.linspace(0, 4, 41))
+    np.testing.assert_array_equal(t.m2, ref.m2)
     capsys.readouterr()

@@ -8,6 +8,7 @@ from forcechains.errors import InvalidInputError, SchemaError
 from forcechains.io import open_store, write_group
 from forcechains.io.tasks import read_job, read_tables, record_job, write_run, write_task
 from forcechains.network import ensemble_table, sweep
+from forcechains.kinds import KINDS
 from forcechains.spec import parse_spec
 from forcechains.tasks import ROW_ARRAYS, TaskSpec, check_kinds_available, expand_tasks, run_task, task_seed
 
@@ -33,6 +34,25 @@ def test_task_seed_depends_on_root_seed_and_task_id_only():
 def test_task_seed_is_stable_across_versions():
     # changing the derivation would silently change every ensemble a resumed job adds to
     assert task_seed(20060223, "packings/hertz_p1e-03_d0.20_n10000/000000") == 8763529976510659107  # value of this derivation, pinned
+
+
+def test_shuffled_rows_draw_from_the_control_rng_of_the_task_seed():
+    """task_rows(shuffle=True) permutes sample after sample with control_rng(task.seed), the
+    stream `forcechains sweep --control` also uses; the unshuffled rows stay those of run_task."""
+    from forcechains.sources.percolation import shuffled_forces
+    from forcechains.tasks import control_rng, rows_from_levels, task_rows
+
+    task = expand_tasks(job(percolation=[PERCOLATION]))[1]
+    rows, _, _ = task_rows(task, shuffle=True)
+    for key in ROW_ARRAYS:
+        np.testing.assert_array_equal(rows[key], run_task(task).arrays[key])
+    rng = control_rng(task.seed)
+    networks = KINDS["percolation"].networks(task.params, task.seed)
+    want = [rows_from_levels(shuffled_forces(net, rng), 1, task.f_grid) for net in networks]
+    np.testing.assert_array_equal(rows["m2_shuffled"], np.concatenate([w["m2"] for w in want]))
+    np.testing.assert_array_equal(rows["f_span_shuffled"], np.concatenate([w["f_span"] for w in want]))
+    assert not np.array_equal(rows["m2_shuffled"], rows["m2"])
+    assert control_rng(task.seed).integers(2**62) != np.random.default_rng(task.seed).integers(2**62)
 
 
 def test_snooker_and_percolation_tasks_give_deterministic_rows():
