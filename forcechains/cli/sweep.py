@@ -1,10 +1,16 @@
 """`forcechains sweep INPUT...`: m2(f, N) tables from packings or bond lists.
 
-INPUT is a forcechains packings HDF5 file (contact networks by forcechains.contacts, cut into
---levels subsystem sizes, one table per parameter set; for a batch job file, each set's levels
-default to its spec's, and sets that share a spec `table` form one size series) or one or more
-bond-list CSV files with header `i,j,force` (one sample per file; files whose bond counts are
-within a factor 1.25 of the smallest of a group form one size). Thresholds f are in units of each sample's own mean force.
+INPUT is a forcechains packings HDF5 file or one or more bond-list CSV files with header
+`i,j,force`. Packings: each becomes the rows of a job's packing task (contact network by
+forcechains.contacts, cut into --levels halving levels, forcechains.tasks.rows_from_levels),
+and the rows are pooled into tables by forcechains.tasks.tables_from_rows, the job's own rule: a
+set is its own table unless a job's spec names a `table`; within a table a size is (grains per
+piece, shape). For a batch job file the sets' levels, tables and grain counts are those of its
+tasks, and only packings with an ok task group count, so the sweep on the job's grid gives the
+job's /tables. Bond lists: one sample per file; files whose bond counts are within a factor
+1.25 of the smallest of a group form one size. Thresholds f are in units of each sample's own
+mean force. --control draws packing (set, index)'s forces from
+forcechains.tasks.control_rng(task_seed(seed, 'packings/<set>/<index>')), draw after draw.
 """
 from __future__ import annotations
 
@@ -160,7 +166,7 @@ def _tables_from_packings(path, args, f_grid):
                 # a job's task parameters (table, levels, n_particles); a plain file's set is its own table
                 params = dict(job[1][(set_, index)]) if job is not None else {
                     "name": set_, "table": None, "n_particles": packing.n_particles, "levels": 5}
-                levels = args.levels or params["levels"]
+                levels = args.levels or params.get("levels", 5)
                 network = find_contacts(packing)
                 rng = _control_rng(args, root, f"packings/{set_}/{index:06d}")
                 draws = [rows_from_levels(_control(network, args.control, rng), levels, f_grid, force=args.force)
@@ -234,7 +240,7 @@ def register(sub):
     p = sub.add_parser("sweep", help="m2(f, N) tables from packings or bond-list CSV files", description=__doc__)
     p.add_argument("input", nargs="+", metavar="INPUT", help="packings HDF5 file, or bond-list CSV file(s)")
     p.add_argument("--levels", type=int, default=None,
-                   help="subsystem sizes by halving (packings; default 5 = 1, 2, 4, 8, 16 pieces)")
+                   help="subsystem sizes by halving (packings; default: a job task's levels, else 5 = 1, 2, 4, 8, 16 pieces)")
     p.add_argument("--square-only", action="store_true",
                    help="keep only the open square pieces (levels 2, 4, ...: aspect ratio 1:1; the periodic "
                         "full cell, level 0, is left out too)")

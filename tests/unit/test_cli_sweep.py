@@ -166,6 +166,7 @@ def test_sweep_cli_on_csv_files(tmp_path):
         (["sweep", "BADCSV"], "line 2: force: expected a number, got 'x'"),
         (["sweep", "MISSING"], "expected a readable file"),
         (["sweep", "BADCSV", "--repeat", "3"], "repeat: expected 1, or >= 1 with --control"),
+        (["sweep", "BADCSV", "--control", "iid", "--seed", "-1"], "seed: expected an integer >= 0, got -1"),
     ],
 )
 def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, argv, message):
@@ -403,4 +404,31 @@ def test_sweep_control_of_bond_lists_draws_from_the_task_seeds(tmp_path, capsys)
         samples += [sweep(shuffled_forces(read_bonds_csv(path), rng)) for _ in range(2)]
     ref = ensemble_table([samples], np.linspace(0, 4, 41))
     np.testing.assert_array_equal(t.m2, ref.m2)
+    capsys.readouterr()
+
+
+def test_sweep_of_a_frictional_job_file_gives_its_magnitude_tables(tmp_path, capsys):
+    """--force magnitude: the |F| rows of a frictional packing task, pooled as the job pools
+    them (tables_from_tasks(force='magnitude'))."""
+    from forcechains.io.tasks import read_tables as read_job_tables
+    from forcechains.io.tasks import record_job, write_tables, write_task
+    from forcechains.spec import parse_spec
+    from forcechains.tasks import expand_tasks, run_task
+
+    spec = parse_spec({"seed": 2, "grid": {"n_f": 41}, "packings": [
+        {"law": "hertz-mindlin", "pressure": 1e-2, "friction": 0.5, "n_particles": 32, "count": 1, "levels": 2,
+         "residual_tol": 1e-3, "pressure_tol": 1e-2}]})  # loose tolerances: a cheap DEM packing
+    job = tmp_path / "job.h5"
+    with open_store(job, "a") as f:
+        record_job(f, spec.to_json(), spec.f_grid)
+        for task in expand_tasks(spec):
+            write_task(f, run_task(task))
+        write_tables(f)
+    grid = ["--grid", "0", "4", "41"]
+    assert main(["sweep", str(job), "--out", str(tmp_path / "n.h5"), *grid]) == 0
+    _assert_same_tables(read_m2_tables(str(tmp_path / "n.h5")), read_m2_tables(str(job)))
+    assert main(["sweep", str(job), "--out", str(tmp_path / "m.h5"), "--force", "magnitude", *grid]) == 0
+    magnitude = read_m2_tables(str(tmp_path / "m.h5"))
+    _assert_same_tables(magnitude, list(read_job_tables(job, force="magnitude").values()))
+    assert not np.array_equal(magnitude[0].m2, read_m2_tables(str(job))[0].m2)
     capsys.readouterr()
