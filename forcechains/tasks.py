@@ -43,7 +43,16 @@ FORCE_ARRAYS = ("mean_force", "f_span", "m2", "m2_clusters")
 
 
 def task_seed(root_seed: int, task_id: str) -> int:
-    """The 63-bit seed of one task, a function of (root seed, task id) only."""
+    """The 63-bit seed of one task, a function of (root seed, task id) only.
+
+    The same root seed and task id give the same seed wherever the task runs (any rank, the CLI
+    or the batch job); another id gives an unrelated seed.
+
+    >>> task_seed(7, "percolation/triangular_L16/000000") == task_seed(7, "percolation/triangular_L16/000000")
+    True
+    >>> task_seed(7, "percolation/triangular_L16/000000") == task_seed(7, "percolation/triangular_L16/000001")
+    False
+    """
     root_seed = _check.integer("root_seed", root_seed, minimum=0)
     words = np.frombuffer(hashlib.sha256(task_id.encode()).digest(), dtype="<u4")
     state = np.random.SeedSequence([root_seed, *map(int, words)]).generate_state(1, np.uint64)[0]

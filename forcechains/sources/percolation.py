@@ -93,6 +93,12 @@ def lattice_network(lattice: str, size: int, rng) -> ContactNetwork:
     Returns
     -------
     ContactNetwork with image, positions, radii (1/2), box, periodic=True, source 'percolation'
+
+    Examples
+    --------
+    >>> net = lattice_network("triangular", 8, rng=0)
+    >>> net.n_nodes, net.n_contacts, bool(net.force.min() >= 0 and net.force.max() < 1)
+    (64, 192, True)
     """
     _check.choice("lattice", lattice, LATTICES)
     L = _check.integer("size", size, minimum=2)
