@@ -22,5 +22,17 @@ def median_time(fn, repeats=5):
 
 
 def write_json(path, payload):
+    """Write a bench's tables as JSON, with `meta`: the command line, date, machine and version
+    (what `forcechains bench page` prints above the tables)."""
+    import datetime
+    import os
+    import platform
+    import sys
+
+    from .. import __version__
+
+    meta = {"command": "forcechains " + " ".join(sys.argv[1:]), "version": __version__,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "machine": f"{platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"}
     with open(path, "w") as fh:
-        json.dump(payload, fh, indent=2, sort_keys=True)
+        json.dump({**payload, "meta": meta}, fh, indent=2, sort_keys=True, default=str)

@@ -85,14 +85,14 @@ def _speed(repeats, bootstrap):
     t_fit_x, _ = median_time(lambda: fit_collapse(table, systematics=False), repeats=repeats)
     t0 = time.perf_counter()
     boot = fit_collapse(table, systematics=False, bootstrap=bootstrap, rng=2)
-    t_boot = time.perf_counter() - t0 - t_fit_x
+    t_boot = time.perf_counter() - t0  # the central fit and its refits (a difference of two timings can go negative)
     return [
         dict(what="sort of m2 (baseline)", seconds=base, ratio=1.0, note="np.sort of 5 x 200"),
         dict(what="one S evaluation, 5 sizes x 200", seconds=t_s, ratio=t_s / base, note="target <= 1e-3 s"),
         dict(what="one fit, height window", seconds=t_fit_h, ratio=t_fit_h / base,
              note=f"nu={fit.nu:.3f} target <= 1 s"),
         dict(what="one fit, |x| <= 2 window (default)", seconds=t_fit_x, ratio=t_fit_x / base, note="target <= 1 s"),
-        dict(what=f"{bootstrap} bootstrap refits, |x| window", seconds=t_boot, ratio=t_boot / base,
+        dict(what=f"one fit + {bootstrap} bootstrap refits, |x| window", seconds=t_boot, ratio=t_boot / base,
              note=f"nu_err={boot.nu_err:.3f} target <= 30 s"),
     ]
 

@@ -11,6 +11,7 @@ BENCHES = (
     "snooker",
     "sweep",
     "app",
+    "page",
 )
 
 
