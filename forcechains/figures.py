@@ -189,7 +189,7 @@ def universal_figure(curves, fit, reference, inches=5.2):
     font = {"title": 10, "labels": 11, "ticks": 9, "legend": 8}
     xlab, ylab = r"$A\,(f - f_c)\,N^{1/(2\nu)}$", r"$B\,N^{-\phi}\,m_2$"
     layers, colour = [], 0
-    x_lo, x_hi = np.inf, -np.inf
+    x_lo, x_hi, y_hi = np.inf, -np.inf, 0.0
     for k, (label, table, black) in enumerate(curves):
         c = "#000000" if black else SIZE_COLOURS[colour % len(SIZE_COLOURS)]
         colour += 0 if black else 1
@@ -200,20 +200,24 @@ def universal_figure(curves, fit, reference, inches=5.2):
             keep = m2 >= 0.05 * m2.max()
             if keep.any():
                 x_lo, x_hi = min(x_lo, x[keep].min()), max(x_hi, x[keep].max())
+                y_hi = max(y_hi, float(y[keep].max()))
             layers.append(hv.Curve((x, y), xlab, ylab, label=label if q == 0 else "").opts(
                 color=c, linewidth=1.8 if black else 1.1, alpha=0.9))
     pad = 0.1 * (x_hi - x_lo) if np.isfinite(x_lo) else 1.0
     xlim = (x_lo - pad, x_hi + pad) if np.isfinite(x_lo) else (None, None)
     collapse = hv.Overlay(layers).opts(
-        title=f"universal collapse: φ = {fit.phi:.3f}, ν = {fit.nu:.3f}, S = {fit.quality:.2f}",
-        fig_inches=inches, aspect=1.25, legend_position="top_left", fontsize=font, xlim=xlim)
+        title=f"joint collapse: φ = {fit.phi:.3f}, ν = {fit.nu:.3f}, S = {fit.quality:.2f}",
+        fig_inches=inches, aspect=1.25, legend_position="top_right", legend_limit=1000, fontsize=font, xlim=xlim,
+        ylim=(-0.03 * y_hi, 2.5 * y_hi) if y_hi > 0 else (None, None))  # room for the legend above the curves
     label, table, _ = curves[reference]
     raw = [hv.Curve((table.f, table.m2[q]), "f / ⟨F⟩", "$m_2$", label=_size_label(table, q)).opts(
         color=SIZE_COLOURS[q % len(SIZE_COLOURS)], linewidth=1.5) for q in range(table.sizes.shape[0])]
     big = table.m2[-1] >= 0.01 * table.m2[-1].max()
     flim = (max(0.0, table.f[big].min() - 0.3), table.f[big].max() + 0.3) if big.any() else (0, 4)
+    top = float(table.m2.max())
     inset = hv.Overlay(raw).opts(title=f"{label}: m2(f, N), uncollapsed", fig_inches=0.7 * inches, aspect=1.25,
-                                 legend_position="top_right", fontsize=font, xlim=flim)
+                                 legend_position="top_right", fontsize=font, xlim=flim,
+                                 ylim=(-0.03 * top, 1.6 * top) if top > 0 else (None, None))
     return hv.Layout([collapse, inset]).cols(2).opts(sublabel_format="", shared_axes=False)
 
 

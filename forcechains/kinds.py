@@ -44,6 +44,9 @@ class Kind:
         None: every (set, level) is a size of its own
     tiny : parameters of the warm-up task; warm_by : keys whose values compile other kernels
         (one warm-up task per value)
+    independent : True where a task's samples are independent of each other (fresh random
+        draws, not a chain or the pieces of one packing): each sample is then its own bootstrap
+        unit; otherwise the task is one unit
     """
 
     name: str
@@ -61,6 +64,7 @@ class Kind:
     series: tuple = ()
     pool: Callable | None = None
     warm_by: tuple = ()
+    independent: bool = False
 
     def function(self, index=0):
         """The attribute needs[index], imported now."""
@@ -188,6 +192,7 @@ PERCOLATION = Kind(
     networks=_percolation_networks,
     tiny={"lattice": "triangular", "size": 4, "samples": 1},
     warm_by=("lattice",),
+    independent=True,  # every lattice a fresh draw
 )
 
 
@@ -252,6 +257,7 @@ QMODEL = Kind(
     needs=(("forcechains.sources.qmodel", "run_qmodel"),),
     networks=_qmodel_networks,
     tiny={"width": 4, "height": 4, "samples": 1, "variant": "weightless"},
+    independent=True,  # every network a fresh draw of the q's
 )
 
 #: Every task kind, in the order of specs, task lists and canonical spec JSON.

@@ -53,7 +53,7 @@ PAPER = {
                 "source": "2D percolation, exact (shuffled forces destroy correlations)"},
 }
 KIND_LABEL = {"md": "MD packings", "snooker": "snooker flat ensemble", "qmodel": "q-model",
-              "percolation": "bond percolation", "control": "snooker, shuffled forces"}
+              "percolation": "bond percolation", "control": "shuffled forces"}
 QUANTITIES = (("phi", "φ"), ("nu", "ν"), ("fc", "f_c"))
 STUDY = os.path.join(os.path.dirname(__file__), "data", "study.toml")
 ENSEMBLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "mpi_jobs", "ensemble.py")
@@ -63,7 +63,7 @@ def kind_of(name: str) -> str:
     """The data-set kind of a table name (md, snooker, control, qmodel, percolation)."""
     if name.startswith("percolation"):
         return "percolation"
-    if name.startswith("snooker_shuffled"):
+    if name.endswith("_shuffled"):
         return "control"
     if name.startswith("snooker"):
         return "snooker"
@@ -173,6 +173,54 @@ def read_inputs(path) -> Inputs:
                 if s in tables:
                     packings[s] = [read_packing(f, f"packings/{s}/{k}") for k in group_names(f, f"packings/{s}")]
     return Inputs(tables, packings, {name: path for name in tables})
+
+
+CONTROL_SET = "hertz_p1e-02_d0.20"  # the MD set (by name prefix) whose shuffled control the full study adds
+
+
+def control_tables(job, progress=True) -> dict:
+    """The shuffled-force controls of a finished study job, which its task groups do not hold.
+
+    The snooker chains are run again from the job's spec (tasks.tables_of_spec with shuffle: the
+    same seeds, so the unshuffled tables equal the job's, and the forces of every sample
+    shuffled over its bonds); the packings of the MD set CONTROL_SET get their forces shuffled
+    over their bonds (tasks.control_rng of each packing's task seed, as `forcechains sweep
+    --control shuffled`) and are swept at the job's levels. Returns {name: M2Table}.
+    """
+    from dataclasses import replace
+
+    from .contacts import find_contacts
+    from .io import open_store, read_packing
+    from .io.tasks import read_job
+    from .sources.percolation import shuffled_forces
+    from .spec import spec_from_dict
+    from .tasks import control_rng, expand_tasks, rows_from_levels, tables_from_rows, tables_of_spec
+
+    t0 = time.perf_counter()
+    recorded = read_job(job)["spec"]
+    spec = spec_from_dict(recorded)
+    out = {}
+    if recorded.get("snooker"):
+        only = spec_from_dict({k: v for k, v in recorded.items() if k not in ("packings", "qmodel", "percolation")})
+        _, shuffled = tables_of_spec(only, shuffle=True)
+        out.update(shuffled)
+    entries = []
+    with open_store(job) as f:
+        for task in expand_tasks(spec):
+            if task.kind != "packings" or not task.set_name.startswith(CONTROL_SET):
+                continue
+            key = f"tasks/{task.task_id}"
+            if key not in f or not bool(f[key].attrs["ok"]):
+                continue  # a failed task: the job's table leaves it out too
+            packing = read_packing(f, f"packings/{task.set_name}/{task.index:06d}")
+            net = shuffled_forces(find_contacts(packing), control_rng(task.seed))
+            rows = rows_from_levels(net, task.params["levels"], task.f_grid)
+            entries.append(("packings", task.set_name, task.index, task.params, rows))
+    for name, t in tables_from_rows(spec.f_grid, entries).items():
+        out[f"{name}_shuffled"] = replace(t, set_name=f"{name}_shuffled")
+    _say(progress, f"[data] shuffled-force controls {', '.join(sorted(out)) or 'none'} "
+                   f"({time.perf_counter() - t0:.1f} s)")
+    return out
 
 
 # --- data ------------------------------------------------------------------------------------
@@ -309,9 +357,10 @@ def analyse_all(tables, bootstrap, seed, progress=True):
 
 def universal_names(results) -> list[str]:
     """The tables of the universal collapse (paper Fig. 3): the MD sets, then the snooker ensemble,
-    each where its own analysis ran (a set without a finite estimate still joins the joint collapse,
-    and the combination of exponents leaves it out)."""
-    ok = [n for n in sorted(results) if "error" not in results[n]]
+    each where its own analysis ran and found a collapse window (the joint collapse starts from
+    each set's own); a set without a finite estimate still joins the joint collapse, and the
+    combination of exponents leaves it out."""
+    ok = [n for n in sorted(results) if "error" not in results[n] and results[n].get("collapse") is not None]
     return [n for n in ok if kind_of(n) == "md"] + [n for n in ok if kind_of(n) == "snooker"]
 
 
@@ -321,8 +370,10 @@ def analyse_universal(tables, objects, results, bootstrap, seed, progress=True):
     from . import fss
 
     names = universal_names(results)
+    left = [n for n in sorted(results) if kind_of(n) in ("md", "snooker") and n not in names]
     if len(names) < 2:
-        return {"error": f"expected at least 2 analysed MD or snooker tables, got {len(names)}", "sets": names}, None
+        return {"error": f"expected at least 2 analysed MD or snooker tables with a collapse, got {len(names)}",
+                "sets": names, "left_out": left}, None
     t0 = time.perf_counter()
     try:
         u = fss.analyse_universal([tables[n] for n in names], bootstrap=bootstrap, rng=seed, compare=list(COMPARE),
@@ -330,6 +381,7 @@ def analyse_universal(tables, objects, results, bootstrap, seed, progress=True):
     except ForceChainsError as exc:
         return {"error": str(exc), "sets": names}, None
     d = u.to_dict()
+    d["left_out"] = left  # MD or snooker tables without a collapse window of their own
     _say(progress, f"[analysis] universal ({len(names)} sets): phi {_fmt(d['phi'])}, nu {_fmt(d['nu'])}, "
                    f"joint S {_fmt(d.get('quality'), 2)}, converged {d['converged']} ({time.perf_counter() - t0:.1f} s)")
     return d, u
@@ -472,7 +524,8 @@ def make_figures(directory, inputs, results, universal=None, progress=True):
     if universal is not None:
         names = list(universal.fit.set_names)
         curves = [(_set_title(n), inputs.tables[n], kind_of(n) == "snooker") for n in names]
-        reference = next((k for k, n in enumerate(names) if kind_of(n) == "md"), 0)
+        reference = next((k for k, n in enumerate(names) if n.startswith(CONTROL_SET)),
+                         next((k for k, n in enumerate(names) if kind_of(n) == "md"), 0))
         made["fig3_collapse"] = figures.save(figures.universal_figure(curves, universal.fit, reference), directory,
                                              "fig3_collapse")
         _say(progress, "[figures] fig3_collapse")
@@ -563,6 +616,8 @@ def _why(results, universal) -> list[str]:
         out.append(f"universal: {universal['error']}")
     elif universal and not universal["converged"]:
         out.append("universal: " + "; ".join(universal["diagnostics"]))
+    if universal and universal.get("left_out"):
+        out.append(f"universal: left out (no collapse window of their own): {', '.join(universal['left_out'])}")
     return out
 
 
@@ -703,6 +758,7 @@ def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0
         _say(progress, f"[job] {summary.get('done', 0)} tasks done this run, {summary.get('failed', 0)} failed, "
                        f"{summary.get('done_before', 0)} done before; job file {job}")
         inputs = read_inputs(job)
+        inputs.tables.update(control_tables(job, progress))
     parent, name = os.path.split(out)
     tmp = os.path.join(parent, f".{name}.tmp{os.getpid()}")
     if os.path.exists(tmp):

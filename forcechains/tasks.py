@@ -305,8 +305,10 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
     one table whose sizes are its subsystem levels, packing sets that name one `table` give one
     table whose sizes are (grains per piece, shape) over all their levels; sets of other kinds
     that differ only in system size form one table. Independent units are tasks, numbered set
-    after set, so no two sets share a unit while the pieces of one packing do; block : instead,
-    blocks of `block` consecutive rows of a task's size (batch means of a chain). Each size's
+    after set, so no two sets share a unit while the pieces of one packing do, except for kinds
+    of independent samples (Kind.independent: percolation, q-model), whose every sample is a
+    unit; block : instead, blocks of `block` consecutive rows of a task's size (batch means of a
+    chain). Each size's
     aspect and periodic flag come from its kind, parameters and level (sample_shape).
     """
     column = COLUMNS.get(variant)
@@ -314,11 +316,13 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
     f_grid = np.asarray(f_grid, np.float64)
     sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span)}
+    kinds = {}  # table name -> the task kind of its rows
     shapes = {}  # (table name, size key) -> (aspect, periodic)
     for kind, set_, index, params, arrays in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
         if column + suffix not in arrays:
             continue
         key = name or KINDS[kind].table(params)
+        kinds.setdefault(key, kind)
         pool = KINDS[kind].pool
         levels = arrays["level"]
         for level in np.unique(levels):
@@ -332,7 +336,9 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
     tables = {}
     for key, per_size in sorted(sizes.items()):
         # independent units: one per (set, task index), numbered set after set in order of first
-        # appearance, so no two sets share a bootstrap unit; the pieces of one packing share one
+        # appearance, so no two sets share a bootstrap unit; the pieces of one packing share one.
+        # A kind of independent samples makes every sample a unit (block 1) unless `block` says otherwise.
+        b = block if block is not None else (1 if KINDS[kinds[key]].independent else None)
         last = {}
         for parts in per_size.values():
             for part in parts:
@@ -342,11 +348,11 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
         for set_, top in last.items():
             start[set_] = offset
             offset += top + 1
-        per_task = max(-(-len(part[1]) // block) for parts in per_size.values() for part in parts) if block else 1
+        per_task = max(-(-len(part[1]) // b) for parts in per_size.values() for part in parts) if b else 1
 
-        def units(part):
+        def units(part, b=b, per_task=per_task, start=start):
             task, n = start[part[2][0]] + part[2][1], len(part[1])
-            return task * per_task + np.arange(n) // block if block else np.full(n, task)
+            return task * per_task + np.arange(n) // b if b else np.full(n, task)
 
         rows = []
         for parts in per_size.values():

@@ -162,6 +162,18 @@ def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     t = tables["percolation_triangular"]
     want = fss.analyse(t, bootstrap=4, rng=0, compare=["4/3", "1.6"]).to_dict()
     assert doc["sets"]["percolation_triangular"]["fc"] == want["fc"]
+    # the added shuffled-force control equals `forcechains sweep JOB --control shuffled` (one seed rule)
+    name = "hertz_p1e-02_d0.20_n256"
+    assert doc["sets"][f"{name}_shuffled"]["set"] == f"{name}_shuffled"
+    ctrl = tmp_path / "ctrl.h5"
+    assert main(["sweep", str(job), "--set", name, "--control", "shuffled", "--grid", "0", "4", "201",
+                 "--out", str(ctrl)]) == 0
+    capsys.readouterr()
+    ours = {t.set_name: t for t in read_m2_tables(out / "tables.h5")}[f"{name}_shuffled"]
+    (cli,) = read_m2_tables(ctrl)
+    np.testing.assert_array_equal(ours.m2, cli.m2)
+    np.testing.assert_array_equal(ours.sizes, cli.sizes)
+    ctrl.unlink()
     assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4", "--force"]) == 0
     assert "0 to run" in capsys.readouterr().out
     left = sorted(p.name for p in tmp_path.iterdir())

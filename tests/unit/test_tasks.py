@@ -131,9 +131,10 @@ def test_sets_of_one_table_have_group_ids_unique_per_set(tmp_path):
     # q-model sets of another aspect ratio are another table (docs/science.md, q-model)
     assert sorted(tables) == ["percolation_triangular", "qmodel_weightless_aspect1", "qmodel_weightless_aspect2"]
     assert tables.pop("qmodel_weightless_aspect2").sizes.shape == (1,)
-    for table in tables.values():
-        g = table.groups
-        assert table.sizes.shape == (2,) and len(set(g[0])) == 2 and len(set(g[1])) == 2 and not set(g[0]) & set(g[1])
+    for table in tables.values():  # kinds of independent samples: every sample its own unit
+        g, n = table.groups, [s.shape[0] for s in table.samples]
+        assert table.sizes.shape == (2,) and n[0] >= 4 and n[1] >= 4
+        assert len(set(g[0])) == n[0] and len(set(g[1])) == n[1] and not set(g[0]) & set(g[1])
 
 
 def test_m2_table_refuses_two_sizes_with_the_same_mean_n():
