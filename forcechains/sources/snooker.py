@@ -425,3 +425,335 @@ def snooker_table(rows, n_samples, thin, burn_in, n_chains, seed, f_grid=None, v
     out = tables_of_spec(snooker_spec(sizes, n_samples, thins, burn_in, n_chains, seed), grid, variant, name="snooker",
                          block=block, shuffle=shuffle, progress=done)
     return [out["snooker"]] if not shuffle else [out[0]["snooker"], out[1]["snooker_shuffled"]]
+
+
+# ---------------------------------------------------------------------------------------------
+# Equilibration: slow observables, a far-from-typical start, autocorrelation times (issue 13).
+# ---------------------------------------------------------------------------------------------
+
+MODE_NAMES = ("lr_bottom", "lr_middle", "lr", "tb", "centre")
+"""Long-wavelength force modes (slow_mode_matrix): left-right differences of the mean force in the
+bottom and middle thirds of the rack height and in the whole rack, top third minus bottom third,
+and the central disc minus the rest."""
+
+SLOW_NAMES = MODE_NAMES + ("corr_half", "f_span", "m2_peak")
+"""Columns of an equilibration series: the modes, C(r) at r = round(n/2) diameters, f_span, m2 at
+its peak."""
+
+DEFAULT_M2_GRID = np.round(np.arange(1.2, 2.21, 0.1), 10)
+"""Thresholds (units of <F>) at which equilibration series record m2; the peak is chosen after the run."""
+
+
+def bond_midpoints(geometry: SnookerGeometry) -> np.ndarray:
+    """(n_bonds, 2) midpoints of the internal bonds, lengths in disk radii."""
+    return 0.5 * (geometry.positions[geometry.i] + geometry.positions[geometry.j])
+
+
+def slow_mode_matrix(geometry: SnookerGeometry) -> scipy.sparse.csr_matrix:
+    """Sparse (len(MODE_NAMES), n_bonds) matrix M: M @ F are the long-wavelength modes of F.
+
+    Height y of a bond midpoint, rack height H = sqrt(3)(n - 1); thirds: y < H/3 (bottom),
+    H/3 <= y < 2H/3 (middle), y >= 2H/3 (top). Each row is a difference of two mean forces
+    (units of <F>), so each mode is 0 at the uniform start and 0 on average by symmetry (the
+    left-right ones) or a fixed number (tb, centre):
+    lr_bottom / lr_middle / lr : mean F with x < 0 minus mean F with x > 0 in the bottom third /
+    middle third / whole rack (bonds on x = 0 are left out); tb : top third minus bottom third;
+    centre : bonds within H/3 of the centroid minus the others.
+    """
+    g = geometry
+    mid = bond_midpoints(g)
+    x, y = mid[:, 0], mid[:, 1]
+    h = _SQ3 * (g.n_rows - 1)
+    eps = 1e-9
+    bottom, middle, top = y < h / 3 - eps, (y >= h / 3 - eps) & (y < 2 * h / 3 - eps), y >= 2 * h / 3 - eps
+    left, right = x < -eps, x > eps
+    centre = np.hypot(x, y - h / 3) < h / 3
+    pairs = ((bottom & left, bottom & right), (middle & left, middle & right), (left, right), (top, bottom),
+             (centre, ~centre))
+    rows = np.zeros((len(pairs), g.n_bonds))
+    for k, (a, b) in enumerate(pairs):
+        rows[k, a] = 1.0 / np.count_nonzero(a)
+        rows[k, b] = -1.0 / np.count_nonzero(b)
+    return scipy.sparse.csr_matrix(rows)
+
+
+def half_distance_pairs(geometry: SnookerGeometry, distance=None) -> tuple[np.ndarray, np.ndarray]:
+    """Bond pairs (a, b) whose midpoints differ by `distance` diameters along a lattice direction.
+
+    distance : an integer number of diameters, default round(n/2). The three lattice directions
+    (0, 60 and 120 degrees) are pooled; a bond and its translate have the same orientation.
+    C(r) of one state is then mean((F_a - 1)(F_b - 1)) over the pairs (forces in units of <F> = 1).
+    """
+    g = geometry
+    m = int(round(g.n_rows / 2)) if distance is None else _check.integer("distance", distance, minimum=1)
+    mid = bond_midpoints(g)
+    key = {(round(2 * px), round(2 * py / _SQ3)): b for b, (px, py) in enumerate(mid)}
+    a_out, b_out = [], []
+    # steps of one diameter (2 radii) along 0, 60, 120 degrees, in the (2x, 2y/sqrt3) integer key
+    for dx, dy in ((4, 0), (2, 2), (-2, 2)):
+        for (kx, ky), b in key.items():
+            other = key.get((kx + m * dx, ky + m * dy))
+            if other is not None:
+                a_out.append(b)
+                b_out.append(other)
+    return np.array(a_out, dtype=np.int64), np.array(b_out, dtype=np.int64)
+
+
+def snooker_chain(n_rows, seed, start="uniform") -> SnookerChain:
+    """A SnookerChain from the uniform start (`start='uniform'`, exactly SnookerChain(n_rows, seed))
+    or from given wheel amplitudes (`start` an (n_wheels,) array tau0: forces 1 + W tau0, e.g.
+    far_start(...)['tau']). The random stream is the same for either start."""
+    chain = SnookerChain(n_rows, seed)
+    if isinstance(start, str):
+        _check.choice("start", start, ("uniform",))
+        return chain
+    tau0 = _check.array("start", start, np.float64, (chain.geometry.n_wheels,))
+    forces = _rebuild_kernel(np.ones(chain.geometry.n_bonds), tau0, chain.geometry.wheels)
+    if not np.all(forces > 0):
+        raise InvalidInputError(f"start: expected wheel amplitudes giving forces > 0, got min force {forces.min():.3g}")
+    chain.tau[:] = tau0
+    chain.forces[:] = forces
+    return chain
+
+
+def far_start(geometry: SnookerGeometry, mode="lr_bottom", sign=1.0, weight=0.99) -> dict:
+    """A strictly interior start far from typical: an LP vertex pushed slightly inside.
+
+    Solves max sign * (mode of F) over the polytope, in the wheel amplitudes tau (F = 1 + W tau,
+    balanced by construction, F >= 0), with scipy's HiGHS (interior point); the start is tau0 = weight * tau_vertex,
+    i.e. F0 = weight * F_vertex + (1 - weight) * 1 (the uniform start), so every force is at least
+    ~(1 - weight). Returns tau (start amplitudes), forces (F0), vertex_forces, mode value at the
+    vertex and at the start, and check_forces(F0). Raises InvalidInputError when the LP fails.
+    """
+    from scipy.optimize import linprog
+
+    g = geometry
+    _check.choice("mode", mode, MODE_NAMES)
+    weight = _check.real("weight", weight, low=0.0, high=1.0, low_open=True, high_open=True)
+    sign = _check.real("sign", sign)
+    w = wheel_matrix(g)
+    c_mode = np.asarray(slow_mode_matrix(g)[MODE_NAMES.index(mode)].todense()).ravel()
+    # max sign * c.(1 + W tau)  <=>  min -sign * (W^T c).tau  subject to  -W tau <= 1; the
+    # interior-point solver is ~20x faster than simplex here (n = 103: 5 s CPU)
+    res = linprog(-sign * (w.T @ c_mode), A_ub=-w, b_ub=np.ones(g.n_bonds), bounds=(None, None), method="highs-ipm")
+    if res.status != 0:
+        raise InvalidInputError(f"far_start: expected a solvable LP, got status {res.status} ({res.message})")
+    tau_v = np.asarray(res.x, dtype=np.float64)
+    ones = np.ones(g.n_bonds)
+    f_v = _rebuild_kernel(ones, tau_v, g.wheels)
+    tau0 = weight * tau_v
+    f0 = _rebuild_kernel(ones, tau0, g.wheels)
+    return {"tau": tau0, "forces": f0, "vertex_forces": f_v, "mode": mode, "sign": sign, "weight": weight,
+            "vertex_value": float(c_mode @ f_v), "start_value": float(c_mode @ f0), "check": check_forces(g, f0)}
+
+
+def slow_series(chain: SnookerChain, n_records, every, m2_grid=None, reproject_every=0) -> dict:
+    """Advance `chain` and record the slow observables every `every` sweeps, `n_records` times.
+
+    Returns a dict: names (SLOW_NAMES without m2_peak), values (n_records, len(names)), m2
+    (n_records, len(m2_grid)) m2 at m2_grid, m2_grid, sweeps (n_records,) the chain's sweep count
+    at each record, cpu_s and wall_s of the call. m2_peak is read later (slow_table) from the
+    column where the mean of m2 is largest. `reproject_every` > 0 rebuilds the forces from the
+    wheel amplitudes every that many records.
+    """
+    import time
+
+    from ..network import sweep_on_grid
+
+    n_records = _check.integer("n_records", n_records, minimum=1)
+    every = _check.integer("every", every, minimum=1)
+    reproject_every = _check.integer("reproject_every", reproject_every, minimum=0)
+    grid = DEFAULT_M2_GRID if m2_grid is None else _check.array("m2_grid", m2_grid, np.float64, (None,))
+    g = chain.geometry
+    modes = slow_mode_matrix(g)
+    pa, pb = half_distance_pairs(g)
+    names = SLOW_NAMES[:-1]
+    values = np.empty((n_records, len(names)))
+    m2 = np.empty((n_records, grid.shape[0]))
+    sweeps = np.empty(n_records)
+    t0, c0 = time.perf_counter(), time.process_time()
+    nm = len(MODE_NAMES)
+    for q in range(n_records):
+        chain.sweep(every)
+        if reproject_every and (q + 1) % reproject_every == 0:
+            chain.reproject()
+        f = chain.forces
+        values[q, :nm] = modes @ f
+        values[q, nm] = np.mean((f[pa] - 1.0) * (f[pb] - 1.0)) if pa.size else np.nan
+        gs = sweep_on_grid(chain.network(), grid)
+        values[q, nm + 1] = gs.f_span[0]
+        m2[q] = gs.m2[0]
+        sweeps[q] = chain.sweeps
+    return {"names": names, "values": values, "m2": m2, "m2_grid": grid, "sweeps": sweeps,
+            "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
+
+
+def equilibration_series(n_rows, n_records, every, seed, start="uniform", burn_in=0, m2_grid=None) -> dict:
+    """slow_series of a fresh chain: `start` 'uniform' or 'far' (far_start of lr_bottom, pushed
+    inside to 0.99) or wheel amplitudes; `burn_in` sweeps before the first record (default 0, so
+    the relaxation from the start is recorded). Adds 'start' and, for 'far', 'far' (far_start)."""
+    burn_in = _check.integer("burn_in", burn_in, minimum=0)
+    far = None
+    if isinstance(start, str) and start == "far":
+        far = far_start(snooker_geometry(n_rows))
+        start = far["tau"]
+    chain = snooker_chain(n_rows, seed, start)
+    chain.sweep(burn_in)
+    out = slow_series(chain, n_records, every, m2_grid)
+    out["start"] = "far" if far is not None else ("uniform" if isinstance(start, str) else "given")
+    if far is not None:
+        out["far"] = {k: v for k, v in far.items() if k not in ("tau", "forces", "vertex_forces")}
+    return out
+
+
+def tau_estimate(series, every=1, window=6.0, min_length=50.0, n_batches=20) -> dict:
+    """Integrated autocorrelation time of one observable, in sweeps, with an error and a verdict.
+
+    series : (n_records,) or (n_chains, n_records), recorded every `every` sweeps, all chains
+    equilibrated (cut the burn-in first). Two estimates from the chains pooled about their common
+    mean: Sokal's window on the pooled autocorrelation function (tau, error
+    tau sqrt(2 (2M + 1) / n_total), M the window) and batch means (tau_bm = B var(batch means) /
+    var(x), `n_batches` batches per chain of B records, relative error sqrt(2 / (batches - 1))).
+    Both underestimate when a chain is not >> tau long. reliable: each chain is >= `min_length`
+    tau long, the two estimates agree within 2 errors, and the record spacing resolves tau
+    (tau >= 2 every). Returns tau, tau_err, tau_bm, tau_bm_err, window, length (sweeps per
+    chain), length_over_tau, resolved, reliable, every.
+    """
+    x = _check.array("series", series, np.float64)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2:
+        raise InvalidInputError(f"series: expected shape (n_records,) or (n_chains, n_records), got shape {x.shape}")
+    every = _check.real("every", every, low=0.0, low_open=True)
+    n_chains, n = x.shape
+    if n < 4:
+        raise InvalidInputError(f"series: expected at least 4 values per chain, got {n}")
+    dev = x - x.mean()
+    var = float(np.mean(dev ** 2))
+    length = n * every
+    if var == 0.0:
+        return {"tau": every, "tau_err": 0.0, "tau_bm": every, "tau_bm_err": 0.0, "window": 0, "length": length,
+                "length_over_tau": n, "resolved": False, "reliable": False, "every": every}
+    spec = np.fft.rfft(dev, 2 * n, axis=1)
+    acf = np.fft.irfft(spec * np.conj(spec), axis=1)[:, :n].sum(axis=0)
+    acf = acf / acf[0]
+    tau_rec, m = 1.0, 0
+    for m in range(1, n):
+        tau_rec = 1.0 + 2.0 * acf[1 : m + 1].sum()
+        if m >= window * tau_rec:
+            break
+    tau_rec = max(tau_rec, 1e-12)
+    tau_err_rec = tau_rec * np.sqrt(2.0 * (2 * m + 1) / (n * n_chains))
+    b = max(1, n // n_batches)
+    k = n // b
+    means = dev[:, : k * b].reshape(n_chains, k, b).mean(axis=2).ravel()
+    tau_bm_rec = b * float(np.mean(means ** 2)) / var
+    tau_bm_err_rec = tau_bm_rec * np.sqrt(2.0 / max(means.size - 1, 1))
+    tau, tau_err = every * tau_rec, every * tau_err_rec
+    tau_bm, tau_bm_err = every * tau_bm_rec, every * tau_bm_err_rec
+    resolved = bool(tau_rec >= 2.0)
+    agree = abs(tau_bm - tau) <= 2.0 * np.hypot(tau_err, tau_bm_err)
+    big = max(tau, tau_bm)
+    return {"tau": float(tau), "tau_err": float(tau_err), "tau_bm": float(tau_bm), "tau_bm_err": float(tau_bm_err),
+            "window": int(m), "length": float(length), "length_over_tau": float(length / big), "resolved": resolved,
+            "reliable": bool(resolved and agree and length / big >= min_length), "every": float(every)}
+
+
+def _values_with_peak(runs, peak):
+    return [np.column_stack([r["values"], r["m2"][:, peak]]) for r in runs]
+
+
+def _moving_mean(x, w):
+    if w <= 1:
+        return x
+    c = np.cumsum(np.r_[0.0, x])
+    return (c[w:] - c[:-w]) / w
+
+
+def equilibration_analysis(uniform, far, burn_in_factor=20.0, band=2.0, min_length=50.0, iterations=3) -> dict:
+    """Autocorrelation times, burn-in and two-start agreement from equilibration series.
+
+    uniform, far : lists of equilibration_series results of one rack size (same `every`, same
+    number of records, recorded from sweep `every` on). Procedure: m2_peak is m2 at the grid
+    column where the mean m2 of the uniform runs' second halves is largest. Burn-in: start from
+    half the run; `iterations` times, estimate tau of every observable (tau_estimate) on all
+    chains of both starts after the burn-in and set burn-in = burn_in_factor * tau_max (tau_max
+    over observables, the larger of the window and batch-means values), capped at half the run
+    (then burn_in_ok is False: the run is too short for its own tau). Two-start difference per
+    observable: (mean_far - mean_uniform) / sqrt(err_u^2 + err_f^2) after the burn-in, each
+    error sd sqrt(tau / (records of that start)). Relaxation of the far start: the first sweep at
+    which the moving mean (over max(1, tau / every) records) of each far chain lies within
+    +-band sd_u of the uniform mean (sd_u: of the same moving mean of the uniform runs after
+    burn-in), the largest over far chains (nan: never within the run); start_sigma is the far
+    start's distance from that mean in sd of the raw observable.
+    """
+    if not uniform or not far:
+        raise InvalidInputError("runs: expected at least one uniform and one far run")
+    every = float(uniform[0]["sweeps"][0])
+    n = uniform[0]["values"].shape[0]
+    grid = uniform[0]["m2_grid"]
+    half = np.concatenate([r["m2"][n // 2:] for r in uniform])
+    peak = int(np.argmax(half.mean(axis=0)))
+    names = tuple(uniform[0]["names"]) + ("m2_peak",)
+    u = np.stack(_values_with_peak(uniform, peak))  # (chains, records, observables)
+    f = np.stack(_values_with_peak(far, peak))
+    both = np.concatenate([u, f])
+    burn = n // 2
+    taus = None
+    for _ in range(max(1, iterations)):
+        taus = [tau_estimate(both[:, burn:, k], every, min_length=min_length) for k in range(len(names))]
+        tau_max = max(max(t["tau"], t["tau_bm"]) for t in taus if np.isfinite(t["tau"]))
+        burn = int(min(n // 2, np.ceil(burn_in_factor * tau_max / every)))
+    burn_ok = bool(burn_in_factor * tau_max <= (n // 2) * every)
+    per = {}
+    for k, name in enumerate(names):
+        t = taus[k]
+        tau = max(t["tau"], t["tau_bm"])
+        xu, xf = u[:, burn:, k], f[:, burn:, k]
+        sd_u = float(np.nanstd(xu))
+        err_u = float(np.nanstd(xu) * np.sqrt(tau / every / np.count_nonzero(np.isfinite(xu))))
+        err_f = float(np.nanstd(xf) * np.sqrt(tau / every / np.count_nonzero(np.isfinite(xf))))
+        mu_u, mu_f = float(np.nanmean(xu)), float(np.nanmean(xf))
+        comb = np.hypot(err_u, err_f)
+        w = max(1, int(round(tau / every)))
+        sm_u = np.concatenate([_moving_mean(c, w) for c in xu])
+        sd_sm = float(np.nanstd(sm_u))
+        relax = []
+        for c in f[:, :, k]:
+            sm = _moving_mean(c, w)
+            inside = np.flatnonzero(np.abs(sm - mu_u) <= band * sd_sm)
+            relax.append(float((inside[0] + w) * every) if inside.size else float("nan"))
+        per[name] = {**t, "mean_uniform": mu_u, "err_uniform": err_u, "mean_far": mu_f, "err_far": err_f,
+                     "sd": sd_u, "diff_sigma": float((mu_f - mu_u) / comb) if comb > 0 else float("nan"),
+                     "relax": float(np.max(relax)) if not np.any(np.isnan(relax)) else float("nan"),
+                     "start_sigma": float((f[0, 0, k] - mu_u) / sd_u) if sd_u > 0 else float("nan")}
+    tau_max = max(max(v["tau"], v["tau_bm"]) for v in per.values())
+    slowest = max(per, key=lambda k: max(per[k]["tau"], per[k]["tau_bm"]))
+    return {"observables": per, "names": names, "every": every, "records": n, "sweeps": n * every,
+            "chains_uniform": len(uniform), "chains_far": len(far), "burn_in": burn * every, "burn_in_ok": burn_ok,
+            "tau_max": tau_max, "slowest": slowest, "recommended_burn_in": burn_in_factor * tau_max,
+            "all_reliable": all(v["reliable"] for v in per.values()), "f_peak": float(grid[peak]),
+            "cpu_s": sum(r["cpu_s"] for r in uniform + far), "wall_s": sum(r["wall_s"] for r in uniform + far)}
+
+
+def growth_exponent(n_rows, tau, tau_err) -> dict:
+    """Fit tau = A n^z by weighted least squares in log tau (sigma of log tau = tau_err / tau).
+
+    Returns z, z_err (from the covariance, scaled up by sqrt(chi2/dof) when that exceeds 1), A,
+    chi2, dof. Needs at least 2 sizes (z_err is then the propagated error alone).
+    """
+    n = _check.array("n_rows", n_rows, np.float64, (None,))
+    t = _check.array("tau", tau, np.float64, (n.shape[0],))
+    e = _check.array("tau_err", tau_err, np.float64, (n.shape[0],))
+    if n.shape[0] < 2:
+        raise InvalidInputError(f"n_rows: expected at least 2 sizes, got {n.shape[0]}")
+    sig = np.maximum(e / t, 1e-3)
+    a = np.column_stack([np.ones_like(n), np.log(n)]) / sig[:, None]
+    coef, *_ = np.linalg.lstsq(a, np.log(t) / sig, rcond=None)
+    cov = np.linalg.inv(a.T @ a)
+    resid = (np.log(t) - coef[0] - coef[1] * np.log(n)) / sig
+    dof = n.shape[0] - 2
+    chi2 = float(resid @ resid)
+    scale = max(1.0, np.sqrt(chi2 / dof)) if dof > 0 else 1.0
+    return {"z": float(coef[1]), "z_err": float(np.sqrt(cov[1, 1]) * scale), "A": float(np.exp(coef[0])),
+            "chi2": chi2, "dof": dof}
