@@ -552,7 +552,8 @@ def slow_series(chain: SnookerChain, n_records, every, m2_grid=None, reproject_e
 
     Returns a dict: names (SLOW_NAMES without m2_peak), values (n_records, len(names)), m2
     (n_records, len(m2_grid)) m2 at m2_grid, m2_grid, sweeps (n_records,) the chain's sweep count
-    at each record, cpu_s and wall_s of the call. m2_peak is read later (slow_table) from the
+    at each record, initial and initial_m2 (the same of the state before the first sweep),
+    cpu_s and wall_s of the call. m2_peak is read later (slow_table) from the
     column where the mean of m2 is largest. `reproject_every` > 0 rebuilds the forces from the
     wheel amplitudes every that many records.
     """
@@ -573,19 +574,25 @@ def slow_series(chain: SnookerChain, n_records, every, m2_grid=None, reproject_e
     sweeps = np.empty(n_records)
     t0, c0 = time.perf_counter(), time.process_time()
     nm = len(MODE_NAMES)
+
+    def observe(out, out_m2):
+        f = chain.forces
+        out[:nm] = modes @ f
+        out[nm] = np.mean((f[pa] - 1.0) * (f[pb] - 1.0)) if pa.size else np.nan
+        gs = sweep_on_grid(chain.network(), grid)
+        out[nm + 1] = gs.f_span[0]
+        out_m2[:] = gs.m2[0]
+
+    initial, initial_m2 = np.empty(len(names)), np.empty(grid.shape[0])
+    observe(initial, initial_m2)
     for q in range(n_records):
         chain.sweep(every)
         if reproject_every and (q + 1) % reproject_every == 0:
             chain.reproject()
-        f = chain.forces
-        values[q, :nm] = modes @ f
-        values[q, nm] = np.mean((f[pa] - 1.0) * (f[pb] - 1.0)) if pa.size else np.nan
-        gs = sweep_on_grid(chain.network(), grid)
-        values[q, nm + 1] = gs.f_span[0]
-        m2[q] = gs.m2[0]
+        observe(values[q], m2[q])
         sweeps[q] = chain.sweeps
-    return {"names": names, "values": values, "m2": m2, "m2_grid": grid, "sweeps": sweeps,
-            "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
+    return {"names": names, "values": values, "m2": m2, "m2_grid": grid, "sweeps": sweeps, "initial": initial,
+            "initial_m2": initial_m2, "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
 
 
 def equilibration_series(n_rows, n_records, every, seed, start="uniform", burn_in=0, m2_grid=None) -> dict:
@@ -685,7 +692,7 @@ def equilibration_analysis(uniform, far, burn_in_factor=20.0, band=2.0, min_leng
     which the moving mean (over max(1, tau / every) records) of each far chain lies within
     +-band sd_u of the uniform mean (sd_u: of the same moving mean of the uniform runs after
     burn-in), the largest over far chains (nan: never within the run); start_sigma is the far
-    start's distance from that mean in sd of the raw observable.
+    start's distance from that mean in sd of the raw observable (from far[0]['initial']).
     """
     if not uniform or not far:
         raise InvalidInputError("runs: expected at least one uniform and one far run")
@@ -698,6 +705,8 @@ def equilibration_analysis(uniform, far, burn_in_factor=20.0, band=2.0, min_leng
     u = np.stack(_values_with_peak(uniform, peak))  # (chains, records, observables)
     f = np.stack(_values_with_peak(far, peak))
     both = np.concatenate([u, f])
+    r0 = far[0]
+    start = np.r_[r0["initial"], r0["initial_m2"][peak]] if "initial" in r0 else f[0, 0]
     burn = n // 2
     taus = None
     for _ in range(max(1, iterations)):
@@ -726,7 +735,7 @@ def equilibration_analysis(uniform, far, burn_in_factor=20.0, band=2.0, min_leng
         per[name] = {**t, "mean_uniform": mu_u, "err_uniform": err_u, "mean_far": mu_f, "err_far": err_f,
                      "sd": sd_u, "diff_sigma": float((mu_f - mu_u) / comb) if comb > 0 else float("nan"),
                      "relax": float(np.max(relax)) if not np.any(np.isnan(relax)) else float("nan"),
-                     "start_sigma": float((f[0, 0, k] - mu_u) / sd_u) if sd_u > 0 else float("nan")}
+                     "start_sigma": float((start[k] - mu_u) / sd_u) if sd_u > 0 else float("nan")}
     tau_max = max(max(v["tau"], v["tau_bm"]) for v in per.values())
     slowest = max(per, key=lambda k: max(per[k]["tau"], per[k]["tau_bm"]))
     return {"observables": per, "names": names, "every": every, "records": n, "sweeps": n * every,

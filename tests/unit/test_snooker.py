@@ -199,3 +199,101 @@ def test_pilot_thinning_from_a_measured_tau():
     assert thin == max(1, int(np.ceil(2 * ac["tau_max"])))
     assert 1.0 <= ac["tau_peak"] <= ac["tau_max"] < 50
     assert 1.0 < ac["f_peak"] < 2.5 and ac["m2_peak"] > 0
+
+
+def test_far_start_is_balanced_positive_and_far_in_its_mode():
+    g = sk.snooker_geometry(8)
+    far = sk.far_start(g)
+    fig = far["check"]
+    assert fig["max_residual_rel"] < 1e-12 and abs(fig["mean_force"] - 1.0) < 1e-12
+    assert fig["min_force"] > 0.005  # pushed 1 % inside: every force >= ~0.01
+    np.testing.assert_allclose(sk.balance_residual(g, far["forces"]), 0.0, atol=1e-12)
+    modes = sk.slow_mode_matrix(g) @ far["forces"]
+    k = sk.MODE_NAMES.index("lr_bottom")
+    assert modes[k] == pytest.approx(far["start_value"]) and far["start_value"] == pytest.approx(0.99 * far["vertex_value"])
+    # the uniform start has every left-right mode exactly 0; a typical state has |lr_bottom| ~ 0.05 at n = 8
+    assert np.abs(sk.slow_mode_matrix(g) @ np.ones(g.n_bonds))[:3].max() < 1e-12
+    chain = sk.snooker_chain(8, 0)
+    chain.sweep(2000)
+    typical = abs((sk.slow_mode_matrix(g) @ chain.forces)[k])
+    assert far["start_value"] > 0.25 > 3 * typical
+    # the chain starts exactly there, moves, stays exact, and reproject() keeps the start
+    c = sk.snooker_chain(8, 1, far["tau"])
+    np.testing.assert_allclose(c.forces, far["forces"], rtol=0, atol=1e-15)
+    c.sweep(50)
+    assert c.reproject() < 1e-12 and sk.check_forces(g, c.forces)["min_force"] >= 0
+    # the uniform start is SnookerChain itself, bit for bit
+    a, b = sk.snooker_chain(8, 5), sk.SnookerChain(8, 5)
+    a.sweep(3)
+    b.sweep(3)
+    np.testing.assert_array_equal(a.forces, b.forces)
+    with pytest.raises(InvalidInputError, match="start: expected wheel amplitudes giving forces > 0"):
+        sk.snooker_chain(8, 0, 10 * far["tau"])
+
+
+def test_slow_series_shape_and_values():
+    chain = sk.snooker_chain(7, 2)
+    s = sk.slow_series(chain, n_records=5, every=3)
+    assert s["names"] == sk.SLOW_NAMES[:-1]
+    assert s["values"].shape == (5, len(sk.SLOW_NAMES) - 1) and s["m2"].shape == (5, sk.DEFAULT_M2_GRID.size)
+    np.testing.assert_array_equal(s["sweeps"], [3, 6, 9, 12, 15])
+    assert np.all(np.isfinite(s["values"])) and s["cpu_s"] >= 0
+    # the last record is the chain's current state
+    f = chain.forces
+    np.testing.assert_allclose(s["values"][-1, :5], sk.slow_mode_matrix(chain.geometry) @ f)
+    pa, pb = sk.half_distance_pairs(chain.geometry)
+    assert pa.size > 0
+    # pairs are translates by round(7/2) = 4 diameters (8 radii) with equal orientation
+    mid = sk.bond_midpoints(chain.geometry)
+    np.testing.assert_allclose(np.linalg.norm(mid[pb] - mid[pa], axis=1), 8.0)
+    np.testing.assert_allclose(s["values"][-1, 5], np.mean((f[pa] - 1) * (f[pb] - 1)))
+    from forcechains.network import sweep_on_grid
+    gs = sweep_on_grid(chain.network(), sk.DEFAULT_M2_GRID)
+    assert s["values"][-1, 6] == gs.f_span[0]
+    np.testing.assert_array_equal(s["m2"][-1], gs.m2[0])
+
+
+def _ar1(a, n, rng, chains=1):
+    x = np.empty((chains, n))
+    noise = rng.normal(size=(chains, n))
+    x[:, 0] = noise[:, 0] / np.sqrt(1 - a * a)
+    for t in range(1, n):
+        x[:, t] = a * x[:, t - 1] + noise[:, t]
+    return x
+
+
+def test_tau_estimate_recovers_ar1_and_flags_short_runs():
+    rng = np.random.default_rng(4)
+    a = 0.9  # tau_int = (1 + a) / (1 - a) = 19 records
+    long = sk.tau_estimate(_ar1(a, 40_000, rng, chains=2), every=5)
+    assert long["tau"] == pytest.approx(5 * 19, rel=0.15) and long["tau_bm"] == pytest.approx(5 * 19, rel=0.25)
+    assert abs(long["tau"] - 95) < 3 * long["tau_err"]
+    assert long["reliable"] and long["length_over_tau"] > 1000
+    short = sk.tau_estimate(_ar1(0.99, 2_000, rng), every=1)  # tau = 199, run = 10 tau
+    assert not short["reliable"] and short["length_over_tau"] < 50
+    coarse = sk.tau_estimate(rng.normal(size=4000), every=10)  # white at the record spacing
+    assert not coarse["resolved"] and not coarse["reliable"]
+    with pytest.raises(InvalidInputError, match="series: expected at least 4 values per chain, got 3"):
+        sk.tau_estimate([[1.0, 2.0, 3.0]])
+
+
+def test_growth_exponent_of_a_power_law():
+    n = np.array([10.0, 20.0, 40.0])
+    fit = sk.growth_exponent(n, 3.0 * n ** 2.5, 0.05 * 3.0 * n ** 2.5)
+    assert fit["z"] == pytest.approx(2.5) and fit["A"] == pytest.approx(3.0)
+    assert 0 < fit["z_err"] < 0.2
+
+
+def test_two_starts_converge_to_the_same_means():
+    u = [sk.equilibration_series(6, 1500, 2, np.random.SeedSequence([1, c]), "uniform") for c in range(2)]
+    f = [sk.equilibration_series(6, 1500, 2, np.random.SeedSequence([2, c]), "far") for c in range(2)]
+    assert f[0]["far"]["start_value"] > 0.2
+    an = sk.equilibration_analysis(u, f)
+    obs = an["observables"]
+    assert set(obs) == set(sk.SLOW_NAMES)
+    for name, v in obs.items():
+        assert abs(v["diff_sigma"]) < 4, name
+    lr = obs["lr_bottom"]
+    assert lr["start_sigma"] > 2  # the far start is far in its mode ...
+    assert lr["relax"] < 1000  # ... and relaxes within the run
+    assert an["burn_in_ok"] and an["recommended_burn_in"] == pytest.approx(20 * an["tau_max"])
