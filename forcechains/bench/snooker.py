@@ -232,7 +232,7 @@ def run_equilibration(args):
             "all_reliable": "yes" if an["all_reliable"] else "no", "max|diff|/sigma": max(abs(v["diff_sigma"]) for v in obs.values()),
             "relax_far(lr_bottom)": lr["relax"], "far_start/sd": lr["start_sigma"], "burn_in_used": an["burn_in"],
             "burn_in_ok": "yes" if an["burn_in_ok"] else "no", "rec_burn_in": an["recommended_burn_in"],
-            "study_3000_ok": "yes" if STUDY_BURN_IN >= an["recommended_burn_in"] and an["all_reliable"] else "no",
+            "study_3000_ok": _verdict(an),
         })
         detail[n] = an
     print("snooker equilibration (tau in sweeps; two starts: uniform, far = LP vertex of lr_bottom pushed 1% inside;"
@@ -266,6 +266,15 @@ def run_equilibration(args):
         write_json(args.json, {"equilibration": table, "fits": fits, "wall_s": total_wall,
                                "detail": {str(n): _plain(an) for n, an in detail.items()}})
     return 0
+
+
+def _verdict(an):
+    """Does the study's burn-in cover 20 tau_max? 'no' when the recommended burn-in already exceeds
+    it (a tau from a short run is a lower bound), 'yes' when it does not and every tau is
+    reliable, else 'unknown'."""
+    if an["recommended_burn_in"] > STUDY_BURN_IN:
+        return "no"
+    return "yes" if an["all_reliable"] else "unknown"
 
 
 def _plain(obj):

@@ -297,3 +297,23 @@ def test_two_starts_converge_to_the_same_means():
     assert lr["start_sigma"] > 2  # the far start is far in its mode ...
     assert lr["relax"] < 1000  # ... and relaxes within the run
     assert an["burn_in_ok"] and an["recommended_burn_in"] == pytest.approx(20 * an["tau_max"])
+
+
+def test_bench_equilibration_table_and_json(tmp_path, capsys):
+    import json
+
+    from forcechains.cli import main
+
+    out = tmp_path / "eq.json"
+    rc = main(["bench", "snooker", "--equilibration", "--rows", "6", "7", "--sweeps", "300", "--every", "1",
+               "--chains", "1", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "recommended burn-in = 20 tau_max" in text and "tau = A n^z" in text
+    data = json.loads(out.read_text())
+    rows = data["equilibration"]
+    assert [r["n"] for r in rows] == [6, 7] and rows[0]["sweeps"] == 300
+    assert rows[0]["study_3000_ok"] in ("yes", "no", "unknown")
+    assert {f["observable"] for f in data["fits"]} == set(sk.SLOW_NAMES)
+    assert data["detail"]["6"]["recommended_burn_in"] == pytest.approx(20 * data["detail"]["6"]["tau_max"])
+    assert {"command", "date", "machine", "version"} <= set(data["meta"])
