@@ -157,24 +157,21 @@ def _distribution_panel(hv, histograms, title, xlabel, ylabel, inches):
             color=c, linewidth=1.5))
         curves.append(hv.Scatter((centres[keep], density[keep]), xlabel, ylabel, label=label).opts(color=c, s=10))
     return hv.Overlay(curves).opts(
-        title=title, logy=True, fig_inches=(inches, 0.75 * inches), aspect=1.33, xlim=(0, None),
-        legend_position="bottom_left", fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 8})
+        title=title, logy=True, fig_inches=inches, aspect=1.5, xlim=(0, None),
+        legend_position="right", fontsize={"title": 11, "labels": 11, "ticks": 9, "legend": 8})
 
 
-def force_distribution_figure(histograms, tangential=(), inches=6.0):
-    """Supplementary: P(F/⟨F⟩) on a log-linear plot, one curve per set; with `tangential`, a second
-    panel of P(|F_t|/⟨F_n⟩) for the frictional sets.
+def force_distribution_figure(histograms, component="normal", inches=6.0):
+    """Supplementary: P(F_n/⟨F_n⟩) (component 'normal') or P(|F_t|/⟨F_n⟩) ('tangential') on a
+    log-linear plot, one curve per set.
 
-    histograms, tangential : lists of (label, edges, density)
+    histograms : list of (label, edges, density)
     """
     hv = _hv()
-    normal = _distribution_panel(hv, histograms, "Normal force, MD packings", "F_n / ⟨F_n⟩", "P(F_n / ⟨F_n⟩)",
-                                 inches)
-    if not tangential:
-        return normal
-    tang = _distribution_panel(hv, tangential, "Tangential force, frictional packings", "|F_t| / ⟨F_n⟩",
-                               "P(|F_t| / ⟨F_n⟩)", inches)
-    return hv.Layout([normal, tang]).cols(2).opts(sublabel_format="")
+    if component == "tangential":
+        return _distribution_panel(hv, histograms, "Tangential force, frictional packings", "|F_t| / ⟨F_n⟩",
+                                   "P(|F_t| / ⟨F_n⟩)", inches)
+    return _distribution_panel(hv, histograms, "Normal force, MD packings", "F_n / ⟨F_n⟩", "P(F_n / ⟨F_n⟩)", inches)
 
 
 def universal_figure(curves, fit, reference, inches=5.2):

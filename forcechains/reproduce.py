@@ -516,9 +516,13 @@ def make_figures(directory, inputs, results, universal=None, progress=True):
             if all(n.tangential is not None for n in nets[s2]):
                 tangential.append((_set_title(s2), *force_histogram(nets[s2], bins=50, component="tangential",
                                                                     f_max=3.0)))
-        made["figS_force_distribution"] = figures.save(figures.force_distribution_figure(normal, tangential),
-                                                       directory, "figS_force_distribution")
+        made["figS_force_distribution"] = figures.save(figures.force_distribution_figure(normal), directory,
+                                                       "figS_force_distribution")
         _say(progress, "[figures] figS_force_distribution")
+        if tangential:
+            made["figS_tangential_distribution"] = figures.save(
+                figures.force_distribution_figure(tangential, "tangential"), directory, "figS_tangential_distribution")
+            _say(progress, "[figures] figS_tangential_distribution")
     else:
         notes.append("no packings in the input: Fig. 1, Fig. 2 and P(F/<F>) are not drawn")
     if universal is not None:
@@ -558,8 +562,8 @@ CAPTIONS = {
                      "f_c, A, B (fss.analyse_universal); right, m2(f, N) of one MD set uncollapsed.",
     "figS_collapse_sets": "Supplementary. Each MD set on its own: m2(f, N) (left) and N^{−φ} m2 against "
                           "(f − f_c) N^{1/(2ν)} at that set's own estimate (right).",
-    "figS_force_distribution": "Supplementary. P(F_n/⟨F_n⟩) of the MD packings and, for the frictional sets, "
-                               "P(|F_t|/⟨F_n⟩), log-linear.",
+    "figS_force_distribution": "Supplementary. P(F_n/⟨F_n⟩) of the MD packings, log-linear.",
+    "figS_tangential_distribution": "Supplementary. P(|F_t|/⟨F_n⟩) of the frictional MD packings, log-linear.",
     "figS_drift": "Supplementary. Each estimator's ν and φ against the smallest size kept (the size drift), "
                   "for one MD set and the percolation control; dashed: 4/3 and 1.6 (ν), 43/48 (φ).",
 }

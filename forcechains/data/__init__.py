@@ -127,17 +127,53 @@ def default_ensemble(progress=True) -> str:
 ESTIMATE_BOOTSTRAP = 20  # the explorer's default auto-fit: pressing it reproduces the stored estimate
 
 
-def build_default(source, path, *, packings_per_set=2, bootstrap=ESTIMATE_BOOTSTRAP, progress=False):
+SAMPLE_BITS = 12  # mantissa bits kept of the per-sample m2 in the default file: relative error <= 2^-12
+
+
+def round_samples(table, bits=SAMPLE_BITS):
+    """The table with its per-sample m2 rounded to `bits` mantissa bits (float32), which makes the
+    stored file compress to about two thirds; a relative change <= 2^-bits, far below the
+    sample-to-sample scatter of m2."""
+    from dataclasses import replace
+
+    if table.samples is None:
+        return table
+    mask = np.uint32((0xFFFFFFFF << (23 - bits)) & 0xFFFFFFFF)
+    half = np.uint32(1 << (22 - bits))  # round to nearest, not towards zero
+
+    def rounded(a):
+        u = np.asarray(a, np.float32).view(np.uint32)
+        return ((u + half) & mask).view(np.float32).astype(np.float64)
+
+    return replace(table, samples=tuple(rounded(a) for a in table.samples))
+
+
+def crop_thresholds(table, f_min, f_max):
+    """The table on the thresholds f_min <= f <= f_max only (per-sample spanning thresholds kept)."""
+    from dataclasses import replace
+
+    keep = (table.f >= f_min - 1e-12) & (table.f <= f_max + 1e-12)
+    if keep.sum() < 2:
+        raise InvalidInputError(f"f_range: expected at least 2 thresholds of {table.set_name!r} in "
+                                f"[{f_min}, {f_max}], got {int(keep.sum())}")
+    samples = None if table.samples is None else tuple(a[:, keep] for a in table.samples)
+    return replace(table, f=table.f[keep], m2=table.m2[:, keep], m2_err=table.m2_err[:, keep], samples=samples)
+
+
+def build_default(source, path, *, packings_per_set=1, f_range=(0.5, 2.5), bootstrap=ESTIMATE_BOOTSTRAP,
+                  progress=False):
     """Write the explorer's default file from a study: every m2 table, a few packings, the estimates.
 
     source : an HDF5 file with m2 tables (a `forcechains reproduce` tables.h5, a sweep or a batch
         job file), and packings for the sets that have them
     path : output file (must not exist); written under a temporary name and renamed at the end
     packings_per_set : the first packings of each set with packings, for the packing view
+    f_range : (f_min, f_max), the thresholds kept (the transition and its tails; outside, m2
+        holds nothing the collapse or the estimators use), or None for all
     bootstrap : replicas of the stored estimates (fss.analyse, rng 0, the library's window)
 
-    Tables are stored in float32 (m2, errors, per-sample m2 and f_span; about 7 significant
-    digits), so the file stays small; the estimates under /estimates/<table> (attributes phi, nu,
+    Tables are stored on f_range in float32 (m2, errors, per-sample m2 and f_span; about 7 significant
+    digits; the per-sample m2 rounded to SAMPLE_BITS mantissa bits), so the file stays small; the estimates under /estimates/<table> (attributes phi, nu,
     f_c, x_max, S, converged, source) are computed from the stored float32 tables themselves, so
     the explorer's auto-fit with `bootstrap` replicas gives the same numbers.
     Returns the path.
@@ -165,7 +201,9 @@ def build_default(source, path, *, packings_per_set=2, bootstrap=ESTIMATE_BOOTST
     try:
         with open_store(tmp, "a") as f:
             for name in sorted(tables):
-                write_table(f, tables[name], provenance={"source": os.path.abspath(os.fspath(source))},
+                table = round_samples(tables[name] if f_range is None else crop_thresholds(tables[name], *f_range))
+                write_table(f, table, provenance={"source": os.path.abspath(os.fspath(source)),
+                                                  "f_range": None if f_range is None else list(f_range)},
                             dtype=np.float32)
             for s, packs in sorted(packings.items()):
                 for k, p in enumerate(packs):

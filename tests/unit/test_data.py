@@ -27,7 +27,7 @@ def default(source):
 
 
 def test_default_keeps_every_table_in_float32_and_the_first_packings(source, default):
-    out = default
+    out = default  # packings_per_set=2 here; the shipped default keeps 1
     with open_store(str(source)) as f:
         before = read_tables(f)
     with open_store(out) as f:
@@ -38,8 +38,10 @@ def test_default_keeps_every_table_in_float32_and_the_first_packings(source, def
         assert f["tables/percolation_triangular/groups_000"].dtype.kind == "i"
     assert sorted(after) == sorted(before)
     for name, t in before.items():
+        keep = (t.f >= 0.5 - 1e-12) & (t.f <= 2.5 + 1e-12)  # the default f_range
+        np.testing.assert_array_equal(after[name].f, t.f[keep])
         for a, b in zip(t.samples, after[name].samples):
-            np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-30)
+            np.testing.assert_allclose(b, a[:, keep], rtol=2.0 ** -12, atol=1e-30)
         for a, b in zip(t.groups, after[name].groups):
             np.testing.assert_array_equal(a, b)
 
