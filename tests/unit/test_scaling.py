@@ -284,15 +284,17 @@ def test_universal_bootstrap_replicas_restart_from_a_local_grid(noisy):
     assert moved > 0
 
 
-def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble():
-    # The shipped default ensemble (12 packings of 2000 grains, 4 sizes) once sent the polish to
-    # nu = 12.6 and f_c = 2.6, in the tail where m2 ~ 0 collapses trivially.
+def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble(tmp_path):
+    # A small ensemble (6 packings of 600 grains, 4 sizes) like the one that once sent the polish
+    # to nu = 12.6 and f_c = 2.6, in the tail where m2 ~ 0 collapses trivially.
     from forcechains import io
-    from forcechains.data import default_ensemble
+    from forcechains.data import build_ensemble
     from forcechains.scaling import NU_BOX, PHI_BOX, _fc_range
 
-    with io.open_store(default_ensemble()) as f:
-        table = io.read_tables(f)["hertz_p1e-02_d0.20_n2000"]
+    path = build_ensemble(tmp_path / "small.h5", sets=({"law": "hertz", "pressure": 1e-2, "polydispersity": 0.2},),
+                          n_particles=600, count=6, levels=4, seed=2006)
+    with io.open_store(path) as f:
+        table = io.read_tables(f)["hertz_p1e-02_d0.20_n600"]
     fit = scaling.fit_collapse(table, bootstrap=0, systematics=False)
     lo, hi, _ = _fc_range(table, 0)
     assert NU_BOX[0] <= fit.nu <= NU_BOX[1] and PHI_BOX[0] <= fit.phi <= PHI_BOX[1]
