@@ -12,6 +12,7 @@ BENCHES = (
     "sweep",
     "app",
     "page",
+    "lammps",
 )
 
 
