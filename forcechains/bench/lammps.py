@@ -309,7 +309,7 @@ def run_forcechains(n, pressure, d, seed, rtol, ptol, work, time_limit):
 
 
 def run_lammps(python, n, pressure, d, seed, rtol, ptol, work, time_limit, pair="gran/hertz/history",
-               max_steps=1_000_000):
+               max_steps=1_000_000, dt_factor=0.45):
     """One LAMMPS child (DRIVER) from forcechains' initial state; timing and packing_stats."""
     from ..packing import initial_state
 
@@ -325,7 +325,7 @@ def run_lammps(python, n, pressure, d, seed, rtol, ptol, work, time_limit, pair=
     k = mean_stiffness_lammps(pressure)
     cfg = {"data": tag + ".data", "log": tag + ".log", "dump": tag + ".dump", "result": tag + ".result.json",
            "n": n, "p_target": lammps_pressure(pressure), "residual_tol": rtol, "pressure_tol": ptol,
-           "pair": pair, "skin": 0.15, "dt": 0.1 * 0.45 / math.sqrt(k), "max_steps": max_steps,
+           "pair": pair, "skin": 0.15, "dt": 0.1 * dt_factor / math.sqrt(k), "max_steps": max_steps,
            "max_box_iterations": 200, "area_grains": float(np.pi * np.sum((radii / 2.0) ** 2))}
     with open(tag + ".json", "w") as fh:
         json.dump(cfg, fh)
@@ -378,8 +378,9 @@ def run(args):
     p, d, rtol, ptol = args.pressure, args.polydispersity, args.residual_tol, args.pressure_tol
     cold = numba_cache_files() == 0
     # warm-ups (not timed): numba cache of forcechains, page cache of liblammps
-    run_forcechains(200, p, d, 0, rtol, ptol, work, args.time_limit)
-    run_lammps(python, 200, p, d, 0, rtol, ptol, work, args.time_limit, args.pair)
+    warm = min(200, min(args.n))
+    run_forcechains(warm, p, d, 0, rtol, ptol, work, args.time_limit)
+    run_lammps(python, warm, p, d, 0, rtol, ptol, work, args.time_limit, args.pair)
     print(f"# p = {p:.6g} (forcechains, E') = {lammps_pressure(p):.6g} (LAMMPS, K<D>); d = {d}; "
           f"tolerances: residual {rtol:g}, pressure {ptol:g}; pair {args.pair}; "
           f"numba cache {'cold before the warm-up run' if cold else 'warm'}; workdir {work}", flush=True)
