@@ -177,6 +177,7 @@ def minimise(ftol):
     fmean = 2.0 * a * p / nc if nc > 0 and p > 0 else a * pt / n   # <F> ~ 2 A p_2D / (N_c <l>), <l> ~ 1
     return p, fmax, fmean
 
+t_loop = time.perf_counter()
 log = []
 jammed = []          # (phi, (p / pt)^(2/3)) of jammed states
 phi_low = None       # largest unjammed area fraction
@@ -215,7 +216,8 @@ for it in range(cfg["max_box_iterations"]):
     s = math.sqrt(phi / new)
     lmp.command("change_box all x scale %r y scale %r remap" % (s, s))
 lmp.command("write_dump all custom %s id x y diameter modify sort id format float %%.17g" % cfg["dump"])
-json.dump({"log": log, "steps": lmp.extract_global("ntimestep"), "box_iterations": len(log),
+loop_s = time.perf_counter() - t_loop
+json.dump({"log": log, "steps": lmp.extract_global("ntimestep"), "box_iterations": len(log), "loop_s": loop_s,
            "p": p, "fmax_over_F": fmax / fmean, "converged": err <= ptol and fmax <= rtol * fmean},
           open(cfg["result"], "w"))
 lmp.close()
@@ -303,6 +305,7 @@ def run_forcechains(n, pressure, d, seed, rtol, ptol, work, time_limit):
         with io.open_store(out) as f:
             (_, _, packing), = list(io.read_packings(f))
         row.update(_judge(packing.positions, packing.radii, packing.box_length, pressure))
+        row["inner_wall_s"] = float(packing.info.get("wall_s", math.nan))  # minimize_enthalpy's wall time
         row["steps"] = int(packing.info.get("iterations", 0))
         row["newton_iterations"] = int(packing.info.get("newton_iterations", 0))
     return row
@@ -337,7 +340,7 @@ def run_lammps(python, n, pressure, d, seed, rtol, ptol, work, time_limit, pair=
             res = json.load(fh)
         x, r, length = read_dump(cfg["dump"])
         row.update(_judge(x, r, length, pressure))
-        row.update(steps=int(res["steps"]), box_iterations=int(res["box_iterations"]),
+        row.update(steps=int(res["steps"]), box_iterations=int(res["box_iterations"]), inner_wall_s=res["loop_s"],
                    lammps_pressure=res["p"], lammps_converged=bool(res["converged"]))
     return row
 
@@ -397,11 +400,14 @@ def run(args):
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     summary = summarise(rows)
-    columns = ["n", "code", "runs", "wall_s", "cpu_s", "rss_mb", "kb_per_grain", "area_fraction", "pressure",
-               "residual", "ratio_wall", "ratio_cpu", "growth_wall", "growth_cpu"]
+    columns = ["n", "code", "runs", "wall_s", "cpu_s", "inner_wall_s", "rss_mb", "kb_per_grain",
+               "kb_per_grain_marginal", "area_fraction", "pressure", "residual", "ratio_wall", "ratio_cpu",
+               "growth_wall", "growth_cpu", "phi_difference"]
     print_table(summary, columns)
-    print("# medians over seeds; ratio = LAMMPS / forcechains (same N); growth = cost at this N / cost at "
-          f"the smallest N ({min(args.n)}) of the same code")
+    print("# medians over seeds (residual: the worst); inner_wall_s = the minimisation alone (forcechains: "
+          "minimize_enthalpy; LAMMPS: the FIRE/box loop); ratio = LAMMPS / forcechains (same N); growth = "
+          f"cost at this N / cost at the smallest N ({min(args.n)}) of the same code; kb_per_grain_marginal = "
+          "(RSS - RSS at the smallest N) / (N - smallest N); phi_difference = phi_LAMMPS / phi_forcechains - 1")
     if args.json:
         write_json(args.json, {"bench": "lammps", "pressure": p, "lammps_pressure": lammps_pressure(p),
                                "polydispersity": d, "residual_tol": rtol, "pressure_tol": ptol,
@@ -422,7 +428,8 @@ def summarise(rows):
             if not rs:
                 continue
             med = {k: statistics.median(r[k] for r in rs)
-                   for k in ("wall_s", "cpu_s", "rss_mb", "kb_per_grain", "area_fraction", "pressure")}
+                   for k in ("wall_s", "cpu_s", "inner_wall_s", "rss_mb", "kb_per_grain", "area_fraction",
+                             "pressure")}
             med["residual"] = max(r["residual"] for r in rs)
             out.append({"n": n, "code": code, "runs": len(rs), **med})
     by = {(r["n"], r["code"]): r for r in out}
@@ -435,6 +442,7 @@ def summarise(rows):
         if base and r["n"] != ns[0]:
             r["growth_wall"] = r["wall_s"] / base["wall_s"]
             r["growth_cpu"] = r["cpu_s"] / base["cpu_s"]
+            r["kb_per_grain_marginal"] = (r["rss_mb"] - base["rss_mb"]) * 1024.0 / (r["n"] - ns[0])
         if lm and fc and r["code"] == "lammps":
             r["phi_difference"] = lm["area_fraction"] / fc["area_fraction"] - 1.0
     return out
