@@ -185,7 +185,8 @@ err = math.inf
 tol_used = None
 p = fmean = 0.0
 for it in range(cfg["max_box_iterations"]):
-    rel = max(rtol, min(1e-3, 1e-2 * err))
+    # at the target pressure the next minimisation is the full-tolerance one
+    rel = rtol if err <= ptol else max(rtol, min(1e-3, 1e-2 * err))
     # force scale: <F> of the last jammed state, else the <F> expected at the target pressure
     scale = fmean if it and p >= 1e-2 * pt else box() ** 2 * pt / n
     p, fmax, fmean = minimise(rel * scale)
@@ -404,7 +405,7 @@ def run(args):
                "kb_per_grain_marginal", "area_fraction", "pressure", "residual", "ratio_wall", "ratio_cpu",
                "growth_wall", "growth_cpu", "phi_difference"]
     print_table(summary, columns)
-    print("# medians over seeds (residual: the worst); inner_wall_s = the minimisation alone (forcechains: "
+    print("# medians over the converged runs of each (N, code) (residual: the worst); inner_wall_s = the minimisation alone (forcechains: "
           "minimize_enthalpy; LAMMPS: the FIRE/box loop); ratio = LAMMPS / forcechains (same N); growth = "
           f"cost at this N / cost at the smallest N ({min(args.n)}) of the same code; kb_per_grain_marginal = "
           "(RSS - RSS at the smallest N) / (N - smallest N); phi_difference = phi_LAMMPS / phi_forcechains - 1")
@@ -424,7 +425,8 @@ def summarise(rows):
     ns = sorted({r["n"] for r in rows})
     for n in ns:
         for code in ("lammps", "forcechains"):
-            rs = [r for r in rows if r["n"] == n and r["code"] == code and r["returncode"] == 0]
+            rs = [r for r in rows if r["n"] == n and r["code"] == code and r["returncode"] == 0
+                  and r.get("lammps_converged", True)]
             if not rs:
                 continue
             med = {k: statistics.median(r[k] for r in rs)
