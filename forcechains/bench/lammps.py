@@ -17,7 +17,7 @@ against the area fraction, Hertz's p ~ (phi - phi_c)^(3/2)), until the state mee
 two tolerances as forcechains: |p / p_target - 1| <= ptol after a minimisation with
 ftol = rtol * <F>, <F> = 2 A p_2D / N_contacts (distance of a contact taken as one mean
 diameter). Intermediate minimisations stop at ftol = max(rtol, min(1e-3, 1e-2 |p / p_target - 1|
-of the previous one)) <F>. Pair style gran/hertz/history with Kn = 1 and Kt = gamma_n = gamma_t
+of the previous one)) <F> (rtol <F> once the pressure is within ptol). Pair style gran/hertz/history with Kn = 1 and Kt = gamma_n = gamma_t
 = xmu = 0 (or pair granular: hertz 1 0, tangential linear_nohistory 0 0): F = Kn sqrt(R_eff)
 delta^(3/2), no damping, no tangential force. Unit masses (like forcechains' FIRE), time step
 dt = dt_max / tmax with dt_max = 0.45 / sqrt(<dF/d delta>) at the target (forcechains' dt_factor).
