@@ -17,6 +17,9 @@ INTRO = ("# Benchmarks\n\nSpeed against error, as measured by `forcechains bench
          "baseline measured in the same process; wall times on a shared machine vary, ratios less.\n")
 
 
+MAX_TEXT = 300  # characters of a non-table value shown on the page
+
+
 def _cell(v):
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -31,7 +34,7 @@ def _rows_table(rows):
     cols = []
     for r in rows:
         cols += [k for k in r if k not in cols]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines = ["| " + " | ".join(c.replace("|", "/") for c in cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(_cell(r.get(c)).replace("|", "/") for c in cols) + " |" for r in rows]
     return lines
 
@@ -50,7 +53,8 @@ def section(name, payload) -> list[str]:
         if isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
             lines += [f"**{key}**", ""] + _rows_table(value) + [""]
         else:
-            scalars.append(f"- {key}: {_cell(value)}")
+            text = _cell(value)
+            scalars.append(f"- {key}: {text if len(text) <= MAX_TEXT else text[:MAX_TEXT] + ' … (see the JSON)'}")
     return lines + scalars + [""]
 
 
