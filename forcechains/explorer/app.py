@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 
+import holoviews as hv
 import numpy as np
 import panel as pn
 
@@ -34,6 +35,7 @@ from .ensemble import HIST_BINS
 from .state import ExplorerState
 
 pn.extension(notifications=False)
+SIDEBAR_WIDTH = 330
 
 TIMING = os.environ.get("FORCECHAINS_APP_TIMING") == "1"  # `forcechains bench app` reads these lines
 DEFAULT_BOOTSTRAP = 20
@@ -70,46 +72,47 @@ class Explorer:
                                                          width=280, css_classes=["level-select"])
         self.piece_select = pn.widgets.Select.from_param(s.param.piece, label="Piece", width=280,
                                                          css_classes=["piece-select"])
-        self.f_slider = pn.widgets.FloatSlider.from_param(s.param.threshold, label="f / ⟨F⟩ (keep F > f)",
-                                                          start=0.0, end=4.0, step=0.01, width=280,
-                                                          css_classes=["f-slider"])
+        self.f_slider = self._slider(s.param.threshold, label="f / ⟨F⟩ (keep F > f)", width=280,
+                                     css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
         self.preparing = pn.pane.HTML("", width=280, height=22, css_classes=["fc-preparing"])
-        self.info = pn.pane.HTML("", css_classes=["info"], width=640, min_height=44)
+        self.info = pn.pane.HTML("", css_classes=["info"], sizing_mode="stretch_width", min_height=44)
         self.packing = views.PackingFigure(backend=backend)
-        self.packing_pane = pn.pane.Bokeh(self.packing.fig, css_classes=["packing-pane"], visible=False)
+        # Visibility is toggled on a wrapper: toggling it on the Bokeh pane makes Panel copy the
+        # figure's (template-styled) properties back into the pane, which fails on its stylesheets.
+        self.packing_bokeh = pn.pane.Bokeh(self.packing.fig, sizing_mode="stretch_both", min_height=400)
+        self.packing_pane = pn.Column(self.packing_bokeh, css_classes=["packing-pane"], visible=False,
+                                      sizing_mode="stretch_both", min_height=400)
         self.bonds = None
         self._bonds_of = None
 
-        self.m2_fig, self.m2_src, self.m2_marker = views.m2_figure(backend=backend)
-        self.pf_fig, self.pf_src, self.pf_marker = views.hist_figure(backend=backend)
-        self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], width=520)
-        self.m2_pane = pn.pane.Bokeh(self.m2_fig)
-        self.pf_pane = pn.pane.Bokeh(self.pf_fig)
+        # m2(f) and P(F): HoloViews DynamicMaps fed by Pipes; the dashed threshold markers (VLine)
+        # have their own Pipe, so a threshold step re-sends only the marker position.
+        self.m2_pipe = hv.streams.Pipe(data=views.empty_m2())
+        self.pf_pipe = hv.streams.Pipe(data=views.empty_hist())
+        self.marker_pipe = hv.streams.Pipe(data=float(s.threshold))
+        self.m2_pane = pn.pane.HoloViews(self._m2_plot(), sizing_mode="stretch_width", css_classes=["m2-pane"])
+        self.pf_pane = pn.pane.HoloViews(self._pf_plot(), sizing_mode="stretch_width", css_classes=["pf-pane"])
+        self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], sizing_mode="stretch_width")
 
-        self.phi_slider = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ", start=0.0, end=2.0, step=0.005,
-                                                            width=240, css_classes=["phi-slider"])
-        self.nu_slider = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν", start=0.3, end=5.0, step=0.01,
-                                                           width=240, css_classes=["nu-slider"])
-        self.fc_slider = pn.widgets.FloatSlider.from_param(s.param.f_c, label="f_c / ⟨F⟩", start=0.0, end=4.0,
-                                                           step=0.005, width=240, css_classes=["fc-slider"])
-        self.xmax_slider = pn.widgets.FloatSlider.from_param(s.param.x_max, label="window |x| ≤ x_max", start=0.1,
-                                                             end=max(10.0, s.x_max), step=0.05, width=240,
-                                                             css_classes=["xmax-slider"])
-        self.quality_pane = pn.pane.HTML("", css_classes=["quality"], width=620)
+        self.phi_slider = self._slider(s.param.phi, label="φ", width=240, css_classes=["phi-slider"])
+        self.nu_slider = self._slider(s.param.nu, label="ν", width=240, css_classes=["nu-slider"])
+        self.fc_slider = self._slider(s.param.f_c, label="f_c / ⟨F⟩", width=240, css_classes=["fc-slider"])
+        self.xmax_slider = self._slider(s.param.x_max, label="window |x| ≤ x_max", width=240,
+                                        css_classes=["xmax-slider"])
+        self.quality_pane = pn.pane.HTML("", css_classes=["quality"], sizing_mode="stretch_width")
         self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
         self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                              width=140, css_classes=["bootstrap-input"])
         self.fit_button.on_click(self._start_fit)
-        self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], width=620)
+        self.fit_pane = pn.pane.HTML("", css_classes=["fit-result"], sizing_mode="stretch_width")
         self.csv_download = pn.widgets.FileDownload(callback=self._collapsed_csv, filename="collapse.csv",
                                                     label="Download collapsed table (CSV)", button_type="default",
                                                     width=260, css_classes=["csv-download"])
-        self.collapse_pane = pn.pane.Bokeh(None, css_classes=["collapse-pane"])
-        self.collapse_src = []
-        self.collapse_window = None
-        self.collapse_note = pn.pane.HTML("", width=620, css_classes=["collapse-note"])
+        self.collapse_pane = pn.pane.HoloViews(None, css_classes=["collapse-pane"], sizing_mode="stretch_width")
+        self.collapse_pipe = None  # the Pipe of the collapse DynamicMap shown (one per table)
+        self.collapse_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["collapse-note"])
 
         self._build_universal_widgets()
 
@@ -119,10 +122,39 @@ class Explorer:
         s.param.watch(self._on_threshold, ["threshold"])
         s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
         s.param.watch(self._on_message, ["message"])
-        s.param.watch(self._on_fit_reset, ["fit"])
+        s.param.watch(self._on_fit_reset, ["fit", "estimate"])
         s.param.watch(self._on_ready, ["ready"])
         if path:
             self.open(path)
+
+    @staticmethod
+    def _slider(parameter, **kw):
+        """A FloatSlider over a parameter: its range is the parameter's softbounds, its step the
+        parameter's step, and it follows the softbounds when the state widens them (Panel follows
+        only `bounds`)."""
+        widget = pn.widgets.FloatSlider.from_param(parameter, **kw)
+        owner, name = parameter.owner, parameter.name
+
+        def follow(event):
+            start, end = owner.param[name].get_soft_bounds()
+            widget.param.update(start=start, end=end)
+        owner.param.watch(follow, [name], what="softbounds")
+        return widget
+
+    def _m2_plot(self):
+        marker = hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
+            color="#111111", line_dash="dashed", line_width=1.5)
+        curves = hv.DynamicMap(views.m2_element, streams=[self.m2_pipe])
+        return (curves * marker).opts(hv.opts.Overlay(**views._common(
+            "m2", self.backend, height=340, xlabel="f / ⟨F⟩", ylabel="m₂(f)  (largest cluster excluded, per bond)",
+            legend_position="top_right")))
+
+    def _pf_plot(self):
+        marker = hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
+            color="#111111", line_dash="dashed", line_width=1.5)
+        hist = hv.DynamicMap(views.hist_element, streams=[self.pf_pipe])
+        return (hist * marker).opts(hv.opts.Overlay(**views._common(
+            "pf", self.backend, height=280, logy=True, xlabel="F / ⟨F⟩", ylabel="P(F / ⟨F⟩)", legend_position="top_right")))
 
     # ------------------------------------------------------------------ file
     def _on_open(self, event):
@@ -238,7 +270,7 @@ class Explorer:
         self._bonds_of = self._selection_key()
         mean = float(network.force.mean()) if network.n_contacts else 1.0
         top = float(network.force.max() / mean) if network.n_contacts else 1.0
-        self.f_slider.end = round(max(1.0, min(top, 8.0)), 2)
+        s.param.threshold.softbounds = (0.0, round(max(1.0, min(top, 8.0)), 2))  # the slider follows
         kind = "periodic cell" if network.periodic else "open piece"
         self.size_note.object = (f"<small>this sample: {kind}, {network.n_nodes} grains, N = {network.n_contacts} bonds,"
                                  f" ⟨F⟩ = {mean:.4g} (force units of the file)</small>")
@@ -264,8 +296,7 @@ class Explorer:
             self.packing.set_colours(colours)
             self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
                                                self._f_span())
-            self.m2_marker.location = s.threshold
-            self.pf_marker.location = s.threshold
+            self.marker_pipe.send(float(s.threshold))
         _timing("threshold", t0)
 
     def _f_span(self):
@@ -275,94 +306,77 @@ class Explorer:
     def _rebuild_m2(self):
         s = self.state
         notes = []
-        self._sweep = None
+        data = views.empty_m2()
         if s.has_packing:
-            self._sweep = s.sample_sweep()
-            self.m2_src["sample"].data = views.step_columns(self._sweep.thresholds, self._sweep.observable())
-        else:
-            self.m2_src["sample"].data = {"f": [], "m2": []}
+            sweep = s.sample_sweep()
+            step = views.step_columns(sweep.thresholds, sweep.observable())
+            data.update(sample_f=step["f"], sample_m2=step["m2"])
         table = s.table()
         if table is None:
-            self.m2_src["mean"].data = {"f": [], "m2": []}
-            self.m2_src["band"].data = {"f": [], "lo": [], "hi": []}
             notes.append(s.ensemble.no_sweeps_message if s.ensemble is not None else "")
         else:
             q = s.size_index()
             q = len(table.sizes) - 1 if q is None else q
             m, e = table.m2[q], table.m2_err[q]
-            self.m2_src["mean"].data = {"f": table.f, "m2": m}
-            self.m2_src["band"].data = {"f": table.f, "lo": m - e, "hi": m + e}
+            data.update(f=table.f, m2=m, lo=m - e, hi=m + e)
             n_samples = "?" if table.samples is None else table.samples[q].shape[0]
             notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
-        self.m2_fig.title.text = f"m₂(f) · {s.set_name or ''}"
         if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
-            bins = HIST_BINS
-            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, bins)
-            self.pf_src["normal"].data = views.hist_columns(edges, density)
-            tangential = s.ensemble.force_histogram(s.set_name, bins, component="tangential")
-            self.pf_src["tangential"].data = (views.hist_columns(tangential[0], tangential[1]) if tangential is not None
-                                              else {"left": [], "right": [], "top": [], "bottom": []})
-            self.pf_fig.title.text = f"P(F/⟨F⟩) · {s.set_name} · {n_pack} packings"
+            edges, density, n_pack = s.ensemble.force_histogram(s.set_name, HIST_BINS)
+            tangential = s.ensemble.force_histogram(s.set_name, HIST_BINS, component="tangential")
+            hist = views.hist_data(edges, density, None if tangential is None else tangential[1])
+            notes.append(f"P(F/⟨F⟩) below: set {s.set_name}, {n_pack} packings")
         else:
-            for src in self.pf_src.values():
-                src.data = {"left": [], "right": [], "top": [], "bottom": []}
+            hist = views.empty_hist()
+        self.m2_pipe.send(data)
+        self.pf_pipe.send(hist)
         self.m2_note.object = "<br>".join(notes)
 
     # ------------------------------------------------------------------ the collapse
     def _rebuild_collapse(self):
+        """A new collapse DynamicMap (its Pipe, legend and colours) for the selected set's table."""
         s = self.state
         table = s.table()
         if table is None:
             self.collapse_pane.object = None
-            self.collapse_src = []
+            self.collapse_pipe = None
             self.collapse_note.object = s.ensemble.no_sweeps_message if s.ensemble else ""
             self.quality_pane.object = ""
             return
-        fig, points, lines, self.collapse_window = views.collapse_figure(table.sizes, backend=self.backend)
-        self.collapse_src = [points, lines]
-        fig.title.text = f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
+        sizes, title = table.sizes, f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
+        pipe = hv.streams.Pipe(data=self._collapse_frame())
+        dmap = hv.DynamicMap(lambda data: views.collapse_element(
+            data, sizes, "x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "y = N^(−φ) · m₂"), streams=[pipe])
+        self.collapse_pipe = pipe
         self.collapse_note.object = ""
-        self.collapse_pane.object = fig
+        self.collapse_pane.object = dmap.opts(hv.opts.Overlay(**views._common(
+            "collapse", self.backend, height=480, title=title, legend_position="top_right")))
         self._on_collapse()
+
+    def _collapse_frame(self):
+        s = self.state
+        x, y, dy, idx = s.collapsed()
+        return views.collapse_frame(x, y, dy, idx, len(s.table().sizes), s.x_max)
 
     def _on_collapse(self, *events):
         s = self.state
-        if not self.collapse_src or s.table() is None:
+        if self.collapse_pipe is None or s.table() is None:
             return
         t0 = time.perf_counter()
         try:
-            x, y, dy, idx = s.collapsed()
+            frame = self._collapse_frame()
         except ForceChainsError as exc:
             s.message = str(exc)
             return
-        points, lines = views.collapse_data(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(idx),
-                                            len(s.table().sizes))
         quality, why = s.quality()
         with pn.io.hold():
-            src_points, src_lines = self.collapse_src
-            if events and len(src_points.data["x"]) == len(points["x"]):  # same table: colours stay
-                src_points.data.update(x=points["x"], y=points["y"], lo=points["lo"], hi=points["hi"])
-                src_lines.data.update(xs=lines["xs"], ys=lines["ys"])
-            else:
-                src_points.data = points
-                src_lines.data = lines
-            self.collapse_window.left = -s.x_max
-            self.collapse_window.right = s.x_max
-            self._collapse_ranges(points, s.x_max, events)
+            self.collapse_pipe.send(frame)
             text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
             self.quality_pane.object = (
                 f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
                 f" S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, f_c = {s.f_c:.4f} ⟨F⟩"
             )
         _timing("collapse", t0)
-
-    def _collapse_ranges(self, points, x_max, events):
-        """Follow the window in x and the points inside it in y; a phi step only moves y."""
-        x0, x1, y0, y1 = views.collapse_view_range(points, x_max)
-        fig = self.collapse_pane.object
-        if not events or any(e.name == "x_max" for e in events) or fig.x_range.start != x0:
-            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
-        fig.y_range.update(start=y0, end=y1)
 
     def _start_fit(self, event):
         s = self.state
@@ -388,29 +402,20 @@ class Explorer:
             self.fit_pane.object = f"fit failed: {err}"
             _log_error(err)
             return
-        for slider, value in ((self.phi_slider, fit.phi), (self.nu_slider, fit.nu), (self.fc_slider, fit.fc)):
-            if not np.isfinite(value):
-                continue
-            if value > slider.end:  # keep the result on the slider's track
-                slider.end = float(np.ceil(value * 1.25 * 10) / 10)
-            if value < slider.start:
-                slider.start = float(np.floor(value * 10) / 10)
-        s.apply_fit(fit)
+        s.apply_fit(fit)  # widens the sliders' softbounds to hold the result
         self.fit_pane.object = _fit_html(fit, bootstrap, wall)
 
     def _on_fit_reset(self, *events):
         if self.state.fit is None and "fit-running" not in str(self.fit_pane.object):
-            self.fit_pane.object = ""
+            self.fit_pane.object = _estimate_html(self.state.estimate)
 
     # ------------------------------------------------------------------ the universal collapse
     def _build_universal_widgets(self):
         s = self.state
         self.u_sets = pn.widgets.MultiChoice.from_param(s.param.universal_sets, label="Tables in the universal collapse",
-                                                        width=600, css_classes=["u-sets"])
-        self.u_phi = pn.widgets.FloatSlider.from_param(s.param.phi, label="φ (common)", start=0.0, end=2.0, step=0.005,
-                                                       width=240, css_classes=["uphi-slider"])
-        self.u_nu = pn.widgets.FloatSlider.from_param(s.param.nu, label="ν (common)", start=0.3, end=5.0, step=0.01,
-                                                      width=240, css_classes=["unu-slider"])
+                                                        sizing_mode="stretch_width", css_classes=["u-sets"])
+        self.u_phi = self._slider(s.param.phi, label="φ (common)", width=240, css_classes=["uphi-slider"])
+        self.u_nu = self._slider(s.param.nu, label="ν (common)", width=240, css_classes=["unu-slider"])
         self.u_adjust = pn.widgets.Select(label="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
         self.u_fc = pn.widgets.FloatSlider(label="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
                                            css_classes=["ufc-slider"])
@@ -423,11 +428,11 @@ class Explorer:
         self.u_fit_button.on_click(self._start_universal_fit)
         self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                                width=140, css_classes=["ubootstrap-input"])
-        self.u_quality = pn.pane.HTML("", width=620, css_classes=["u-quality"])
-        self.u_fit_pane = pn.pane.HTML("", width=620, css_classes=["ufit-result"])
-        self.u_note = pn.pane.HTML("", width=620, css_classes=["u-note"])
-        self.u_pane = pn.pane.Bokeh(None, css_classes=["universal-pane"])
-        self.u_src = None
+        self.u_quality = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-quality"])
+        self.u_fit_pane = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["ufit-result"])
+        self.u_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-note"])
+        self.u_pane = pn.pane.HoloViews(None, css_classes=["universal-pane"], sizing_mode="stretch_width")
+        self.u_pipe = None  # the Pipe of the universal DynamicMap shown (one per choice of tables)
         self._u_syncing = False
         self.u_adjust.param.watch(lambda e: self._sync_amplitude_sliders(), "value")
         for w, key in ((self.u_fc, "f_c"), (self.u_a, "A"), (self.u_b, "B")):
@@ -460,47 +465,46 @@ class Explorer:
         self.u_adjust.options = names
         if names and self.u_adjust.value not in names:
             self.u_adjust.value = names[0]
-        if len(names) < 2:
+        if len(names) < 2 or s.ensemble is None:
+            self.u_pane.object = None
             self.u_pane.visible = False
-            self.u_src = None
+            self.u_pipe = None
             self.u_note.object = ("choose at least two tables (parameter sets or other sources in the file) "
                                   "for the universal collapse")
             self.u_quality.object = ""
             return
-        self.u_src = views.universal_figure(names, backend=self.backend)
-        fig = self.u_src[0]
-        self.u_note.object = ""
-        self.u_pane.object = fig
-        self.u_pane.visible = True
         self._sync_amplitude_sliders()
+        pipe = hv.streams.Pipe(data=self._universal_frame())
+        dmap = hv.DynamicMap(lambda data: views.universal_element(
+            data, names, "A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "B · N^(−φ) · m₂"), streams=[pipe])
+        self.u_pipe = pipe
+        self.u_note.object = ""
+        self.u_pane.object = dmap.opts(hv.opts.Overlay(**views._common(
+            "universal", self.backend, height=480, title="universal collapse", legend_position="top_right")))
+        self.u_pane.visible = True
         self._on_universal()
+
+    def _universal_frame(self):
+        s = self.state
+        tables = []
+        for (x, y, dy, idx), table in zip(s.universal_points(), s.universal_tables()):
+            tables.append(views.collapse_data(x, y, dy, idx, len(table.sizes)))
+        merged = {k: np.concatenate([p[k] for p, _ in tables]) for k in ("x", "lo", "hi")}
+        return {"tables": tables, "x_max": s.x_max, "range": views.collapse_view_range(merged, s.x_max)}
 
     def _on_universal(self, *events):
         s = self.state
-        if self.u_src is None or s.ensemble is None:
+        if self.u_pipe is None or s.ensemble is None:
             return
         t0 = time.perf_counter()
-        fig, sources, window = self.u_src
         try:
-            per_table = s.universal_points()
+            frame = self._universal_frame()
             q = s.universal_quality()
         except ForceChainsError as exc:
             s.message = str(exc)
             return
-        all_x, all_lo, all_hi = [], [], []
         with pn.io.hold():
-            for (points_src, lines_src), (x, y, dy, idx), table in zip(sources, per_table, s.universal_tables()):
-                points, lines = views.collapse_data(x, y, dy, idx, len(table.sizes))
-                points_src.data = {k: points[k] for k in ("x", "y", "lo", "hi")}
-                lines_src.data = {"xs": lines["xs"], "ys": lines["ys"]}
-                all_x.append(points["x"])
-                all_lo.append(points["lo"])
-                all_hi.append(points["hi"])
-            window.left, window.right = -s.x_max, s.x_max
-            merged = {"x": np.concatenate(all_x), "lo": np.concatenate(all_lo), "hi": np.concatenate(all_hi)}
-            x0, x1, y0, y1 = views.collapse_view_range(merged, s.x_max)
-            fig.x_range.update(start=x0, end=x1, reset_start=x0, reset_end=x1)
-            fig.y_range.update(start=y0, end=y1, reset_start=y0, reset_end=y1)
+            self.u_pipe.send(frame)
             joint = s.universal_fit.quality if s.universal_fit is not None else math.nan
             self.u_quality.object = (
                 "live S per table (its own window |x| ≤ x_max / A): "
@@ -531,10 +535,7 @@ class Explorer:
                 _log_error(err)
                 return
             fit = analysis.fit
-            for slider, value in ((self.u_phi, fit.phi), (self.u_nu, fit.nu)):
-                if value > slider.end:
-                    slider.end = float(np.ceil(value * 1.25 * 10) / 10)
-            s.apply_universal(analysis)
+            s.apply_universal(analysis)  # widens the sliders' softbounds to hold the result
             self._sync_amplitude_sliders()
             own = {n: a for n, a in zip(fit.set_names, analysis.per_set)}
             rows = "".join(
@@ -571,31 +572,46 @@ class Explorer:
         return buf
 
     # ------------------------------------------------------------------ layout
-    def layout(self):
-        controls = pn.Column(
-            "### forcechains explorer",
+    def sidebar(self):
+        return [
             self.file_input, self.open_button,
             self.set_select, self.sample_select, self.level_select, self.piece_select, self.preparing,
             pn.layout.Divider(), self.f_slider, self.size_note,
-            width=320,
-        )
-        packing_tab = pn.Column(self.info, self.packing_pane, name="Packing")
-        m2_tab = pn.Column(self.m2_note, self.m2_pane, self.pf_pane, name="m2(f) and P(F)")
+        ]
+
+    def tabs(self):
+        packing_tab = pn.Column(self.info, self.packing_pane, name="Packing", sizing_mode="stretch_both")
+        m2_tab = pn.Column(self.m2_note, self.m2_pane, self.pf_pane, name="m2(f) and P(F)", sizing_mode="stretch_width")
         collapse_tab = pn.Column(
             pn.Row(pn.Column(self.phi_slider, self.nu_slider), pn.Column(self.fc_slider, self.xmax_slider)),
             self.quality_pane,
             pn.Row(self.fit_button, self.bootstrap, self.csv_download),
-            self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse",
+            self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse", sizing_mode="stretch_width",
         )
         universal_tab = pn.Column(
             self.u_sets,
             pn.Row(pn.Column(self.u_phi, self.u_nu), pn.Column(self.u_adjust, self.u_fc),
                    pn.Column(self.u_a, self.u_b)),
             pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_pane,
-            name="Universal collapse",
+            name="Universal collapse", sizing_mode="stretch_width",
         )
-        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False)
-        return pn.Column(self.alert, pn.Row(controls, tabs))
+        return pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False,
+                       sizing_mode="stretch_both")
+
+    def layout(self):
+        """The page without a template (a plain Column): for notebooks and embedding."""
+        return pn.Column(self.alert, pn.Row(pn.Column("### forcechains explorer", *self.sidebar(), width=SIDEBAR_WIDTH),
+                                            self.tabs(), sizing_mode="stretch_both"), sizing_mode="stretch_both")
+
+    def template(self, title="forcechains explorer"):
+        """The served page: Panel's BootstrapTemplate, controls in the sidebar, the views in the main area.
+
+        Everything it loads comes from the Panel server (Bootstrap's design has no web fonts, unlike
+        Fast's and Material's, which fetch Google Fonts): the page works offline.
+        """
+        return pn.template.BootstrapTemplate(
+            title=title, sidebar=self.sidebar(), main=[self.alert, self.tabs()], sidebar_width=SIDEBAR_WIDTH,
+            header_background="#3b528b")
 
 
 def _in_background(name, doc, run, finish):
@@ -647,6 +663,16 @@ def _fit_html(fit, bootstrap, wall):
     )
 
 
+def _estimate_html(est):
+    """The fit panel's line about a stored estimate (file group /estimates/<table>), '' without one."""
+    if not est:
+        return ""
+    return (f"<span class='fit-stored'>stored estimate of the package's analysis "
+            f"(<i>{html.escape(est['source'])}</i>, in the file's /estimates):</span> "
+            f"φ = <b>{est['phi']:.4f}</b>, ν = <b>{est['nu']:.4f}</b>, f_c = <b>{est['f_c']:.4f}</b> ⟨F⟩, "
+            f"window x_max = {est['x_max']:.3g}; the sliders start there.")
+
+
 def default_path():
     """The embedded default ensemble (generated and cached on first use)."""
     from ..data import default_ensemble
@@ -662,7 +688,7 @@ def data_root(path=None, data_dir=None):
 
 
 def create_app(path=None, backend="canvas", root=None):
-    """The explorer for `path` (None: the default ensemble), as a Panel layout; the page opens files under `root`."""
+    """The explorer for `path` (None: the default ensemble) as a Panel template; the page opens files under `root`."""
     root = data_root(path) if root is None else root
     if path is None:
         try:
@@ -671,7 +697,7 @@ def create_app(path=None, backend="canvas", root=None):
         except ForceChainsError as exc:
             _log_error(exc)
             path = ""
-    return Explorer(path, backend=backend, root=root).layout()
+    return Explorer(path, backend=backend, root=root).template()
 
 
 def _session_args():
@@ -692,4 +718,4 @@ def _session_args():
 def serve_session():
     """Make this browser session's explorer servable: the body of a `panel serve` script."""
     path, data_dir, backend = _session_args()
-    create_app(path, backend=backend, root=data_root(path, data_dir)).servable(title="forcechains explorer")
+    create_app(path, backend=backend, root=data_root(path, data_dir)).servable()

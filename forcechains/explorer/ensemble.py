@@ -52,6 +52,33 @@ def _job_tables(path):
     return {t.set_name: t for t in read_tables(path).values()}
 
 
+ESTIMATE_FLOATS = ("phi", "nu", "f_c", "x_max")
+
+
+def _read_estimates(f, path):
+    """{table name: {'phi', 'nu', 'f_c' (in <F>), 'x_max', 'source'}} of the groups /estimates/<table name>.
+
+    The stored estimate of the package's analysis (e.g. `forcechains.fss.analyse` with 200
+    bootstrap resamples); the explorer starts the collapse there. A group without every attribute
+    as a finite number (and `source` as text) is a corrupt file: SchemaError naming it.
+    """
+    out = {}
+    for name in group_names(f, "estimates"):
+        attrs = f[f"estimates/{name}"].attrs
+        try:
+            est = {k: float(attrs[k]) for k in ESTIMATE_FLOATS}
+            source = attrs["source"]
+            source = source.decode() if isinstance(source, bytes) else source
+        except (KeyError, TypeError, ValueError):
+            est, source = None, None
+        if est is None or not isinstance(source, str) or not all(np.isfinite(v) for v in est.values()):
+            have = ", ".join(f"{k}={attrs[k]!r}" for k in sorted(attrs)) or "none"
+            raise SchemaError(f"{path}: expected /estimates/{name} with finite float attributes phi, nu, f_c, x_max "
+                              f"and a text attribute source, got {have}")
+        out[name] = {**est, "source": source}
+    return out
+
+
 class Ensemble:
     """The packings and m2 tables of one forcechains file.
 
@@ -68,6 +95,7 @@ class Ensemble:
                 }
                 self.packing_sets = {s: v for s, v in self.packing_sets.items() if v}
                 self.tables = _read_tables(f)
+                self.estimates = _read_estimates(f, self.path)
                 is_job = "job" in f and "tasks" in f
             if is_job:  # tables written by `forcechains sweep` take precedence over the job's own
                 self.tables = {**_job_tables(self.path), **self.tables}

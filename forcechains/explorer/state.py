@@ -36,11 +36,18 @@ class ExplorerState(param.Parameterized):
     sample = param.Selector(default=None, objects=[], allow_None=True, doc="packing index in the set")
     level = param.Selector(default=0, objects=[0], doc="subsystem level: 2**level pieces, 0 = the periodic cell")
     piece = param.Selector(default=0, objects=[0], doc="piece of that level")
-    threshold = param.Number(default=1.0, bounds=(0.0, None), doc="f in units of the sample's <F>")
-    phi = param.Number(default=0.89, bounds=(-2.0, 4.0), doc="phi: m2 ~ N^phi")
-    nu = param.Number(default=1.5, bounds=(0.05, 20.0), doc="nu: scaling variable (f - f_c) N^(1/(2 nu))")
-    f_c = param.Number(default=1.4, bounds=(0.0, 10.0), doc="f_c in <F>")
-    x_max = param.Number(default=1.0, bounds=(0.01, None), doc="fit window |x| <= x_max")
+    # bounds: what the model accepts; softbounds: the sliders' range (widened to hold a fit's
+    # result or a sample's strongest bond, never beyond bounds); step: one key press.
+    threshold = param.Number(default=1.0, bounds=(0.0, None), softbounds=(0.0, 4.0), step=0.01,
+                             doc="f in units of the sample's <F>")
+    phi = param.Number(default=0.89, bounds=(-2.0, 4.0), softbounds=(0.0, 2.0), step=0.005, doc="phi: m2 ~ N^phi")
+    nu = param.Number(default=1.5, bounds=(0.05, 20.0), softbounds=(0.3, 5.0), step=0.01,
+                      doc="nu: scaling variable (f - f_c) N^(1/(2 nu))")
+    f_c = param.Number(default=1.4, bounds=(0.0, 10.0), softbounds=(0.0, 4.0), step=0.005, doc="f_c in <F>")
+    x_max = param.Number(default=1.0, bounds=(0.01, None), softbounds=(0.1, 10.0), step=0.05,
+                         doc="fit window |x| <= x_max")
+    estimate = param.Dict(default=None, allow_None=True,
+                          doc="the stored estimate of the selected set's table (file group /estimates/<table>), or None")
     fit = param.Parameter(default=None, doc="the last fss.Analysis of the auto-fit")
     fit_status = param.String(default="")
     universal_sets = param.ListSelector(default=[], objects=[], doc="tables in the universal collapse")
@@ -82,7 +89,9 @@ class ExplorerState(param.Parameterized):
         self.param.universal_sets.objects = tables
         self.universal_fit = None
         self.amplitudes = {}
-        self.universal_sets = tables if len(tables) >= 2 else []
+        stored = [t for t in tables if t in ens.estimates]  # the sets the package's analysis has estimates of
+        chosen = stored if len(stored) >= 2 else tables
+        self.universal_sets = chosen if len(chosen) >= 2 else []
         first = next(iter(ens.packing_sets), names[0])
         if self.set_name == first:
             self._on_set()
@@ -101,7 +110,7 @@ class ExplorerState(param.Parameterized):
         self.param.sample.objects = []
         self.param.universal_sets.objects = []
         self.param.update(set_name=None, sample=None, universal_sets=[], amplitudes={},
-                          fit=None, universal_fit=None, fit_status="")
+                          fit=None, universal_fit=None, fit_status="", estimate=None)
         self.message = message
 
     @param.depends("set_name", watch=True)
@@ -122,11 +131,39 @@ class ExplorerState(param.Parameterized):
         self._update_level_bounds()
 
     def _seed_collapse(self, table):
-        """Start f_c and the threshold at the peak of the largest size's m2, where clusters form."""
+        """Start the collapse at the file's stored estimate of this table, if it has one (else f_c at
+        the peak of the largest size's m2, where clusters form); the threshold starts at f_c."""
+        est = self.ensemble.estimates.get(table.set_name)
         k = int(np.argmax(table.m2[-1]))
         f_peak = float(np.clip(table.f[k], *self.param.f_c.bounds))
-        self.f_c = f_peak
-        self.threshold = round(f_peak, 2)
+        with param.parameterized.batch_call_watchers(self):
+            self.estimate = est
+            if est is None:
+                self.f_c = f_peak
+            else:
+                for name in ("phi", "nu", "f_c", "x_max"):
+                    self.show_value(name, est[name])
+            self.threshold = round(self.f_c, 2)
+
+    def show_value(self, name, value):
+        """Set parameter `name` to `value`, first widening its softbounds (the slider's range) to hold it.
+
+        The range grows to 1.25 x value rounded out to 0.1 and never beyond the hard bounds; a value
+        outside those raises param's ValueError as any other assignment would.
+        """
+        p = self.param[name]
+        lo, hi = p.softbounds
+        if hi is not None and value > hi:
+            hi = float(np.ceil(value * 1.25 * 10) / 10)
+            if p.bounds[1] is not None:
+                hi = min(hi, p.bounds[1])
+        if lo is not None and value < lo:
+            lo = float(np.floor(value * 10) / 10)
+            if p.bounds[0] is not None:
+                lo = max(lo, p.bounds[0])
+        if (lo, hi) != tuple(p.softbounds):
+            p.softbounds = (lo, hi)
+        setattr(self, name, float(value))
 
     def selection(self):
         return (self.set_name, self.sample, self.level, self.piece)
@@ -279,7 +316,7 @@ class ExplorerState(param.Parameterized):
             self.fit = fit
             for name, value in (("phi", fit.phi), ("nu", fit.nu), ("f_c", fit.fc)):
                 if np.isfinite(value):
-                    setattr(self, name, float(value))
+                    self.show_value(name, float(value))
 
     # ------------------------------------------------------------------ the universal collapse
     def universal_tables(self):
@@ -348,5 +385,5 @@ class ExplorerState(param.Parameterized):
             self.universal_fit = fit
             self.amplitudes = {n: {"f_c": float(fit.f_c[q]), "A": float(fit.amp_x[q]), "B": float(fit.amp_y[q])}
                                for q, n in enumerate(fit.set_names)}
-            self.phi = float(fit.phi)
-            self.nu = float(fit.nu)
+            self.show_value("phi", float(fit.phi))
+            self.show_value("nu", float(fit.nu))

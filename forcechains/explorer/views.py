@@ -1,8 +1,10 @@
-"""Bokeh figures of the explorer and the column data they show, built from library records.
+"""The explorer's plots and the column data they show, built from library records.
 
-The figures are built once per selection; a slider step then replaces only the columns that
-change (the bond colour index for the threshold, x/y for the collapse), which is what keeps the
-browser redraw cheap (measured by `forcechains bench app`). No Panel import here.
+The packing view is a plain Bokeh figure (PackingFigure): a threshold step sends only the bond
+colour column and the kept-bond indices, which keeps its browser redraw cheap (measured by
+`forcechains bench app`). m2(f), P(F), the collapse and the universal collapse are HoloViews
+elements (`*_element`), drawn through DynamicMaps that the app feeds with hv.streams.Pipe.
+No Panel import here.
 
 Units: lengths in the mean radius R (axes x/R, y/R); thresholds and forces in units of the
 sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers of bonds).
@@ -11,8 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from bokeh.core.property.validation import without_property_validation
-from bokeh.models import (BoxAnnotation, CDSView, ColumnDataSource, IndexFilter, Legend, LegendItem, LinearColorMapper,
-                          Range1d, Span)
+from bokeh.models import CDSView, ColumnDataSource, DataRange1d, IndexFilter, LinearColorMapper
 from bokeh.plotting import figure
 
 from .colours import BELOW, PALETTE
@@ -69,11 +70,12 @@ class PackingFigure:
     segments of width proportional to F / <F>, coloured by the column `c` (see colours.cluster_colours).
     """
 
-    def __init__(self, width=620, backend="canvas"):
-        self.width = width
+    def __init__(self, width=800, backend="canvas"):
+        self.width = width  # nominal: the bond widths are scaled for it; the figure fills its pane
         self.fig = _figure(
-            "packing", width=width, height=width, output_backend=backend, match_aspect=True,
-            x_range=Range1d(0, 1), y_range=Range1d(0, 1), x_axis_label="x / R̄", y_axis_label="y / R̄",
+            "packing", sizing_mode="stretch_both", min_width=300, min_height=300, output_backend=backend,
+            match_aspect=True, x_range=DataRange1d(range_padding=0.04), y_range=DataRange1d(range_padding=0.04),
+            x_axis_label="x / R̄", y_axis_label="y / R̄",
         )
         self.fig.grid.visible = False
         self.fig.toolbar.logo = None
@@ -85,8 +87,10 @@ class PackingFigure:
         self.kept = IndexFilter(indices=[], name="kept_bonds")
         self.fig.circle("x", "y", radius="r", source=self.disks, fill_color="fill", line_color="#a8a8a8",
                         line_width=0.6)
-        self.fig.quad(left="left", right="right", bottom="bottom", top="top", source=self.outline, fill_alpha=0,
-                      line_color="#555555", line_dash="dashed")
+        box = self.fig.quad(left="left", right="right", bottom="bottom", top="top", source=self.outline, fill_alpha=0,
+                            line_color="#555555", line_dash="dashed")
+        # the view is the cell or piece outline (padded), at equal scales in x and y whatever the pane's shape
+        self.fig.x_range.renderers = self.fig.y_range.renderers = [box]
         self.fig.segment("x0", "y0", "x1", "y1", source=self.background, line_width="w", line_cap="round",
                          line_color=BELOW)
         cmap = LinearColorMapper(palette=PALETTE, low=-0.5, high=len(PALETTE) - 0.5)
@@ -111,10 +115,6 @@ class PackingFigure:
         """
         box = network.box if network.box is not None else np.ptp(network.positions, axis=0)
         lx, ly = float(box[0]), float(box[1])
-        pad = 0.04 * max(lx, ly)
-        self.fig.height = max(200, int(round(self.width * (ly + 2 * pad) / (lx + 2 * pad))))
-        self.fig.x_range.update(start=-pad, end=lx + pad, reset_start=-pad, reset_end=lx + pad)
-        self.fig.y_range.update(start=-pad, end=ly + pad, reset_start=-pad, reset_end=ly + pad)
         rattler = network.rattler if network.rattler is not None else np.zeros(network.n_nodes, bool)
         self.disks.data = {"x": network.positions[:, 0], "y": network.positions[:, 1], "r": network.radii,
                            "fill": np.where(rattler, "#ffffff", "#efefef")}
@@ -155,49 +155,6 @@ def info_html(summary, f, n_bonds, kept, f_span=None) -> str:
     )
 
 
-# ---------------------------------------------------------------------- m2(f) and P(F)
-def m2_figure(width=520, height=330, backend="canvas"):
-    """m2(f): the sample's curve, the set's mean with its error band, a marker at f."""
-    fig = _figure("m2", width=width, height=height, output_backend=backend,
-                 x_axis_label="f / ⟨F⟩", y_axis_label="m₂(f)  (largest cluster excluded, per bond)")
-    fig.toolbar.logo = None
-    src = {
-        "band": ColumnDataSource({"f": [], "lo": [], "hi": []}, name="m2_band"),
-        "mean": ColumnDataSource({"f": [], "m2": []}, name="m2_mean"),
-        "sample": ColumnDataSource({"f": [], "m2": []}, name="m2_sample"),
-    }
-    fig.varea("f", "lo", "hi", source=src["band"], fill_color="#3b528b", fill_alpha=0.25,
-              legend_label="ensemble mean ± s.e.")
-    fig.line("f", "m2", source=src["mean"], line_color="#3b528b", line_width=2, legend_label="ensemble mean")
-    fig.step("f", "m2", source=src["sample"], mode="after", line_color="#d62728", line_width=1.5,
-             legend_label="this sample")
-    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5,
-                  level="overlay")  # moving it repaints only the overlay layer
-    fig.add_layout(marker)
-    fig.legend.location = "top_right"
-    fig.legend.label_text_font_size = "9pt"
-    return fig, src, marker
-
-
-def hist_figure(width=520, height=260, backend="canvas"):
-    """P(F/<F>) of the set (and P(|F_t|/<F>) for frictional sets), log scale, the threshold marked."""
-    fig = _figure("pf", width=width, height=height, output_backend=backend, y_axis_type="log",
-                  x_axis_label="F / ⟨F⟩", y_axis_label="P(F / ⟨F⟩)")
-    fig.toolbar.logo = None
-    src = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_hist")
-    tan = ColumnDataSource({"left": [], "right": [], "top": [], "bottom": []}, name="pf_tangential")
-    fig.quad(left="left", right="right", top="top", bottom="bottom", source=src,
-             fill_color="#21918c", fill_alpha=0.6, line_color="#21918c", legend_label="normal F / ⟨F⟩")
-    fig.quad(left="left", right="right", top="top", bottom="bottom", source=tan,
-             fill_color="#e5a000", fill_alpha=0.45, line_color="#e5a000", legend_label="tangential |F_t| / ⟨F⟩")
-    fig.legend.location = "top_right"
-    fig.legend.label_text_font_size = "9pt"
-    marker = Span(location=1.0, dimension="height", line_color="#111111", line_dash="dashed", line_width=1.5,
-                  level="overlay")  # moving it repaints only the overlay layer
-    fig.add_layout(marker)
-    return fig, {"normal": src, "tangential": tan}, marker
-
-
 def hist_columns(edges, density) -> dict:
     """Quad columns of a histogram on a log axis (empty bins dropped)."""
     edges = np.asarray(edges, float)
@@ -225,30 +182,6 @@ def step_columns(thresholds, m2) -> dict:
 
 
 # ---------------------------------------------------------------------- the collapse
-def collapse_figure(sizes, width=620, height=430, backend="canvas"):
-    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size.
-
-    Two sources whatever the number of sizes (fewer messages per slider step): `collapse_points`
-    (x, y, lo, hi and a fixed colour per point, drawn as error bars and markers) and
-    `collapse_lines` (one row per size). Returns (figure, points source, lines source, window box).
-    """
-    fig = _figure("collapse", width=width, height=height, output_backend=backend,
-                 x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
-                 x_axis_label="x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]",
-                 y_axis_label="y = N^(−φ) · m₂")
-    fig.toolbar.logo = None
-    window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
-    fig.add_layout(window)
-    points = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": [], "colour": []}, name="collapse_points")
-    lines = ColumnDataSource({"xs": [], "ys": [], "colour": []}, name="collapse_lines")
-    fig.segment("x", "lo", "x", "hi", source=points, line_color="colour", line_alpha=0.5)
-    line_r = fig.multi_line("xs", "ys", source=lines, line_color="colour", line_width=1.2)
-    fig.scatter("x", "y", source=points, size=3.5, color="colour")
-    fig.add_layout(Legend(items=[LegendItem(label=f"N = {n:.0f}", renderers=[line_r], index=q)
-                                 for q, n in enumerate(sizes)], location="top_right", label_text_font_size="9pt"))
-    return fig, points, lines, window
-
-
 def collapse_data(x, y, dy, size_index, n_sizes):
     """(points columns, lines columns) of the library's `collapsed(...)` output, sorted in x per size."""
     xs, ys, lo, hi, colour = [], [], [], [], []
@@ -271,32 +204,6 @@ def collapse_data(x, y, dy, size_index, n_sizes):
 SET_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 
 
-def universal_figure(names, width=620, height=430, backend="canvas"):
-    """B N^-phi m2 against A (f - f_c) N^(1/(2 nu)) for several tables (paper Fig. 3).
-
-    Per table one colour, a points source `universal_<q>` (x, y, lo, hi) and a lines source
-    `universal_lines_<q>` (one row per size). Returns (figure, [(points, lines)], window box).
-    """
-    fig = _figure("universal", width=width, height=height, output_backend=backend,
-                 x_range=Range1d(-1, 1), y_range=Range1d(0, 1),
-                 x_axis_label="A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", y_axis_label="B · N^(−φ) · m₂")
-    fig.toolbar.logo = None
-    window = BoxAnnotation(left=-1, right=1, fill_color="#ffe08a", fill_alpha=0.25, line_alpha=0)
-    fig.add_layout(window)
-    sources, items = [], []
-    for q, name in enumerate(names):
-        c = SET_COLOURS[q % len(SET_COLOURS)]
-        points = ColumnDataSource({"x": [], "y": [], "lo": [], "hi": []}, name=f"universal_{q}")
-        lines = ColumnDataSource({"xs": [], "ys": []}, name=f"universal_lines_{q}")
-        fig.segment("x", "lo", "x", "hi", source=points, line_color=c, line_alpha=0.35)
-        fig.multi_line("xs", "ys", source=lines, line_color=c, line_width=1.0, line_alpha=0.8)
-        r = fig.scatter("x", "y", source=points, size=3.5, color=c)
-        items.append(LegendItem(label=name, renderers=[r]))
-        sources.append((points, lines))
-    fig.add_layout(Legend(items=items, location="top_right", label_text_font_size="9pt", click_policy="hide"))
-    return fig, sources, window
-
-
 def collapse_view_range(points, x_max, factor=2.5):
     """(x0, x1, y0, y1): the window widened by `factor`, y fitted to the points inside it."""
     x0, x1 = -factor * x_max, factor * x_max
@@ -308,3 +215,153 @@ def collapse_view_range(points, x_max, factor=2.5):
     lo, hi = float(ys.min()), float(ys.max())
     pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.1
     return x0, x1, lo - pad, hi + pad
+
+
+# ---------------------------------------------------------------------- HoloViews views
+# m2(f), P(F), the collapse and the universal collapse are HoloViews elements (bokeh backend) in
+# DynamicMaps fed by hv.streams.Pipe: the app sends new data to a Pipe and HoloViews updates the
+# Bokeh sources in place. Hooks give the Bokeh figures and sources stable names (tests and
+# `forcechains bench app` find them by name) and the save tool a file name.
+import holoviews as hv  # noqa: E402
+import holoviews.plotting.bokeh  # noqa: E402,F401  (registers the bokeh backend for .opts)
+
+hv.Store.set_current_backend("bokeh")
+
+
+def figure_hook(name, backend="canvas"):
+    """HoloViews hook: figure `name`, output backend, no logo, the save tool writes forcechains_<name>.png."""
+    from bokeh.models import SaveTool
+
+    def hook(plot, element):
+        fig = plot.state
+        fig.name = name
+        fig.output_backend = backend
+        fig.toolbar.logo = None
+        for tool in fig.select(SaveTool):
+            tool.filename = f"forcechains_{name}"
+    return hook
+
+
+def source_hook(name):
+    """HoloViews hook: the element's ColumnDataSource is called `name`."""
+    def hook(plot, element):
+        src = plot.handles.get("source")
+        if src is not None and src.name != name:
+            src.name = name
+    return hook
+
+
+def _common(name, backend, **kw):
+    return dict(hooks=[figure_hook(name, backend)], responsive=True, framewise=True, tools=[],
+                default_tools=["pan", "wheel_zoom", "box_zoom", "reset", "save"], active_tools=["pan", "wheel_zoom"],
+                show_grid=False, **kw)
+
+
+def m2_element(data):
+    """m2(f): the set's mean ± s.e. (Area, Curve) and the sample's sweep as a step curve."""
+    band = hv.Area({"f": data["f"], "lo": data["lo"], "hi": data["hi"]}, "f", ["lo", "hi"],
+                   label="ensemble mean ± s.e.").opts(color="#3b528b", alpha=0.25, line_alpha=0,
+                                                     framewise=True, hooks=[source_hook("m2_band")])
+    mean = hv.Curve({"f": data["f"], "m2": data["m2"]}, "f", "m2", label="ensemble mean").opts(
+        color="#3b528b", line_width=2, framewise=True, hooks=[source_hook("m2_mean")])
+    sample = hv.Curve({"f": data["sample_f"], "m2": data["sample_m2"]}, "f", "m2", label="this sample").opts(
+        color="#d62728", line_width=1.5, interpolation="steps-post", framewise=True, hooks=[source_hook("m2_sample")])
+    return band * mean * sample
+
+
+def empty_m2():
+    e = np.empty(0)
+    return {"f": e, "lo": e, "hi": e, "m2": e, "sample_f": e, "sample_m2": e}
+
+
+def hist_element(data):
+    """P(F/<F>) on a log scale and P(|F_t|/<F>) when the set has tangential forces, as bars (Rectangles:
+    hv.Histogram drops its log-axis bottom column when a DynamicMap updates it); empty bins not drawn."""
+    f = hv.Dimension("F", label="F / ⟨F⟩")
+    p = hv.Dimension("P", label="P(F / ⟨F⟩)", range=data["ylim"])
+    layers = []
+    for key, label, colour, alpha in (("normal", "normal F / ⟨F⟩", "#21918c", 0.6),
+                                      ("tangential", "tangential |F_t| / ⟨F⟩", "#e5a000", 0.45)):
+        c = data[key]
+        layers.append(hv.Rectangles((c["left"], c["bottom"], c["right"], c["top"]), [f, p, "x1", "y1"],
+                                    label=label).opts(
+            color=colour, alpha=alpha, line_color=colour, framewise=True,
+            hooks=[source_hook("pf_hist" if key == "normal" else "pf_tangential")]))
+    return hv.Overlay(layers)
+
+
+def hist_data(edges, density, tangential=None):
+    """Bars of hist_element (hist_columns of each component) and the log axis' range."""
+    normal = hist_columns(edges, density)
+    tan = hist_columns(edges, np.zeros(len(edges) - 1) if tangential is None else tangential)
+    tops = np.concatenate([normal["top"], tan["top"]])
+    floor = float(tops.min()) / 10 if tops.size else 1e-6
+    top = float(tops.max()) * 2 if tops.size else 1.0
+    normal["bottom"] = np.full(normal["top"].shape, floor)
+    tan["bottom"] = np.full(tan["top"].shape, floor)
+    return {"normal": normal, "tangential": tan, "ylim": (floor, top)}
+
+
+def empty_hist():
+    return hist_data(np.linspace(0.0, 6.0, 2), np.zeros(1))
+
+
+def _ranged(data, x_label, y_label):
+    """x and y Dimensions carrying the frame's view range (with framewise=True HoloViews follows them)."""
+    x0, x1, y0, y1 = data["range"]
+    return hv.Dimension("x", label=x_label, range=(x0, x1)), hv.Dimension("y", label=y_label, range=(y0, y1))
+
+
+def collapse_element(data, sizes, x_label, y_label, name="collapse"):
+    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), one line per
+    size (Path), error bars (ErrorBars) and points (Scatter, coloured and listed by size).
+
+    `data`: collapse_data's points and lines plus x_max, the view range and the title.
+    """
+    labels = [f"N = {n:.0f}" for n in sizes]
+    cmap = {lab: SIZE_COLOURS[q % len(SIZE_COLOURS)] for q, lab in enumerate(labels)}
+    points, lines = data["points"], data["lines"]
+    size_label = np.asarray(labels, dtype=object)[points["size"]] if len(points["x"]) else np.empty(0, object)
+    xd, yd = _ranged(data, x_label, y_label)
+    window = hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)
+    paths = hv.Path([{"x": a, "y": b, "N": labels[q]} for q, (a, b) in enumerate(zip(lines["xs"], lines["ys"]))],
+                    [xd, yd], vdims="N").opts(color="N", cmap=cmap, line_width=1.2, show_legend=False, framewise=True,
+                                              hooks=[source_hook(f"{name}_lines")])
+    dy = points["hi"] - points["y"]
+    bars = hv.ErrorBars({"x": points["x"], "y": points["y"], "neg": dy, "pos": dy,
+                         "c": np.asarray(points["colour"], object)}, xd, [yd, "neg", "pos", "c"]).opts(
+                             color="c", line_alpha=0.5, framewise=True, hooks=[source_hook(f"{name}_bars")])
+    scatter = hv.Scatter({"x": points["x"], "y": points["y"], "N": size_label}, xd, [yd, "N"]).opts(
+        color="N", cmap=cmap, size=3.5, line_alpha=0, show_legend=True, framewise=True,
+        hooks=[source_hook(f"{name}_points")])
+    return window * paths * bars * scatter
+
+
+def collapse_frame(x, y, dy, size_index, n_sizes, x_max):
+    """What collapse_element draws, from the library's `collapsed(...)` output."""
+    points, lines = collapse_data(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(size_index), n_sizes)
+    points["size"] = np.repeat(np.arange(n_sizes), [len(a) for a in lines["xs"]])
+    return {"points": points, "lines": lines, "x_max": x_max, "range": collapse_view_range(points, x_max)}
+
+
+def empty_collapse(n_sizes, x_max=1.0):
+    e = np.empty(0)
+    return collapse_frame(e, e, e, np.empty(0, int), n_sizes, x_max)
+
+
+def universal_element(data, names, x_label, y_label):
+    """B N^-phi m2 against A (f - f_c) N^(1/(2 nu)) for several tables, one colour per table (paper Fig. 3).
+
+    `data`: per table (points, lines) of collapse_data, x_max, the view range.
+    """
+    xd, yd = _ranged(data, x_label, y_label)
+    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)]
+    for q, (name, (points, lines)) in enumerate(zip(names, data["tables"])):
+        c = SET_COLOURS[q % len(SET_COLOURS)]
+        layers.append(hv.Path([{"x": a, "y": b} for a, b in zip(lines["xs"], lines["ys"])], [xd, yd]).opts(
+            color=c, line_width=1.0, alpha=0.8, framewise=True, hooks=[source_hook(f"universal_lines_{q}")]))
+        layers.append(hv.ErrorBars({"x": points["x"], "y": points["y"], "dy": points["hi"] - points["y"]},
+                                   xd, [yd, "dy"]).opts(color=c, line_alpha=0.35, framewise=True))
+        layers.append(hv.Scatter({"x": points["x"], "y": points["y"]}, xd, yd, label=name).opts(
+            color=c, size=3.5, line_alpha=0, framewise=True, hooks=[source_hook(f"universal_{q}")]))
+    return hv.Overlay(layers)

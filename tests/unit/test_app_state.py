@@ -174,7 +174,7 @@ def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
     app.open(missing)
     assert app.state.ensemble is None and app.bonds is None and not app.packing_pane.visible
     assert app.alert.visible and app.alert.object == f"input: expected an existing file, got {missing!r}"
-    assert len(app.m2_src["sample"].data["f"]) == 0 and app.collapse_pane.object is None
+    assert len(app.m2_pipe.data["sample_f"]) == 0 and app.collapse_pane.object is None
     app.state.threshold = 1.1  # must not touch the forgotten file
     assert app.alert.object == f"input: expected an existing file, got {missing!r}"
     app.open(str(small_ensemble))  # and a good file opens again
@@ -274,3 +274,89 @@ def test_explorer_draws_only_prepared_selections(small_ensemble):
     q.finish(0)
     assert app._drawn[2] == 1 and app.preparing.object == ""
     assert app.packing.bonds.data["bond"].shape[0] == app.state.network().n_contacts
+
+
+def _sliders(app):
+    """Every FloatSlider of the page that is made from a state parameter, with that parameter."""
+    s = app.state
+    return [(app.f_slider, "threshold"), (app.phi_slider, "phi"), (app.nu_slider, "nu"), (app.fc_slider, "f_c"),
+            (app.xmax_slider, "x_max"), (app.u_phi, "phi"), (app.u_nu, "nu")], s
+
+
+def test_slider_ranges_are_the_parameters_softbounds(small_ensemble):
+    from forcechains.explorer.app import Explorer
+
+    app = Explorer(str(small_ensemble))
+    sliders, s = _sliders(app)
+    for widget, name in sliders:
+        p = s.param[name]
+        assert (widget.start, widget.end) == p.get_soft_bounds(), name
+        assert widget.step == p.step, name
+        lo, hi = p.bounds
+        assert lo is None or widget.start >= lo, name
+        assert hi is None or widget.end <= hi, name
+    # the threshold's range follows the drawn sample's strongest bond; a fit outside the range widens it
+    net = s.network()
+    assert app.f_slider.end == round(max(1.0, min(float(net.force.max() / net.force.mean()), 8.0)), 2)
+    s.show_value("nu", 7.3)
+    assert s.nu == 7.3 and s.param.nu.softbounds == (0.3, 9.2)
+    assert s.param.phi.softbounds == (0.0, 2.0)  # the class's ranges are untouched
+    s.show_value("phi", -0.55)
+    for widget, name in sliders:
+        assert (widget.start, widget.end) == s.param[name].get_soft_bounds(), name
+    assert ExplorerState.param.nu.softbounds == (0.3, 5.0)
+
+
+def _with_estimates(src, dst, estimates):
+    import shutil
+
+    shutil.copy(src, dst)
+    with h5py.File(dst, "a") as f:
+        for name, attrs in estimates.items():
+            g = f.require_group(f"estimates/{name}")
+            for k, v in attrs.items():
+                g.attrs[k] = v
+    return dst
+
+
+def test_stored_estimates_seed_the_collapse(tmp_path):
+    """A file with /estimates/<table>: the sliders start there and the fit panel says so; the
+    universal collapse starts with every table that has one."""
+    from forcechains.data import SHIPPED
+    from forcechains.explorer.app import Explorer
+
+    plain = Explorer(str(SHIPPED))
+    first, second = plain.state.param.set_name.objects[:2]
+    est = {"phi": 0.83, "nu": 1.41, "f_c": 1.37, "x_max": 1.5, "source": "forcechains.fss.analyse, 200 bootstrap"}
+    path = _with_estimates(SHIPPED, tmp_path / "with_estimates.h5", {first: est})
+    app = Explorer(str(path))
+    s = app.state
+    assert s.set_name == first and s.estimate == est
+    assert (s.phi, s.nu, s.f_c, s.x_max) == (0.83, 1.41, 1.37, 1.5)
+    assert (app.phi_slider.value, app.nu_slider.value, app.fc_slider.value, app.xmax_slider.value) == (0.83, 1.41, 1.37, 1.5)
+    assert "stored estimate of the package's analysis" in app.fit_pane.object
+    assert "forcechains.fss.analyse, 200 bootstrap" in app.fit_pane.object
+    assert s.universal_sets == [first, second]  # one table has an estimate: all tables, as without any
+    # the other set has none: f_c starts at its m2 peak, as before, and the panel no longer claims an estimate
+    s.set_name = second
+    assert s.estimate is None and app.fit_pane.object == ""
+    table = s.table()
+    assert s.f_c == pytest.approx(float(table.f[int(np.argmax(table.m2[-1]))]))
+    # without the group: unchanged behaviour (defaults and the m2 peak)
+    assert plain.state.estimate is None and plain.fit_pane.object == ""
+    assert (plain.state.phi, plain.state.nu, plain.state.x_max) == (0.89, 1.5, 2.0)
+    # estimates for both tables: the universal collapse shows those
+    both = _with_estimates(SHIPPED, tmp_path / "both.h5", {first: est, second: {**est, "f_c": 1.2, "nu": 9.0}})
+    s2 = ExplorerState(str(both))
+    assert s2.universal_sets == [first, second] and s2.message == ""
+    s2.set_name = second
+    assert s2.nu == 9.0 and s2.param.nu.softbounds[1] >= 9.0 and s2.f_c == 1.2
+
+
+def test_stored_estimate_with_missing_attributes_is_reported(tmp_path):
+    from forcechains.data import SHIPPED
+
+    path = _with_estimates(SHIPPED, tmp_path / "bad.h5", {"hertz_p1e-02_d0.20_n2000": {"phi": 0.8, "source": "x"}})
+    s = ExplorerState(str(path))
+    assert s.ensemble is None
+    assert "expected /estimates/hertz_p1e-02_d0.20_n2000 with finite float attributes" in s.message
