@@ -40,8 +40,9 @@ PROBE = r"""([figName, srcNames]) => {
   const doc = Bokeh.documents[0], now = () => performance.timeOrigin + performance.now();
   const models = [...doc.all_models];
   const fig = models.find(m => m.name == figName);
-  const srcs = [...new Set(fig.renderers.filter(r => r.data_source && srcNames.includes(r.data_source.name))
-                                 .map(r => r.data_source))];
+  // a name matches the source of that name and those called name_<digits> (one per size in the collapse)
+  const named = (s) => srcNames.some(n => s.name == n || new RegExp('^' + n + '_[0-9]+$').test(s.name || ''));
+  const srcs = [...new Set(fig.renderers.filter(r => r.data_source && named(r.data_source)).map(r => r.data_source))];
   const M = window.__m = {n_sources: srcs.length};
   M.reset = () => { M.keydown = null; M.data = {}; M.paints = []; };
   M.reset();
@@ -130,13 +131,14 @@ class Server:
 
 def run_slider(page, server, handle_css, fig, sources, what, presses):
     meta = page.evaluate(PROBE, [fig, sources])
+    need = len(meta["sources"])  # every matching source must have received its new data
     page.locator(f"{handle_css} .noUi-handle").focus()
     rows = []
     for _ in range(presses):
         page.evaluate("window.__m.reset()")
         page.keyboard.press("ArrowRight")
-        page.wait_for_function("n => window.__m.done(n)", arg=len(sources), timeout=60_000, polling=10)
-        m = page.evaluate(f"window.__m.done({len(sources)})")
+        page.wait_for_function("n => window.__m.done(n)", arg=need, timeout=60_000, polling=10)
+        m = page.evaluate(f"window.__m.done({need})")
         page.wait_for_timeout(250)
         cb = server.callback_ms(what, m["keydown"], m["keydown"] + m["paint_ms"])
         rows.append({"data_ms": m["data_ms"], "paint_ms": m["paint_ms"], "server_ms": cb[-1] if cb else None})

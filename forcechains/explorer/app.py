@@ -91,6 +91,7 @@ class Explorer:
         self.m2_pipe = hv.streams.Pipe(data=views.empty_m2())
         self.pf_pipe = hv.streams.Pipe(data=views.empty_hist())
         self.marker_pipe = hv.streams.Pipe(data=float(s.threshold))
+        self._marker_spans = []  # the Bokeh Spans of the markers, one per figure (and per page showing it)
         self.m2_pane = pn.pane.HoloViews(self._m2_plot(), sizing_mode="stretch_width", css_classes=["m2-pane"])
         self.pf_pane = pn.pane.HoloViews(self._pf_plot(), sizing_mode="stretch_width", css_classes=["pf-pane"])
         self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], sizing_mode="stretch_width")
@@ -141,17 +142,26 @@ class Explorer:
         owner.param.watch(follow, [name], what="softbounds")
         return widget
 
+    def _marker(self):
+        """The dashed threshold line (hv.VLine). A threshold step moves the Bokeh Span HoloViews made
+        for it in place (a re-render of the whole overlay through HoloViews costs ~50 ms with the
+        sample's 20k-step curve); the Pipe keeps the value for the overlay's next full redraw."""
+        def keep(plot, element):
+            span = plot.handles.get("glyph")
+            if span is not None and span not in self._marker_spans:
+                self._marker_spans.append(span)
+        return hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
+            color="#111111", line_dash="dashed", line_width=1.5, hooks=[keep])
+
     def _m2_plot(self):
-        marker = hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
-            color="#111111", line_dash="dashed", line_width=1.5)
+        marker = self._marker()
         curves = hv.DynamicMap(views.m2_element, streams=[self.m2_pipe])
         return (curves * marker).opts(hv.opts.Overlay(**views._common(
             "m2", self.backend, height=340, xlabel="f / ⟨F⟩", ylabel="m₂(f)  (largest cluster excluded, per bond)",
             legend_position="top_right")))
 
     def _pf_plot(self):
-        marker = hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
-            color="#111111", line_dash="dashed", line_width=1.5)
+        marker = self._marker()
         hist = hv.DynamicMap(views.hist_element, streams=[self.pf_pipe])
         return (hist * marker).opts(hv.opts.Overlay(**views._common(
             "pf", self.backend, height=280, logy=True, xlabel="F / ⟨F⟩", ylabel="P(F / ⟨F⟩)", legend_position="top_right")))
@@ -296,7 +306,9 @@ class Explorer:
             self.packing.set_colours(colours)
             self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
                                                self._f_span())
-            self.marker_pipe.send(float(s.threshold))
+            self.marker_pipe.update(data=float(s.threshold))  # no redraw through HoloViews
+            for span in self._marker_spans:
+                span.location = float(s.threshold)
         _timing("threshold", t0)
 
     def _f_span(self):

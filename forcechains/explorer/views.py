@@ -313,28 +313,28 @@ def _ranged(data, x_label, y_label):
 
 
 def collapse_element(data, sizes, x_label, y_label, name="collapse"):
-    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), one line per
-    size (Path), error bars (ErrorBars) and points (Scatter, coloured and listed by size).
+    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), per size a line
+    (Curve) and its points (Scatter), one colour and one legend entry per size, and the error bars
+    of all points (ErrorBars).
 
-    `data`: collapse_data's points and lines plus x_max, the view range and the title.
+    Constant colours per element: a colour mapped through a dimension costs HoloViews a transform
+    per update (measured ~1.7x slower per slider step). `data`: collapse_frame's output.
     """
-    labels = [f"N = {n:.0f}" for n in sizes]
-    cmap = {lab: SIZE_COLOURS[q % len(SIZE_COLOURS)] for q, lab in enumerate(labels)}
-    points, lines = data["points"], data["lines"]
-    size_label = np.asarray(labels, dtype=object)[points["size"]] if len(points["x"]) else np.empty(0, object)
     xd, yd = _ranged(data, x_label, y_label)
-    window = hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)
-    paths = hv.Path([{"x": a, "y": b, "N": labels[q]} for q, (a, b) in enumerate(zip(lines["xs"], lines["ys"]))],
-                    [xd, yd], vdims="N").opts(color="N", cmap=cmap, line_width=1.2, show_legend=False, framewise=True,
-                                              hooks=[source_hook(f"{name}_lines")])
-    dy = points["hi"] - points["y"]
-    bars = hv.ErrorBars({"x": points["x"], "y": points["y"], "neg": dy, "pos": dy,
-                         "c": np.asarray(points["colour"], object)}, xd, [yd, "neg", "pos", "c"]).opts(
-                             color="c", line_alpha=0.5, framewise=True, hooks=[source_hook(f"{name}_bars")])
-    scatter = hv.Scatter({"x": points["x"], "y": points["y"], "N": size_label}, xd, [yd, "N"]).opts(
-        color="N", cmap=cmap, size=3.5, line_alpha=0, show_legend=True, framewise=True,
-        hooks=[source_hook(f"{name}_points")])
-    return window * paths * bars * scatter
+    points, lines = data["points"], data["lines"]
+    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)]
+    for q, n in enumerate(sizes):
+        layers.append(hv.Curve((lines["xs"][q], lines["ys"][q]), xd, yd, label=f"N = {n:.0f}").opts(
+            color=SIZE_COLOURS[q % len(SIZE_COLOURS)], line_width=1.2, framewise=True,
+            hooks=[source_hook(f"{name}_lines_{q}")]))
+    layers.append(hv.ErrorBars((points["x"], points["y"], points["hi"] - points["y"]), xd, [yd, "dy"]).opts(
+        color="#777777", line_alpha=0.45, framewise=True))
+    for q, n in enumerate(sizes):
+        sel = points["size"] == q
+        layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {n:.0f}").opts(
+            color=SIZE_COLOURS[q % len(SIZE_COLOURS)], size=3.5, line_alpha=0, framewise=True,
+            hooks=[source_hook(f"{name}_points_{q}")]))
+    return hv.Overlay(layers)
 
 
 def collapse_frame(x, y, dy, size_index, n_sizes, x_max):
