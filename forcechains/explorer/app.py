@@ -444,6 +444,7 @@ class Explorer:
         self.u_fit_pane = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["ufit-result"])
         self.u_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-note"])
         self.u_pane = pn.pane.HoloViews(None, css_classes=["universal-pane"], sizing_mode="stretch_width")
+        self.u_box = pn.Column(self.u_pane, sizing_mode="stretch_width", visible=False)  # visibility: see packing_pane
         self.u_pipe = None  # the Pipe of the universal DynamicMap shown (one per choice of tables)
         self._u_syncing = False
         self.u_adjust.param.watch(lambda e: self._sync_amplitude_sliders(), "value")
@@ -479,7 +480,7 @@ class Explorer:
             self.u_adjust.value = names[0]
         if len(names) < 2 or s.ensemble is None:
             self.u_pane.object = None
-            self.u_pane.visible = False
+            self.u_box.visible = False
             self.u_pipe = None
             self.u_note.object = ("choose at least two tables (parameter sets or other sources in the file) "
                                   "for the universal collapse")
@@ -493,7 +494,7 @@ class Explorer:
         self.u_note.object = ""
         self.u_pane.object = dmap.opts(hv.opts.Overlay(**views._common(
             "universal", self.backend, height=480, title="universal collapse", legend_position="top_right")))
-        self.u_pane.visible = True
+        self.u_box.visible = True
         self._on_universal()
 
     def _universal_frame(self):
@@ -604,7 +605,7 @@ class Explorer:
             self.u_sets,
             pn.Row(pn.Column(self.u_phi, self.u_nu), pn.Column(self.u_adjust, self.u_fc),
                    pn.Column(self.u_a, self.u_b)),
-            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_pane,
+            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_box,
             name="Universal collapse", sizing_mode="stretch_width",
         )
         return pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False,

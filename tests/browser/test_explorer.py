@@ -102,6 +102,9 @@ def test_m2_view(page, served, ensemble_file, artifacts, console):
     goto_app(page, served.url)
     page.get_by_text("m2(f) and P(F)", exact=True).click()
     sample = sweep(_network(ensemble_file))
+    # the sample's curve arrives once the sample is prepared in the background
+    page.wait_for_function("""() => [...Bokeh.documents[0].all_models]
+        .some(m => m.name == 'm2_sample' && m.data && m.get_length() > 0)""")
     # the drawn step (mode "after": point i holds on [f_i, f_(i+1))) between thresholds = m2_on_grid
     f_drawn, m2_drawn = np.asarray(column(page, "m2_sample", "f")), np.asarray(column(page, "m2_sample", "m2"))
     t = np.sort(sample.thresholds)
