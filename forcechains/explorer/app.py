@@ -7,9 +7,11 @@ no FILE it opens the default ensemble shipped in forcechains/data/default_ensemb
 once into the user cache only if that file is missing). Query arguments: `?backend=webgl` draws
 with WebGL instead of the canvas (faster on a real GPU, slower on a headless box).
 
-Three views share the controls on the left: the packing (disks at their radii, bonds of width
-proportional to F, bonds with F > f coloured by cluster, the largest black), m2(f) with P(F),
-and the finite-size-scaling collapse with the Houdayer-Hartmann quality S and an auto-fit.
+The page is a Panel BootstrapTemplate; four views share the controls in its sidebar: the packing
+(a Bokeh figure: disks at their radii, bonds of width proportional to F, bonds with F > f
+coloured by cluster, the largest black), m2(f) with P(F), the finite-size-scaling collapse with
+the Houdayer-Hartmann quality S and an auto-fit, and the universal collapse (HoloViews elements in
+DynamicMaps fed by hv.streams.Pipe). Slider ranges and steps come from ExplorerState's params.
 Units: f, f_c in units of the sample's own mean normal force <F>; lengths in the mean radius.
 """
 from __future__ import annotations
