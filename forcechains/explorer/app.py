@@ -10,8 +10,9 @@ with WebGL instead of the canvas (faster on a real GPU, slower on a headless box
 The page is a Panel BootstrapTemplate; four views share the controls in its sidebar: the packing
 (a Bokeh figure: disks at their radii, bonds of width proportional to F, bonds with F > f
 coloured by cluster, the largest black), m2(f) with P(F), the finite-size-scaling collapse with
-the Houdayer-Hartmann quality S and an auto-fit, and the universal collapse (HoloViews elements in
-DynamicMaps fed by hv.streams.Pipe). Slider ranges and steps come from ExplorerState's params.
+the Houdayer-Hartmann quality S and an auto-fit, and the universal collapse (HoloViews elements,
+rendered once per selection; a slider step or sample switch assigns new columns to the Bokeh
+sources HoloViews made, see views.Live). Slider ranges and steps come from ExplorerState's params.
 Units: f, f_c in units of the sample's own mean normal force <F>; lengths in the mean radius.
 """
 from __future__ import annotations
@@ -88,12 +89,13 @@ class Explorer:
         self.bonds = None
         self._bonds_of = None
 
-        # m2(f) and P(F): HoloViews DynamicMaps fed by Pipes; the dashed threshold markers (VLine)
-        # have their own Pipe, so a threshold step re-sends only the marker position.
-        self.m2_pipe = hv.streams.Pipe(data=views.empty_m2())
-        self.pf_pipe = hv.streams.Pipe(data=views.empty_hist())
-        self.marker_pipe = hv.streams.Pipe(data=float(s.threshold))
+        # m2(f) and P(F): HoloViews overlays rendered once; a sample or set switch assigns the new
+        # columns to their Bokeh sources (views.Live), a threshold step moves the markers' Spans.
+        self.m2_data = views.empty_m2()
+        self.pf_data = views.empty_hist()
         self._marker_spans = []  # the Bokeh Spans of the markers, one per figure (and per page showing it)
+        self._pf_of, self._pf_note = None, []  # (file, set) of the P(F) shown, its line in m2_note
+        self._steps = {}  # id(LabelIndex) -> (LabelIndex, step-curve vertices), filled off the event loop
         self.m2_pane = pn.pane.HoloViews(self._m2_plot(), sizing_mode="stretch_width", css_classes=["m2-pane"])
         self.pf_pane = pn.pane.HoloViews(self._pf_plot(), sizing_mode="stretch_width", css_classes=["pf-pane"])
         self.m2_note = pn.pane.HTML("", css_classes=["m2-note"], sizing_mode="stretch_width")
@@ -114,7 +116,8 @@ class Explorer:
                                                     label="Download collapsed table (CSV)", button_type="default",
                                                     width=260, css_classes=["csv-download"])
         self.collapse_pane = pn.pane.HoloViews(None, css_classes=["collapse-pane"], sizing_mode="stretch_width")
-        self.collapse_pipe = None  # the Pipe of the collapse DynamicMap shown (one per table)
+        self.collapse_live = None  # the Bokeh models of the collapse shown (rendered once per table)
+        self._collapse_build = None  # (sizes, title) of the collapse shown
         self.collapse_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["collapse-note"])
 
         self._build_universal_widgets()
@@ -147,26 +150,27 @@ class Explorer:
     def _marker(self):
         """The dashed threshold line (hv.VLine). A threshold step moves the Bokeh Span HoloViews made
         for it in place (a re-render of the whole overlay through HoloViews costs ~50 ms with the
-        sample's 20k-step curve); the Pipe keeps the value for the overlay's next full redraw."""
+        sample's 20k-step curve)."""
         def keep(plot, element):
             span = plot.handles.get("glyph")
             if span is not None and span not in self._marker_spans:
                 self._marker_spans.append(span)
-        return hv.DynamicMap(lambda data: hv.VLine(data), streams=[self.marker_pipe]).opts(
-            color="#111111", line_dash="dashed", line_width=1.5, hooks=[keep])
+        return hv.VLine(float(self.state.threshold)).opts(color="#111111", line_dash="dashed", line_width=1.5,
+                                                         hooks=[keep])
 
     def _m2_plot(self):
-        marker = self._marker()
-        curves = hv.DynamicMap(views.m2_element, streams=[self.m2_pipe])
-        return (curves * marker).opts(hv.opts.Overlay(**views._common(
-            "m2", self.backend, height=340, xlabel="f / ⟨F⟩", ylabel="m₂(f)  (largest cluster excluded, per bond)",
-            legend_position="top_right")))
+        """The m2(f) overlay for the current data (self.m2_data), with a new Live for its models."""
+        self.m2_live = views.Live()
+        xr, yr = views.m2_ranges(self.m2_data)
+        return (views.m2_element(self.m2_data, self.m2_live) * self._marker()).opts(hv.opts.Overlay(**views._common(
+            "m2", self.backend, self.m2_live, height=340, xlabel="f / ⟨F⟩",
+            ylabel="m₂(f)  (largest cluster excluded, per bond)", legend_position="top_right", xlim=xr, ylim=yr)))
 
     def _pf_plot(self):
-        marker = self._marker()
-        hist = hv.DynamicMap(views.hist_element, streams=[self.pf_pipe])
-        return (hist * marker).opts(hv.opts.Overlay(**views._common(
-            "pf", self.backend, height=280, logy=True, xlabel="F / ⟨F⟩", ylabel="P(F / ⟨F⟩)", legend_position="top_right")))
+        self.pf_live = views.Live()
+        return (views.hist_element(self.pf_data, self.pf_live) * self._marker()).opts(hv.opts.Overlay(**views._common(
+            "pf", self.backend, self.pf_live, height=280, logy=True, xlabel="F / ⟨F⟩", ylabel="P(F / ⟨F⟩)",
+            legend_position="top_right")))
 
     # ------------------------------------------------------------------ file
     def _on_open(self, event):
@@ -181,7 +185,7 @@ class Explorer:
 
     def open(self, path):
         t0 = time.perf_counter()
-        self._drawn = None
+        self._drawn = self._pf_of = None
         try:
             ok = self.state.load(path)
         except ForceChainsError as exc:  # e.g. a piece of the file that cannot be read
@@ -228,7 +232,26 @@ class Explorer:
             done(result, err)
             return
         self._set_loading(True)
-        _in_background("forcechains-prepare", self._doc, work, lambda result, err, wall: done(result, err))
+
+        def prepare():
+            result = work()
+            self._step_curve(result[1] if result else None)  # the m2 step curve, off the event loop too
+            return result
+        _in_background("forcechains-prepare", self._doc, prepare, lambda result, err, wall: done(result, err))
+
+    def _step_curve(self, li):
+        """The vertices of the sample's m2 step curve for LabelIndex `li` (cached per LabelIndex)."""
+        if li is None or getattr(li, "sweep", None) is None:
+            return None
+        hit = self._steps.get(id(li))
+        if hit is not None and hit[0] is li:
+            return hit[1]
+        sweep = li.sweep
+        step = views.step_columns(sweep.thresholds, sweep.observable())
+        cols = views.steps_post(step["f"], step["m2"])
+        self._steps = {k: v for k, v in list(self._steps.items())[-7:]}  # a few samples' worth
+        self._steps[id(li)] = (li, cols)
+        return cols
 
     def _set_loading(self, on):
         # A line of text of fixed size: `loading` on the Bokeh panes, or showing a hidden spinner,
@@ -308,7 +331,6 @@ class Explorer:
             self.packing.set_colours(colours)
             self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
                                                self._f_span())
-            self.marker_pipe.update(data=float(s.threshold))  # no redraw through HoloViews
             for span in self._marker_spans:
                 span.location = float(s.threshold)
         _timing("threshold", t0)
@@ -322,9 +344,12 @@ class Explorer:
         notes = []
         data = views.empty_m2()
         if s.has_packing:
-            sweep = s.sample_sweep()
-            step = views.step_columns(sweep.thresholds, sweep.observable())
-            data.update(sample_f=step["f"], sample_m2=step["m2"])
+            cols = self._step_curve(s.label_index())
+            if cols is None:
+                sweep = s.sample_sweep()
+                step = views.step_columns(sweep.thresholds, sweep.observable())
+                cols = views.steps_post(step["f"], step["m2"])
+            data.update(sample_f=cols["f"], sample_m2=cols["m2"])
         table = s.table()
         if table is None:
             notes.append(s.ensemble.no_sweeps_message if s.ensemble is not None else "")
@@ -335,37 +360,71 @@ class Explorer:
             data.update(f=table.f, m2=m, lo=m - e, hi=m + e)
             n_samples = "?" if table.samples is None else table.samples[q].shape[0]
             notes.append(f"ensemble: set {table.set_name}, size N = {table.sizes[q]:.0f} bonds, {n_samples} samples")
-        if s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
+        pf_key = (s.path, s.set_name, s.ensemble is not None)
+        if pf_key == self._pf_of:
+            hist = None  # the same set's histogram is shown
+            notes.extend(self._pf_note)
+        elif s.ensemble is not None and s.set_name in s.ensemble.packing_sets:
             edges, density, n_pack = s.ensemble.force_histogram(s.set_name, HIST_BINS)
             tangential = s.ensemble.force_histogram(s.set_name, HIST_BINS, component="tangential")
             hist = views.hist_data(edges, density, None if tangential is None else tangential[1])
             notes.append(f"P(F/⟨F⟩) below: set {s.set_name}, {n_pack} packings")
+            self._pf_note = notes[-1:]
         else:
             hist = views.empty_hist()
-        self.m2_pipe.send(data)
-        self.pf_pipe.send(hist)
+            self._pf_note = []
+        self._pf_of = pf_key
+        self._show_m2(data, hist)
         self.m2_note.object = "<br>".join(notes)
+
+    def _show_m2(self, data, hist):
+        """Assign the m2 and P(F) columns to the rendered sources (one assignment each), or, before
+        the panes are rendered, give them new overlays holding the data."""
+        self.m2_data = data
+        live = self.m2_live
+        if not live.ready:
+            self.m2_pane.object = self._m2_plot()
+        else:
+            live.set_data("m2_sample", {"f": data["sample_f"], "m2": data["sample_m2"]})
+            live.set_data("m2_mean", {"f": data["f"], "m2": data["m2"]})
+            live.set_data("m2_band", views.band_columns(data["f"], data["lo"], data["hi"]))
+            xr, yr = views.m2_ranges(data)
+            live.set_ranges(xr, yr)
+        if hist is None:
+            return
+        self.pf_data = hist
+        live = self.pf_live
+        if not live.ready:
+            self.pf_pane.object = self._pf_plot()
+            return
+        live.set_data("pf_hist", hist["normal"])
+        live.set_data("pf_tangential", hist["tangential"])
+        edges = np.concatenate([hist["normal"]["left"], hist["normal"]["right"]])
+        live.set_ranges((float(edges.min()), float(edges.max())) if edges.size else None, hist["ylim"])
 
     # ------------------------------------------------------------------ the collapse
     def _rebuild_collapse(self):
-        """A new collapse DynamicMap (its Pipe, legend and colours) for the selected set's table."""
+        """A new collapse overlay (its legend and colours) for the selected set's table."""
         s = self.state
         table = s.table()
         if table is None:
             self.collapse_pane.object = None
-            self.collapse_pipe = None
+            self.collapse_live = self._collapse_build = None
             self.collapse_note.object = s.ensemble.no_sweeps_message if s.ensemble else ""
             self.quality_pane.object = ""
             return
-        sizes, title = table.sizes, f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))"
-        pipe = hv.streams.Pipe(data=self._collapse_frame())
-        dmap = hv.DynamicMap(lambda data: views.collapse_element(
-            data, sizes, "x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "y = N^(−φ) · m₂"), streams=[pipe])
-        self.collapse_pipe = pipe
+        self._collapse_build = None
         self.collapse_note.object = ""
-        self.collapse_pane.object = dmap.opts(hv.opts.Overlay(**views._common(
-            "collapse", self.backend, height=480, title=title, legend_position="top_right")))
         self._on_collapse()
+
+    def _collapse_plot(self, frame):
+        """The collapse overlay of `frame` (rendered once by the pane; self.collapse_live gets its models)."""
+        sizes, title = self._collapse_build[1:]
+        live = self.collapse_live = views.Live()
+        return views.collapse_element(frame, sizes, "x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "y = N^(−φ) · m₂",
+                                      live=live).opts(hv.opts.Overlay(**views._common(
+                                          "collapse", self.backend, live, height=480, title=title,
+                                          legend_position="top_right")))
 
     def _collapse_frame(self):
         s = self.state
@@ -374,8 +433,14 @@ class Explorer:
 
     def _on_collapse(self, *events):
         s = self.state
-        if self.collapse_pipe is None or s.table() is None:
+        table = s.table()
+        if table is None:
             return
+        if self._collapse_build is None or self._collapse_build[0] is not table:
+            # another table (a set switch seeds the sliders before the selection watcher runs)
+            self._collapse_build = (table, table.sizes,
+                                    f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))")
+            self.collapse_live = None
         t0 = time.perf_counter()
         try:
             frame = self._collapse_frame()
@@ -383,8 +448,11 @@ class Explorer:
             s.message = str(exc)
             return
         quality, why = s.quality()
-        with pn.io.hold():
-            self.collapse_pipe.send(frame)
+        with pn.io.hold(self._doc):
+            if self.collapse_live is not None and self.collapse_live.ready:
+                views.collapse_update(self.collapse_live, frame, len(table.sizes))
+            else:  # not rendered yet: a new overlay holding the frame (HoloViews renders it once)
+                self.collapse_pane.object = self._collapse_plot(frame)
             text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
             self.quality_pane.object = (
                 f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
@@ -447,7 +515,7 @@ class Explorer:
         self.u_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-note"])
         self.u_pane = pn.pane.HoloViews(None, css_classes=["universal-pane"], sizing_mode="stretch_width")
         self.u_box = pn.Column(self.u_pane, sizing_mode="stretch_width", visible=False)  # visibility: see packing_pane
-        self.u_pipe = None  # the Pipe of the universal DynamicMap shown (one per choice of tables)
+        self.u_build = self.u_live = None  # the tables of the universal collapse shown, its Bokeh models
         self._u_syncing = False
         self.u_adjust.param.watch(lambda e: self._sync_amplitude_sliders(), "value")
         for w, key in ((self.u_fc, "f_c"), (self.u_a, "A"), (self.u_b, "B")):
@@ -483,21 +551,23 @@ class Explorer:
         if len(names) < 2 or s.ensemble is None:
             self.u_pane.object = None
             self.u_box.visible = False
-            self.u_pipe = None
+            self.u_build = self.u_live = None
             self.u_note.object = ("choose at least two tables (parameter sets or other sources in the file) "
                                   "for the universal collapse")
             self.u_quality.object = ""
             return
         self._sync_amplitude_sliders()
-        pipe = hv.streams.Pipe(data=self._universal_frame())
-        dmap = hv.DynamicMap(lambda data: views.universal_element(
-            data, names, "A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "B · N^(−φ) · m₂"), streams=[pipe])
-        self.u_pipe = pipe
+        self.u_build, self.u_live = names, None
         self.u_note.object = ""
-        self.u_pane.object = dmap.opts(hv.opts.Overlay(**views._common(
-            "universal", self.backend, height=480, title="universal collapse", legend_position="top_right")))
         self.u_box.visible = True
         self._on_universal()
+
+    def _universal_plot(self, frame):
+        live = self.u_live = views.Live()
+        return views.universal_element(
+            frame, self.u_build, "A · (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "B · N^(−φ) · m₂", live=live).opts(
+            hv.opts.Overlay(**views._common("universal", self.backend, live, height=480, title="universal collapse",
+                                            legend_position="top_right")))
 
     def _universal_frame(self):
         s = self.state
@@ -509,7 +579,7 @@ class Explorer:
 
     def _on_universal(self, *events):
         s = self.state
-        if self.u_pipe is None or s.ensemble is None:
+        if self.u_build is None or s.ensemble is None:
             return
         t0 = time.perf_counter()
         try:
@@ -518,8 +588,11 @@ class Explorer:
         except ForceChainsError as exc:
             s.message = str(exc)
             return
-        with pn.io.hold():
-            self.u_pipe.send(frame)
+        with pn.io.hold(self._doc):
+            if self.u_live is not None and self.u_live.ready:
+                views.universal_update(self.u_live, frame)
+            else:  # not rendered yet: a new overlay holding the frame (HoloViews renders it once)
+                self.u_pane.object = self._universal_plot(frame)
             joint = s.universal_fit.quality if s.universal_fit is not None else math.nan
             self.u_quality.object = (
                 "live S per table (its own window |x| ≤ x_max / A): "

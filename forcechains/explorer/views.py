@@ -218,17 +218,59 @@ def collapse_view_range(points, x_max, factor=2.5):
 
 
 # ---------------------------------------------------------------------- HoloViews views
-# m2(f), P(F), the collapse and the universal collapse are HoloViews elements (bokeh backend) in
-# DynamicMaps fed by hv.streams.Pipe: the app sends new data to a Pipe and HoloViews updates the
-# Bokeh sources in place. Hooks give the Bokeh figures and sources stable names (tests and
-# `forcechains bench app` find them by name) and the save tool a file name.
+# m2(f), P(F), the collapse and the universal collapse are HoloViews elements (bokeh backend),
+# rendered once (per table, per choice of tables) by a Panel HoloViews pane. Hooks give the Bokeh
+# figures and sources stable names (tests and `forcechains bench app` find them by name), the save
+# tool a file name, and record the figure, sources and glyphs in a `Live` registry: a slider step
+# or a sample switch then assigns the new columns to those Bokeh sources directly, as the plain
+# Bokeh views did. Going through HoloViews (DynamicMap + Pipe) cost ~450-600 ms of server time per
+# collapse slider step (measured by `forcechains bench app`, see docs/app.md).
 import holoviews as hv  # noqa: E402
 import holoviews.plotting.bokeh  # noqa: E402,F401  (registers the bokeh backend for .opts)
 
 hv.Store.set_current_backend("bokeh")
 
 
-def figure_hook(name, backend="canvas"):
+class Live:
+    """The Bokeh models HoloViews made for one rendered plot, by key: figures, sources, glyphs.
+
+    Filled by the hooks at render time (a pane rendered again, e.g. on another page of the same
+    session, adds its models too: every update goes to all of them).
+    """
+
+    def __init__(self):
+        self.figures, self.sources, self.glyphs = [], {}, {}
+
+    def _add(self, table, key, model):
+        if model is not None:
+            items = table.setdefault(key, [])
+            if all(m is not model for m in items):
+                items.append(model)
+
+    @property
+    def ready(self):
+        return bool(self.figures)
+
+    def set_data(self, key, data):
+        """Replace source `key`'s columns in one assignment (one message per source)."""
+        for src in self.sources.get(key, ()):
+            src.data = data
+
+    def set_ranges(self, x=None, y=None, reset=True):
+        for fig in self.figures:
+            for rng, v in ((fig.x_range, x), (fig.y_range, y)):
+                if v is not None and (rng.start, rng.end) != tuple(v):
+                    kw = dict(start=v[0], end=v[1])
+                    if reset:
+                        kw.update(reset_start=v[0], reset_end=v[1])
+                    rng.update(**kw)
+
+    def set_glyph(self, key, **props):
+        for g in self.glyphs.get(key, ()):
+            g.update(**props)
+
+
+def figure_hook(name, backend="canvas", live=None):
     """HoloViews hook: figure `name`, output backend, no logo, the save tool writes forcechains_<name>.png."""
     from bokeh.models import SaveTool
 
@@ -239,34 +281,81 @@ def figure_hook(name, backend="canvas"):
         fig.toolbar.logo = None
         for tool in fig.select(SaveTool):
             tool.filename = f"forcechains_{name}"
+        if live is not None and all(f is not fig for f in live.figures):
+            live.figures.append(fig)
     return hook
 
 
-def source_hook(name):
-    """HoloViews hook: the element's ColumnDataSource is called `name`."""
+def source_hook(name, live=None):
+    """HoloViews hook: the element's ColumnDataSource is called `name` (and is recorded in `live`)."""
     def hook(plot, element):
         src = plot.handles.get("source")
         if src is not None and src.name != name:
             src.name = name
+        if live is not None:
+            live._add(live.sources, name, src)
     return hook
 
 
-def _common(name, backend, **kw):
-    return dict(hooks=[figure_hook(name, backend)], responsive=True, framewise=True, tools=[],
+def glyph_hook(name, live):
+    """HoloViews hook: record the element's glyph (e.g. the BoxAnnotation of a VSpan) in `live`."""
+    def hook(plot, element):
+        live._add(live.glyphs, name, plot.handles.get("glyph"))
+    return hook
+
+
+def _common(name, backend, live=None, **kw):
+    return dict(hooks=[figure_hook(name, backend, live)], responsive=True, framewise=True, tools=[],
                 default_tools=["pan", "wheel_zoom", "box_zoom", "reset", "save"], active_tools=["pan", "wheel_zoom"],
                 show_grid=False, **kw)
 
 
-def m2_element(data):
-    """m2(f): the set's mean ± s.e. (Area, Curve) and the sample's sweep as a step curve."""
+def steps_post(f, y):
+    """The vertices of a step curve held from f[i] to f[i+1] (as HoloViews' interpolation='steps-post')."""
+    f, y = np.asarray(f, float), np.asarray(y, float)
+    if f.size < 2:
+        return {"f": f, "m2": y}
+    xs = np.empty(2 * f.size - 1)
+    ys = np.empty(2 * f.size - 1)
+    xs[0::2], xs[1::2] = f, f[1:]
+    ys[0::2], ys[1::2] = y, y[:-1]
+    return {"f": xs, "m2": ys}
+
+
+def m2_element(data, live=None):
+    """m2(f): the set's mean ± s.e. (Area, Curve) and the sample's sweep as a step curve.
+
+    `data["sample_f"]`, `data["sample_m2"]`: the step curve's vertices (steps_post of step_columns),
+    drawn as a plain Curve so that a sample switch can assign them to the source `m2_sample`.
+    """
     band = hv.Area({"f": data["f"], "lo": data["lo"], "hi": data["hi"]}, "f", ["lo", "hi"],
                    label="ensemble mean ± s.e.").opts(color="#3b528b", alpha=0.25, line_alpha=0,
-                                                     framewise=True, hooks=[source_hook("m2_band")])
+                                                     framewise=True, hooks=[source_hook("m2_band", live)])
     mean = hv.Curve({"f": data["f"], "m2": data["m2"]}, "f", "m2", label="ensemble mean").opts(
-        color="#3b528b", line_width=2, framewise=True, hooks=[source_hook("m2_mean")])
+        color="#3b528b", line_width=2, framewise=True, hooks=[source_hook("m2_mean", live)])
     sample = hv.Curve({"f": data["sample_f"], "m2": data["sample_m2"]}, "f", "m2", label="this sample").opts(
-        color="#d62728", line_width=1.5, interpolation="steps-post", framewise=True, hooks=[source_hook("m2_sample")])
+        color="#d62728", line_width=1.5, framewise=True, hooks=[source_hook("m2_sample", live)])
     return band * mean * sample
+
+
+def band_columns(f, lo, hi):
+    """The m2_band source's polygon (HoloViews' Area as a Patch: along hi, back along lo)."""
+    f, lo, hi = (np.asarray(a, float) for a in (f, lo, hi))
+    return {"x": np.concatenate([f, f[::-1]]), "y": np.concatenate([hi, lo[::-1]])}
+
+
+def m2_ranges(data):
+    """(x range, y range) of the m2 view: f from 0 to the largest threshold, m2 from 0 to 5% above its top."""
+    fs = [np.asarray(data[k], float) for k in ("f", "sample_f")]
+    ys = [np.asarray(data[k], float) for k in ("hi", "m2", "sample_m2")]
+    fs = np.concatenate(fs)
+    ys = np.concatenate(ys)
+    fs, ys = fs[np.isfinite(fs)], ys[np.isfinite(ys)]
+    x1 = float(fs.max()) if fs.size else 1.0
+    y1 = float(ys.max()) if ys.size else 1.0
+    x0 = min(0.0, float(fs.min())) if fs.size else 0.0
+    y0 = min(0.0, float(ys.min())) if ys.size else 0.0
+    return (x0, x1 if x1 > x0 else x0 + 1.0), (y0, 1.05 * y1 if y1 > y0 else y0 + 1.0)
 
 
 def empty_m2():
@@ -274,7 +363,7 @@ def empty_m2():
     return {"f": e, "lo": e, "hi": e, "m2": e, "sample_f": e, "sample_m2": e}
 
 
-def hist_element(data):
+def hist_element(data, live=None):
     """P(F/<F>) on a log scale and P(|F_t|/<F>) when the set has tangential forces, as bars (Rectangles:
     hv.Histogram drops its log-axis bottom column when a DynamicMap updates it); empty bins not drawn."""
     f = hv.Dimension("F", label="F / ⟨F⟩")
@@ -286,7 +375,7 @@ def hist_element(data):
         layers.append(hv.Rectangles((c["left"], c["bottom"], c["right"], c["top"]), [f, p, "x1", "y1"],
                                     label=label).opts(
             color=colour, alpha=alpha, line_color=colour, framewise=True,
-            hooks=[source_hook("pf_hist" if key == "normal" else "pf_tangential")]))
+            hooks=[source_hook("pf_hist" if key == "normal" else "pf_tangential", live)]))
     return hv.Overlay(layers)
 
 
@@ -312,7 +401,7 @@ def _ranged(data, x_label, y_label):
     return hv.Dimension("x", label=x_label, range=(x0, x1)), hv.Dimension("y", label=y_label, range=(y0, y1))
 
 
-def collapse_element(data, sizes, x_label, y_label, name="collapse"):
+def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None):
     """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), per size a line
     (Curve) and its points (Scatter), one colour and one legend entry per size, and the error bars
     of all points (ErrorBars).
@@ -322,19 +411,33 @@ def collapse_element(data, sizes, x_label, y_label, name="collapse"):
     """
     xd, yd = _ranged(data, x_label, y_label)
     points, lines = data["points"], data["lines"]
-    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)]
+    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0,
+                                                           hooks=[] if live is None else [glyph_hook("window", live)])]
     for q, n in enumerate(sizes):
         layers.append(hv.Curve((lines["xs"][q], lines["ys"][q]), xd, yd, label=f"N = {n:.0f}").opts(
             color=SIZE_COLOURS[q % len(SIZE_COLOURS)], line_width=1.2, framewise=True,
-            hooks=[source_hook(f"{name}_lines_{q}")]))
+            hooks=[source_hook(f"{name}_lines_{q}", live)]))
     layers.append(hv.ErrorBars((points["x"], points["y"], points["hi"] - points["y"]), xd, [yd, "dy"]).opts(
-        color="#777777", line_alpha=0.45, framewise=True))
+        color="#777777", line_alpha=0.45, framewise=True, hooks=[source_hook(f"{name}_errors", live)]))
     for q, n in enumerate(sizes):
         sel = points["size"] == q
         layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {n:.0f}").opts(
             color=SIZE_COLOURS[q % len(SIZE_COLOURS)], size=3.5, line_alpha=0, framewise=True,
-            hooks=[source_hook(f"{name}_points_{q}")]))
+            hooks=[source_hook(f"{name}_points_{q}", live)]))
     return hv.Overlay(layers)
+
+
+def collapse_update(live, data, n_sizes, name="collapse"):
+    """Assign a collapse_frame's columns to the sources collapse_element rendered (x/y only)."""
+    points, lines = data["points"], data["lines"]
+    for q in range(n_sizes):
+        live.set_data(f"{name}_lines_{q}", {"x": lines["xs"][q], "y": lines["ys"][q]})
+        sel = points["size"] == q
+        live.set_data(f"{name}_points_{q}", {"x": points["x"][sel], "y": points["y"][sel]})
+    live.set_data(f"{name}_errors", {"base": points["x"], "lower": points["lo"], "upper": points["hi"]})
+    live.set_glyph("window", left=-data["x_max"], right=data["x_max"])
+    x0, x1, y0, y1 = data["range"]
+    live.set_ranges((x0, x1), (y0, y1))
 
 
 def collapse_frame(x, y, dy, size_index, n_sizes, x_max):
@@ -349,19 +452,32 @@ def empty_collapse(n_sizes, x_max=1.0):
     return collapse_frame(e, e, e, np.empty(0, int), n_sizes, x_max)
 
 
-def universal_element(data, names, x_label, y_label):
+def universal_element(data, names, x_label, y_label, live=None):
     """B N^-phi m2 against A (f - f_c) N^(1/(2 nu)) for several tables, one colour per table (paper Fig. 3).
 
     `data`: per table (points, lines) of collapse_data, x_max, the view range.
     """
     xd, yd = _ranged(data, x_label, y_label)
-    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0)]
+    layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0,
+                                                           hooks=[] if live is None else [glyph_hook("window", live)])]
     for q, (name, (points, lines)) in enumerate(zip(names, data["tables"])):
         c = SET_COLOURS[q % len(SET_COLOURS)]
         layers.append(hv.Path([{"x": a, "y": b} for a, b in zip(lines["xs"], lines["ys"])], [xd, yd]).opts(
-            color=c, line_width=1.0, alpha=0.8, framewise=True, hooks=[source_hook(f"universal_lines_{q}")]))
+            color=c, line_width=1.0, alpha=0.8, framewise=True, hooks=[source_hook(f"universal_lines_{q}", live)]))
         layers.append(hv.ErrorBars({"x": points["x"], "y": points["y"], "dy": points["hi"] - points["y"]},
-                                   xd, [yd, "dy"]).opts(color=c, line_alpha=0.35, framewise=True))
+                                   xd, [yd, "dy"]).opts(color=c, line_alpha=0.35, framewise=True,
+                                                        hooks=[source_hook(f"universal_errors_{q}", live)]))
         layers.append(hv.Scatter({"x": points["x"], "y": points["y"]}, xd, yd, label=name).opts(
-            color=c, size=3.5, line_alpha=0, framewise=True, hooks=[source_hook(f"universal_{q}")]))
+            color=c, size=3.5, line_alpha=0, framewise=True, hooks=[source_hook(f"universal_{q}", live)]))
     return hv.Overlay(layers)
+
+
+def universal_update(live, data):
+    """Assign a universal frame's columns to the sources universal_element rendered."""
+    for q, (points, lines) in enumerate(data["tables"]):
+        live.set_data(f"universal_lines_{q}", {"xs": list(lines["xs"]), "ys": list(lines["ys"])})
+        live.set_data(f"universal_errors_{q}", {"base": points["x"], "lower": points["lo"], "upper": points["hi"]})
+        live.set_data(f"universal_{q}", {"x": points["x"], "y": points["y"]})
+    live.set_glyph("window", left=-data["x_max"], right=data["x_max"])
+    x0, x1, y0, y1 = data["range"]
+    live.set_ranges((x0, x1), (y0, y1))

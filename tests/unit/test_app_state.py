@@ -174,7 +174,7 @@ def test_bad_file_after_good_file_clears_the_views(small_ensemble, tmp_path):
     app.open(missing)
     assert app.state.ensemble is None and app.bonds is None and not app.packing_pane.visible
     assert app.alert.visible and app.alert.object == f"input: expected an existing file, got {missing!r}"
-    assert len(app.m2_pipe.data["sample_f"]) == 0 and app.collapse_pane.object is None
+    assert len(app.m2_data["sample_f"]) == 0 and app.collapse_pane.object is None
     app.state.threshold = 1.1  # must not touch the forgotten file
     assert app.alert.object == f"input: expected an existing file, got {missing!r}"
     app.open(str(small_ensemble))  # and a good file opens again
