@@ -79,7 +79,7 @@ class Explorer:
                                      css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
         self.preparing = pn.pane.HTML("", width=280, height=22, css_classes=["fc-preparing"])
-        self.info = pn.pane.HTML("", css_classes=["info"], sizing_mode="stretch_width", min_height=44)
+        self.info = pn.pane.HTML("", css_classes=["info"], sizing_mode="stretch_width", height=48)  # fixed: a text change must not re-lay out the packing figure
         self.packing = views.PackingFigure(backend=backend)
         # Visibility is toggled on a wrapper: toggling it on the Bokeh pane makes Panel copy the
         # figure's (template-styled) properties back into the pane, which fails on its stylesheets.
