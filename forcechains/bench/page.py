@@ -12,7 +12,9 @@ import os
 
 from ..errors import InvalidInputError
 
-INTRO = ("# Benchmarks\n\nSpeed against error, as measured by `forcechains bench` (the command above "
+INTRO = ("# Benchmarks\n\nRendered by `forcechains bench page JSON... --out FILE.md` from the files written by "
+         "`forcechains bench TOPIC --json` (this repository keeps them in docs/bench/). "
+         "Speed against error, as measured by `forcechains bench` (the command above "
          "each table; rerun it to measure your machine). Times are medians of repeats, with a "
          "baseline measured in the same process; wall times on a shared machine vary, ratios less.\n")
 

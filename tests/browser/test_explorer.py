@@ -178,9 +178,13 @@ def test_csv_export(page, served, ensemble_file):
     assert len(text) == 2 + table.m2.size
 
 
-def test_universal_fit_equals_cli(page, served, artifacts, console):
-    """Two parameter sets (the shipped default ensemble): the app's universal analysis = `forcechains collapse`."""
-    from forcechains.data import SHIPPED
+def test_universal_fit_equals_cli(page, served, artifacts, console, tmp_path_factory):
+    """Two parameter sets (a small ensemble, under the served data directory): the app's universal
+    analysis = `forcechains collapse`."""
+    from forcechains.data import DEFAULT_SETS, build_ensemble
+
+    SHIPPED = build_ensemble(tmp_path_factory.mktemp("two_sets") / "two_sets.h5", sets=DEFAULT_SETS,
+                             n_particles=2000, count=6, levels=4, seed=2006)
 
     cli = subprocess.run([sys.executable, "-m", "forcechains", "collapse", str(SHIPPED), "--json", "--bootstrap", "4"],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -216,3 +220,28 @@ def test_png_export_of_collapse(page, served):
     data = open(info.value.path(), "rb").read()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert non_background_fraction(data) > 0.02
+
+
+def test_first_screen_of_the_shipped_default(page, served, artifacts, console):
+    """The shipped default (the full study): the collapse starts at the stored estimate of the
+    package's analysis, with its S; screenshot first_screen.png."""
+    import h5py
+
+    from forcechains.data import SHIPPED
+
+    goto_app(page, served.url)
+    page.locator(".file-input input").fill(str(SHIPPED))
+    page.get_by_role("button", name="Open").click()
+    expect(page.locator(".size-note")).to_contain_text("10000 grains", timeout=300_000)
+    page.get_by_text("Collapse", exact=True).click()
+    expect(page.locator(".s-value")).to_contain_text("S = ", timeout=120_000)
+    expect(page.locator(".fit-result")).to_contain_text("stored estimate")
+    with h5py.File(SHIPPED, "r") as f:
+        ests = {name: dict(g.attrs) for name, g in f["estimates"].items()}
+    got = (slider_value(page, "phi-slider"), slider_value(page, "nu-slider"), slider_value(page, "fc-slider"))
+    assert any(got == pytest.approx((e["phi"], e["nu"], e["f_c"]), rel=1e-9) for e in ests.values()), got
+    page.wait_for_timeout(500)
+    png = page.screenshot(path=artifacts / "first_screen.png", full_page=True)
+    assert non_background_fraction(png) > 0.05
+    print("first screen:", page.locator(".s-value").inner_text(), got)
+    assert not js_errors(console), console

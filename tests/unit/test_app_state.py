@@ -138,10 +138,18 @@ def test_app_cli_refuses_bad_port(capsys):
 def test_default_ensemble_is_readable():
     from forcechains.data import default_ensemble
 
-    s = ExplorerState(default_ensemble(progress=False))
+    import h5py
+
+    path = default_ensemble(progress=False)
+    s = ExplorerState(path)
     assert s.message == ""
-    assert len(s.ensemble.packing_sets) == 2 and set(s.ensemble.tables) == set(s.ensemble.packing_sets)
-    assert all(len(t.sizes) == 4 for t in s.ensemble.tables.values())
+    # the full study (docs/reproduce.md): 8 MD sets with one 10,000-grain packing each, 14 tables
+    assert len(s.ensemble.packing_sets) == 8 and set(s.ensemble.packing_sets) < set(s.ensemble.tables)
+    assert len(s.ensemble.tables) == 14
+    assert all(len(s.ensemble.tables[n].sizes) == 5 for n in s.ensemble.packing_sets)
+    with h5py.File(path, "r") as f:  # the first screen starts at the stored estimate of the package's analysis
+        est = dict(f[f"estimates/{s.set_name}"].attrs)
+    assert (s.phi, s.nu, s.f_c) == pytest.approx((est["phi"], est["nu"], est["f_c"]))
 
 
 def test_app_check_mode(capsys, tmp_path):
@@ -161,7 +169,7 @@ def test_force_histograms_of_a_set():
 
     s = ExplorerState(default_ensemble(progress=False))
     edges, density, n = s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61))
-    assert n == 12 and np.sum(density * np.diff(edges)) == pytest.approx(1.0, abs=1e-3)  # F/<F> < 6 for all bonds
+    assert n == 1 and np.sum(density * np.diff(edges)) == pytest.approx(1.0, abs=1e-3)  # F/<F> < 6 for all bonds
     assert s.ensemble.force_histogram(s.set_name, np.linspace(0, 6, 61), component="tangential") is None  # frictionless
 
 
@@ -192,8 +200,9 @@ def test_fit_is_forgotten_on_load_and_a_stale_result_dropped(small_ensemble):
     app._finish_fit(request, fit, None, 0, 0.1)
     assert s.fit is fit and s.phi == pytest.approx(float(fit.phi)) and "auto-fit" in app.fit_pane.object
     other = next(n for n in s.param.set_name.objects if n != s.set_name)
-    s.set_name = other  # another set: the fit of the first one is forgotten
-    assert s.fit is None and app.fit_pane.object == ""
+    s.set_name = other  # another set: the fit of the first one is forgotten (its stored estimate shows)
+    assert s.fit is None and "auto-fit" not in app.fit_pane.object
+    assert "stored estimate" in app.fit_pane.object or app.fit_pane.object == ""
     phi = s.phi
     app._finish_fit(request, fit, None, 0, 0.1)  # a fit started on the first set finishes now
     assert s.fit is None and s.phi == phi and "dropped" in app.fit_pane.object
@@ -322,9 +331,10 @@ def _with_estimates(src, dst, estimates):
 def test_stored_estimates_seed_the_collapse(tmp_path):
     """A file with /estimates/<table>: the sliders start there and the fit panel says so; the
     universal collapse starts with every table that has one."""
-    from forcechains.data import SHIPPED
+    from forcechains.data import DEFAULT_SETS, build_ensemble
     from forcechains.explorer.app import Explorer
 
+    SHIPPED = build_ensemble(tmp_path / "two_sets.h5", sets=DEFAULT_SETS, n_particles=300, count=3, levels=3, seed=1)
     plain = Explorer(str(SHIPPED))
     first, second = plain.state.param.set_name.objects[:2]
     est = {"phi": 0.83, "nu": 1.41, "f_c": 1.37, "x_max": 1.5, "source": "forcechains.fss.analyse, 200 bootstrap"}
