@@ -543,7 +543,8 @@ def make_figures(directory, inputs, results, universal=None, progress=True):
         _say(progress, f"[figures] {key}")
     elif universal is None:
         notes.append("no analysed MD table: Fig. 3 is not drawn")
-    drift_sets = [n for n in sorted(results) if kind_of(n) == "md" and "error" not in results[n]][:1]
+    md_ran = [n for n in sorted(results) if kind_of(n) == "md" and "error" not in results[n]]
+    drift_sets = sorted(md_ran, key=lambda n: not n.startswith(CONTROL_SET))[:1]  # the reference set first
     drift_sets += [n for n in sorted(results) if kind_of(n) == "percolation" and "error" not in results[n]][:1]
     rows = [(_set_title(n), _drift_rows(results[n])) for n in drift_sets]
     rows = [r for r in rows if r[1]]
@@ -565,7 +566,8 @@ CAPTIONS = {
     "figS_force_distribution": "Supplementary. P(F_n/⟨F_n⟩) of the MD packings, log-linear.",
     "figS_tangential_distribution": "Supplementary. P(|F_t|/⟨F_n⟩) of the frictional MD packings, log-linear.",
     "figS_drift": "Supplementary. Each estimator's ν and φ against the smallest size kept (the size drift), "
-                  "for one MD set and the percolation control; dashed: 4/3 and 1.6 (ν), 43/48 (φ).",
+                  "for the reference MD set (Hertz, p = 1e-2, d = 0.2, where present) and a percolation control; "
+                  "dashed: 4/3 and 1.6 (ν), 43/48 (φ).",
 }
 
 
