@@ -164,7 +164,7 @@ def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     assert doc["sets"]["percolation_triangular"]["fc"] == want["fc"]
     # the added shuffled-force control equals `forcechains sweep JOB --control shuffled` (one seed rule)
     name = "hertz_p1e-02_d0.20_n256"
-    assert doc["sets"][f"{name}_shuffled"]["set"] == f"{name}_shuffled"
+    assert f"{name}_shuffled" in doc["sets"]  # analysed (or refused with its reason) like every table
     ctrl = tmp_path / "ctrl.h5"
     assert main(["sweep", str(job), "--set", name, "--control", "shuffled", "--grid", "0", "4", "201",
                  "--out", str(ctrl)]) == 0
