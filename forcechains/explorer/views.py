@@ -3,8 +3,8 @@
 The packing view is a plain Bokeh figure (PackingFigure): a threshold step sends only the bond
 colour column and the kept-bond indices, which keeps its browser redraw cheap (measured by
 `forcechains bench app`). m2(f), P(F), the collapse and the universal collapse are HoloViews
-elements (`*_element`), drawn through DynamicMaps that the app feeds with hv.streams.Pipe.
-No Panel import here.
+elements (`*_element`), rendered once per selection; a slider step or sample switch then assigns
+only the changed columns to their Bokeh sources (`Live`). No Panel import here.
 
 Units: lengths in the mean radius R (axes x/R, y/R); thresholds and forces in units of the
 sample's own mean normal force <F>; m2 dimensionless (cluster sizes are numbers of bonds).
