@@ -171,7 +171,8 @@ def read_inputs(path) -> Inputs:
         if "packings" in f:
             for s in group_names(f, "packings"):
                 if s in tables:
-                    packings[s] = [read_packing(f, f"packings/{s}/{k}") for k in group_names(f, f"packings/{s}")]
+                    keys = group_names(f, f"packings/{s}")[:FIGURE_PACKINGS]  # all the figures and tables.h5 use
+                    packings[s] = [read_packing(f, f"packings/{s}/{k}") for k in keys]
     return Inputs(tables, packings, {name: path for name in tables})
 
 
@@ -327,7 +328,7 @@ def write_inputs(path, inputs: Inputs, provenance: dict):
         for name in sorted(inputs.tables):
             write_table(f, inputs.tables[name], provenance=dict(provenance, origin=inputs.origin.get(name, "")))
         for s, packs in sorted(inputs.packings.items()):
-            for k, p in enumerate(packs[:FIGURE_PACKINGS]):
+            for k, p in enumerate(packs):
                 write_packing(f, s, k, p)
 
 
@@ -450,7 +451,7 @@ FIGURE_PACKINGS = 20  # packings per set whose networks the figures use (Fig. 1,
 def _md_networks(inputs):
     from .contacts import find_contacts
 
-    return {s: [find_contacts(p) for p in packs[:FIGURE_PACKINGS]] for s, packs in inputs.packings.items() if packs}
+    return {s: [find_contacts(p) for p in packs] for s, packs in inputs.packings.items() if packs}
 
 
 def _set_title(name):
