@@ -9,6 +9,8 @@ this module read the same samples differently (docs/fss.md):
 - ``span_slope``: the slope of the spanning probability at f_c, ~ N^{1/(2 nu)};
 - ``span_shift``: the mean spanning threshold, f_c + b N^{-1/(2 nu)};
 - ``span_crossing``: where the spanning probabilities of two sizes cross, -> f_c;
+- ``span_mass``: the mean mass of the largest cluster at the spanning threshold, ~ N^{(1 + phi)/2}
+  (hyperscaling, D_f = (d + gamma/nu) / 2);
 - ``peak_height``: the height of the m2 peak, ~ N^phi;
 - ``peak_position``: its position, f_c + b N^{-1/(2 nu)};
 - ``collapse``: the collapse of m2(f, N) itself (scaling.fit_collapse).
@@ -167,7 +169,7 @@ def _clean(v):
 # ---------------------------------------------------------------- tables, families, replicas
 
 
-_PER_SIZE = ("sizes", "m2", "m2_err", "samples", "groups", "f_span", "aspect", "periodic")
+_PER_SIZE = ("sizes", "m2", "m2_err", "samples", "groups", "f_span", "s_span", "aspect", "periodic")
 
 
 def subset(table: M2Table, index) -> M2Table:
@@ -182,6 +184,33 @@ def subset(table: M2Table, index) -> M2Table:
             continue
         changes[fld.name] = value[index] if isinstance(value, np.ndarray) else tuple(value[i] for i in index)
     return dataclasses.replace(table, **changes)
+
+
+def split_units(table: M2Table, parts: int) -> list:
+    """The table cut into `parts` tables of disjoint independent units (round robin over each
+    size's units in order): independent ensembles of one run, e.g. to measure the coverage of
+    the errors. Needs per-sample data and at least `parts` units per size."""
+    from .network import table_from_grids
+
+    parts = _check.integer("parts", parts, minimum=2)
+    if table.samples is None:
+        raise InvalidInputError(f"table {table.set_name!r}: expected per-sample data to split, got a table of means")
+    out = []
+    for k in range(parts):
+        keep = []
+        for q in range(table.sizes.shape[0]):
+            g = table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0])
+            units = np.unique(g)
+            if units.size < parts:
+                raise InvalidInputError(f"parts: expected at most {units.size} (the units at N={table.sizes[q]:g}), got {parts}")
+            keep.append(np.isin(g, units[k::parts]))
+        per = lambda name: None if getattr(table, name, None) is None else [  # noqa: E731
+            getattr(table, name)[q][m] for q, m in enumerate(keep)]
+        extra = {} if getattr(table, "s_span", None) is None else {"s_span": per("s_span")}
+        out.append(table_from_grids(per("samples"), [np.full(m.sum(), table.sizes[q]) for q, m in enumerate(keep)],
+                                    table.f, groups=per("groups"), f_span=per("f_span"), set_name=table.set_name,
+                                    variant=table.variant, aspect=table.aspect, periodic=table.periodic, **extra))
+    return out
 
 
 #: Sizes of one shape family whose mean N agree within this factor are pooled by `merge`.
@@ -314,6 +343,9 @@ class _Observables:
         ms = [_wmean_std(table.f_span[q][spans[q]], w[q][spans[q]]) for q in range(s)]
         self.span_mean = np.array([m for m, _ in ms])
         self.span_width = np.array([sd for _, sd in ms])
+        s_span = getattr(table, "s_span", None)
+        self.span_mass = None if s_span is None else np.array(
+            [np.sum(w[q][spans[q]] * s_span[q][spans[q]]) / np.sum(w[q][spans[q]]) for q in range(s)])
         self._f = [table.f_span[q][spans[q]] for q in range(s)]
         self._w = [w[q][spans[q]] for q in range(s)]
         self._n = [w[q].sum() for q in range(s)]
@@ -431,6 +463,8 @@ class _Spec:
 
     form 'power': y = A N^{sign * kappa} (1 + c N^{-omega/2}), giving phi = kappa or nu = 1/(2 kappa);
     form 'offset': y = f_c + b N^{-kappa} (1 + c N^{-omega/2}), giving f_c and nu = 1/(2 kappa).
+    phi_scale, phi_offset : phi = phi_scale * kappa + phi_offset (1, 0 for the m2 peak; 2, -1 for
+    the spanning cluster's mass, N^{(1 + phi)/2} by hyperscaling).
     """
 
     name: str
@@ -439,6 +473,8 @@ class _Spec:
     sign: float
     observable: object
     uses_spans: bool = True
+    phi_scale: float = 1.0
+    phi_offset: float = 0.0
 
     @property
     def min_sizes(self):
@@ -450,6 +486,7 @@ def _specs(f_star):
         _Spec("span_width", ("nu",), "power", -1.0, lambda o: o.span_width),
         _Spec("span_slope", ("nu",), "power", 1.0, lambda o: o.span_slope(f_star)),
         _Spec("span_shift", ("nu", "fc"), "offset", 1.0, lambda o: o.span_mean),
+        _Spec("span_mass", ("phi",), "power", 1.0, lambda o: o.span_mass, phi_scale=2.0, phi_offset=-1.0),
         _Spec("peak_height", ("phi",), "power", 1.0, lambda o: o.peak_height, uses_spans=False),
         _Spec("peak_position", ("nu", "fc"), "offset", 1.0, lambda o: o.peak_position, uses_spans=False),
     ]
@@ -458,7 +495,7 @@ def _specs(f_star):
 def _fit_values(spec, n, ys, e, fam, omega=None):
     """Fits of spec's model to every row of ys: ({quantity: (R,) values}, chi2 (R,), dof, correction sizes (R,))."""
     k, coef, c2, dof = _power_fits(n, ys, e, fam, spec.form, omega, spec.sign)
-    values = {"nu": 0.5 / k, "phi": k, "fc": np.where(np.isfinite(k), coef[:, 0], np.nan)}
+    values = {"nu": 0.5 / k, "phi": spec.phi_scale * k + spec.phi_offset, "fc": np.where(np.isfinite(k), coef[:, 0], np.nan)}
     size = np.array([_correction_size(n, fam, c, spec.form, omega, kk) for c, kk in zip(coef, k)]) \
         if omega is not None else np.zeros(k.shape[0])
     return {q: values[q] for q in spec.quantities}, c2, dof, size
@@ -482,8 +519,33 @@ def _half_width(values):
     return 0.5 * (hi - lo)
 
 
+def _model_average(models):
+    """Akaike-weighted average of fits to different size ranges and forms (Jay & Neil, PRD 103,
+    114502 (2021)): weight ~ prior exp(-(chi2 + 2 k + 2 n_cut) / 2), k fitted parameters, n_cut
+    sizes left out. Returns (value, stat, sys, weights): stat^2 = sum w stat_i^2 (the models' own
+    errors), sys^2 = sum w (value_i - value)^2 (their spread)."""
+    ok = [m for m in models if np.isfinite(m["value"]) and np.isfinite(m["stat"]) and np.isfinite(m["aic"])]
+    if not ok:
+        return np.nan, np.nan, np.nan, [0.0] * len(models)
+    a = np.array([m["aic"] for m in ok])
+    w = np.array([m["prior"] for m in ok]) * np.exp(-0.5 * (a - a.min()))
+    w /= w.sum()
+    v = np.array([m["value"] for m in ok])
+    mean = float(np.sum(w * v))
+    stat = float(np.sqrt(np.sum(w * np.square([m["stat"] for m in ok]))))
+    sys = float(np.sqrt(np.sum(w * (v - mean) ** 2)))
+    weights = iter(w.tolist())
+    return mean, stat, sys, [next(weights) if m in ok else 0.0 for m in models]
+
+
 def _run_spec(spec, table, fam, central, replicas):
-    """The Estimates of one estimator (one per quantity): drift, corrections, value; replicas: _Observables."""
+    """The Estimates of one estimator (one per quantity): drift, corrections, value; replicas: _Observables.
+
+    The value is the model average (_model_average) of the law fitted to every range of sizes
+    N >= N_min with a degree of freedom; the systematic error adds to the models' spread the
+    drift when one more small size is dropped from the best-supported range (at least that
+    drift's own bootstrap uncertainty). The fits with a correction to scaling (every omega of
+    OMEGAS) are cross-checks, reported beside it."""
     n = table.sizes
     s = n.shape[0]
     if s < spec.min_sizes:
@@ -500,39 +562,41 @@ def _run_spec(spec, table, fam, central, replicas):
         return {q: v[q][0] for q in v}, {q: v[q][1:] for q in v}, c2[0], dof, size[0]
 
     drift = [(q0,) + fit_all(np.arange(q0, s)) for q0 in range(0, s - spec.min_sizes + 1)]
-    corr = [(om,) + fit_all(np.arange(s), om) for om in OMEGAS] if s >= spec.min_sizes + 2 else []
-    # The estimate: the fit on the largest sizes that still leave a degree of freedom to test it.
-    use = max([i for i, d in enumerate(drift) if d[4] >= 1], default=0)
-    # The same number of sizes one size further down: how much the window itself still moves.
-    slide = fit_all(np.arange(use - 1, s - 1)) if use >= 1 else None
+    corr = [(om, q0) + fit_all(np.arange(q0, s), om) for om in OMEGAS for q0 in range(0, s - spec.min_sizes - 1)]
+    corr = [c for c in corr if c[5] >= 1]
     out = []
     for q in spec.quantities:
         rows = [dict(n_min=float(n[q0]), n_max=float(n[-1]), value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof,
                      form="power law") for q0, v, r, c2, dof, _ in drift]
-        corrections = [dict(omega=om, value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof, correction_at_smallest=size,
-                            accepted=bool(np.isfinite(v[q]) and size <= MAX_CORRECTION))
-                       for om, v, r, c2, dof, size in corr]
-        value, stat = rows[use]["value"], rows[use]["stat"]
-        # The drift to the neighbouring rows (one size more, one fewer) and its own uncertainty:
-        # a small change between two noisy rows is no proof of convergence.
-        steps = [float(np.hypot(value - rows[i]["value"], _half_width(drift[use][2][q] - drift[i][2][q])))
-                 for i in (use - 1, use + 1) if 0 <= i < len(rows)]
-        if slide is not None:
-            steps.append(float(np.hypot(value - slide[0][q], _half_width(drift[use][2][q] - slide[1][q]))))
-        sys = max(steps) if steps else np.nan
+        corrections = [dict(omega=om, n_min=float(n[q0]), value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof,
+                            correction_at_smallest=size, accepted=bool(np.isfinite(v[q]) and size <= MAX_CORRECTION))
+                       for om, q0, v, r, c2, dof, size in corr]
+        models = [dict(value=r["value"], stat=r["stat"], prior=1.0,
+                       aic=r["chi2"] + 2 * (s - q0 - r["dof"]) + 2 * q0 if r["dof"] >= 1 else np.nan)
+                  for q0, r in enumerate(rows)]
+        if not any(np.isfinite(m["aic"]) for m in models):  # too few sizes for a degree of freedom: all sizes
+            models[0]["aic"] = 0.0
+        value, stat, sys, weights = _model_average(models)
+        for row, w in zip(rows, weights):
+            row["weight"] = w
+        # The drift when one more small size is dropped from the best-supported range, but never
+        # less than the resolution of that drift: a change within its noise proves no convergence.
+        best = int(np.argmax(weights))
+        if best + 1 < len(rows):
+            step = abs(rows[best]["value"] - rows[best + 1]["value"])
+            sys = float(np.hypot(sys, max(step, _half_width(drift[best][2][q] - drift[best + 1][2][q]))))
+        elif len(rows) == 1:
+            sys = np.nan
         nmins = [r["n_min"] for r in rows]
         extrap = _extrapolate(nmins, [r["value"] for r in rows])
         extrap_stat = _half_width([_extrapolate(nmins, [d[2][q][i] for d in drift]) for i in range(len(replicas))])
         rows.append(dict(n_min=None, n_max=float(n[-1]), value=extrap, stat=extrap_stat, form="extrapolated 1/L_min -> 0"))
-        if slide is not None:
-            rows.append(dict(n_min=float(n[use - 1]), n_max=float(n[-2]), value=slide[0][q], stat=_half_width(slide[1][q]),
-                             chi2=slide[2], dof=slide[3], form="power law, window one size down"))
         total = float(np.hypot(stat, sys)) if np.isfinite(stat) and np.isfinite(sys) else np.nan
         reason = "" if np.isfinite(value) and np.isfinite(total) else (
             "no error: too few sizes for a drift" if np.isfinite(value)
             else "no fit: the exponent lies on the edge of its search range")
-        out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(n[n >= rows[use]["n_min"]].tolist()),
-                            tuple(rows), tuple(corrections), reason, "drift"))
+        out.append(Estimate(spec.name, q, value, stat, sys, total, tuple(n[best:].tolist()),
+                            tuple(rows), tuple(corrections), reason, "model average"))
     return out
 
 
@@ -775,6 +839,8 @@ def analyse(table: M2Table, *, bootstrap: int = 200, rng=0, x_max: float = scali
     for spec in _specs(f_star):
         if spec.uses_spans and spans is None:
             reason = span_reason
+        elif spec.name == "span_mass" and central.span_mass is None:
+            reason = "the table has no per-sample masses of the spanning cluster (s_span)"
         elif not reps:
             reason = "needs a bootstrap (bootstrap >= 2)"
         else:

@@ -23,8 +23,13 @@ def scaling_function(x):
 
 
 def synthetic_table(phi=0.9, nu=1.4, f_c=1.3, sizes=(1000, 2000, 4000, 8000, 16000), samples=200, f=None,
-                    rng=0, spread=1.0, shift=1.0, amp_x=1.0, amp_y=1.0, set_name="synthetic") -> M2Table:
+                    rng=0, spread=1.0, shift=1.0, amp_x=1.0, amp_y=1.0, set_name="synthetic", omega=None,
+                    correction=0.0, shift_correction=0.0) -> M2Table:
     """An M2Table that scales exactly: mean m2 = N^phi M~(amp_x x) / amp_y, x = (f - f_c) N^{1/(2 nu)}.
+
+    omega, correction, shift_correction : a correction to scaling of known form (docs/collapse.md),
+    m2 = N^phi M(amp_x x + d N^{-omega/2}) (1 + c N^{-omega/2}) / amp_y with c = correction and
+    d = shift_correction; None: none.
 
     Each sample j has its own pseudo-critical point and amplitude, as in percolation:
     m2_j(f) = N^phi g_j M(amp_x x - delta_j) / amp_y with delta_j ~ normal(0, shift) and
@@ -40,15 +45,17 @@ def synthetic_table(phi=0.9, nu=1.4, f_c=1.3, sizes=(1000, 2000, 4000, 8000, 160
     f = np.linspace(f_c - 1.0, f_c + 1.0, 201) if f is None else np.asarray(f, dtype=np.float64)
     a = 0.5 / nu
     sizes = np.asarray(sizes, dtype=np.float64)
+    small = (lambda n: 0.0) if omega is None else (lambda n: n ** (-0.5 * omega))  # noqa: E731
     if samples == 0:
-        m2 = np.array([n ** phi * scaling_function(amp_x * (f - f_c) * n ** a) / amp_y for n in sizes])
+        m2 = np.array([n ** phi * scaling_function(amp_x * (f - f_c) * n ** a + shift_correction * small(n))
+                       * (1 + correction * small(n)) / amp_y for n in sizes])
         return M2Table(f=f, sizes=sizes, m2=m2, m2_err=0.01 * m2, set_name=set_name)
     per_size = []
     for n in sizes:
         delta = shift * rng.standard_normal(samples)
         g = rng.lognormal(-0.5 * spread * spread, spread, samples)
-        x = amp_x * (f[None, :] - f_c) * n ** a - delta[:, None]
-        per_size.append(n ** phi * g[:, None] * scaling_function(x) / amp_y)
+        x = amp_x * (f[None, :] - f_c) * n ** a + shift_correction * small(n) - delta[:, None]
+        per_size.append(n ** phi * g[:, None] * scaling_function(x) * (1 + correction * small(n)) / amp_y)
     m2 = np.array([s.mean(axis=0) for s in per_size])
     err = np.array([s.std(axis=0, ddof=1) / np.sqrt(samples) for s in per_size])
     groups = tuple(np.arange(samples) for _ in sizes)
@@ -69,6 +76,10 @@ def register(topics):
     p.add_argument("--lattice", default="triangular", choices=("triangular", "square"), help="lattice of --coverage")
     p.add_argument("--sizes", type=int, nargs="+", default=(16, 32, 64), metavar="L", help="sizes of --coverage")
     p.add_argument("--samples", type=int, default=400, help="samples per size of --coverage")
+    p.add_argument("--coverage-table", metavar="TABLE",
+                   help="also cut this percolation table (HDF5 with samples) into --parts disjoint ensembles and "
+                        "report how often their total errors cover the exact values")
+    p.add_argument("--parts", type=int, default=10, help="ensembles of --coverage-table")
     p.add_argument("--skip-errors", action="store_true", help="skip the synthetic error table (slow)")
     p.set_defaults(run=run)
 
@@ -111,21 +122,20 @@ def _analysis_speed(bootstrap):
                 note=f"nu={a.nu:.3f}+-{a.total('nu'):.3f} target <= 60 s")
 
 
-def coverage(count, lattice="triangular", sizes=(16, 32, 64), samples=400, bootstrap=100, progress=None):
-    """Analyse `count` independent percolation ensembles; per quantity the pulls (estimate - exact) / total error.
+def _exact(lattice):
+    from ..sources.percolation import f_c_uniform
 
-    Returns a list of dict rows (seed, phi, nu, fc, their total errors, converged) and a summary
-    of the fraction within 1 and 2 total sigma (expected about 68 and 95 %).
-    """
+    return dict(phi=43 / 48, nu=4 / 3, fc=f_c_uniform(lattice))
+
+
+def _pulls(tables, exact, bootstrap, progress, seeds):
+    """Analyse each table; rows of estimates and pulls (estimate - exact) / total error, and the summary."""
     from ..fss import analyse
-    from ..sources.percolation import f_c_uniform, percolation_table
 
-    exact = dict(phi=43 / 48, nu=4 / 3, fc=f_c_uniform(lattice))
     rows = []
-    for k in range(count):
-        table = percolation_table(lattice, sizes, samples, seed=1000 + k)
-        a = analyse(table, bootstrap=bootstrap, rng=k)
-        row = dict(seed=1000 + k, converged=a.converged)
+    for k, (table, seed) in enumerate(zip(tables, seeds)):
+        a = analyse(table() if callable(table) else table, bootstrap=bootstrap, rng=k)
+        row = dict(seed=seed, converged=a.converged)
         for q in ("phi", "nu", "fc"):
             row[q] = getattr(a, q)
             row[f"{q}_total_err"] = a.total(q)
@@ -133,6 +143,7 @@ def coverage(count, lattice="triangular", sizes=(16, 32, 64), samples=400, boots
         rows.append(row)
         if progress is not None:
             progress(k, row)
+    count = len(rows)
     summary = []
     for q in ("phi", "nu", "fc"):
         pulls = np.abs([r[f"{q}_pull"] for r in rows])
@@ -141,6 +152,31 @@ def coverage(count, lattice="triangular", sizes=(16, 32, 64), samples=400, boots
                             median_total_err=float(np.median([r[f"{q}_total_err"] for r in rows])),
                             within_1sigma=float(np.mean(pulls <= 1)), within_2sigma=float(np.mean(pulls <= 2))))
     return rows, summary
+
+
+def coverage(count, lattice="triangular", sizes=(16, 32, 64), samples=400, bootstrap=100, progress=None):
+    """Analyse `count` independent percolation ensembles; per quantity the pulls (estimate - exact) / total error.
+
+    Returns a list of dict rows (seed, phi, nu, fc, their total errors, converged) and a summary
+    of the fraction within 1 and 2 total sigma (expected about 68 and 95 %).
+    """
+    from ..sources.percolation import percolation_table
+
+    tables = [lambda k=k: percolation_table(lattice, sizes, samples, seed=1000 + k) for k in range(count)]
+    return _pulls(tables, _exact(lattice), bootstrap, progress, [1000 + k for k in range(count)])
+
+
+def coverage_of_table(table, parts, bootstrap=100, progress=None):
+    """As coverage, on `parts` disjoint ensembles cut from one percolation table (fss.split_units);
+    the lattice is read from the set name 'percolation_<lattice>'."""
+    from ..fss import split_units
+    from ..sources.percolation import LATTICES
+
+    lattice = table.set_name.removeprefix("percolation_")
+    if lattice not in LATTICES:
+        raise InvalidInputError(f"--coverage-table: expected a percolation table (set percolation_<lattice>), "
+                                f"got set {table.set_name!r}")
+    return _pulls(split_units(table, parts), _exact(lattice), bootstrap, progress, list(range(parts)))
 
 
 def _errors(replicas):
@@ -257,16 +293,26 @@ def run(args):
         print(f"\nerror of nu against samples and sizes (synthetic, truth nu = 1.4, {replicas} replicas each)")
         print_table(errors, ["samples", "sizes", "failed", "nu_mean", "bias", "nu_scatter", "nu_err_reported", "seconds_per_fit"])
         payload["errors"] = errors
+    progress = lambda k, r: print(f"  ensemble {k}: phi {r['phi']:.4f}+-{r['phi_total_err']:.4f} "  # noqa: E731
+                                  f"nu {r['nu']:.4f}+-{r['nu_total_err']:.4f} fc {r['fc']:.4f}+-{r['fc_total_err']:.4f}",
+                                  flush=True)
+    columns = ["quantity", "exact", "mean", "scatter", "median_total_err", "within_1sigma", "within_2sigma"]
     if args.coverage:
         count = _check.integer("--coverage", args.coverage, minimum=2)
         rows, summary = coverage(count, args.lattice, tuple(args.sizes), _check.integer("--samples", args.samples, minimum=10),
-                                 progress=lambda k, r: print(f"  ensemble {k}: phi {r['phi']:.4f}+-{r['phi_total_err']:.4f} "
-                                                             f"nu {r['nu']:.4f}+-{r['nu_total_err']:.4f} "
-                                                             f"fc {r['fc']:.4f}+-{r['fc_total_err']:.4f}", flush=True))
+                                 progress=progress)
         print(f"\ncoverage of the total errors: {count} {args.lattice} ensembles, L = {list(args.sizes)}, "
               f"{args.samples} samples (expected 0.68 / 0.95)")
-        print_table(summary, ["quantity", "exact", "mean", "scatter", "median_total_err", "within_1sigma", "within_2sigma"])
+        print_table(summary, columns)
         payload["coverage"] = dict(rows=rows, summary=summary)
+    if args.coverage_table:
+        table = _read_tables(args.coverage_table)[0]
+        parts = _check.integer("--parts", args.parts, minimum=2)
+        rows, summary = coverage_of_table(table, parts, progress=progress)
+        print(f"\ncoverage of the total errors: {parts} disjoint ensembles of {args.coverage_table} "
+              f"(N = {table.sizes.astype(int).tolist()}; expected 0.68 / 0.95)")
+        print_table(summary, columns)
+        payload["coverage_table"] = dict(path=args.coverage_table, parts=parts, rows=rows, summary=summary)
     if args.percolation:
         perc = _percolation(args.percolation)
         print("\npercolation table: estimates against the window and the smallest size used")

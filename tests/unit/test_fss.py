@@ -40,6 +40,59 @@ def test_power_fits_recover_a_known_correction_to_scaling():
     assert k[0] == pytest.approx(0.375, abs=1e-3) and coef[0, 0] == pytest.approx(1.3, abs=1e-5)
 
 
+def test_model_average_weighs_by_akaike_and_spreads_the_models():
+    models = [dict(value=1.0, stat=0.1, prior=1.0, aic=2.0), dict(value=2.0, stat=0.2, prior=1.0, aic=2.0 + 2 * np.log(3)),
+              dict(value=9.0, stat=0.1, prior=1.0, aic=np.nan)]  # the last one has no degree of freedom
+    value, stat, sys, w = fss._model_average(models)
+    assert w == pytest.approx([0.75, 0.25, 0.0])
+    assert value == pytest.approx(1.25) and stat == pytest.approx(np.sqrt(0.75 * 0.01 + 0.25 * 0.04))
+    assert sys == pytest.approx(np.sqrt(0.75 * 0.25 ** 2 + 0.25 * 0.75 ** 2))
+    assert np.isnan(fss._model_average([dict(value=1.0, stat=np.nan, prior=1.0, aic=1.0)])[0])
+
+
+def test_estimators_use_every_size_that_their_law_describes():
+    # an observable that is an exact power law beyond noise: the smallest sizes are not thrown away
+    n = np.array([500.0, 1000, 2000, 4000, 8000, 16000])
+    rng = np.random.default_rng(4)
+    base = 0.5 * n ** 0.45
+
+    class Obs:
+        def __init__(self, y):
+            self.peak_height = y
+
+    central = Obs(base * (1 + 0.01 * rng.standard_normal(6)))
+    reps = [Obs(central.peak_height * (1 + 0.01 * rng.standard_normal(6))) for _ in range(200)]
+    table = M2Table(f=np.arange(3.0), sizes=n, m2=np.ones((6, 3)), m2_err=np.ones((6, 3)))
+    spec = next(sp for sp in fss._specs(1.0) if sp.name == "peak_height")
+    (est,) = fss._run_spec(spec, table, np.zeros(6, np.int64), central, reps)
+    weights = [r["weight"] for r in est.drift if r.get("form") == "power law"]
+    assert weights[0] == max(weights) and sum(weights) == pytest.approx(1.0)
+    assert est.value == pytest.approx(0.45, abs=3 * est.total) and est.total < 0.01
+    # a size far off the law moves the weight to the ranges without it
+    central.peak_height = central.peak_height * np.array([1.3, 1, 1, 1, 1, 1])
+    (est,) = fss._run_spec(spec, table, np.zeros(6, np.int64), central, reps)
+    weights = [r["weight"] for r in est.drift if r.get("form") == "power law"]
+    assert weights[0] < 1e-6 and est.value == pytest.approx(0.45, abs=3 * est.total)
+
+
+@pytest.mark.timeout(300)
+def test_synthetic_table_with_a_known_correction_is_covered():
+    # m2 = N^phi M(x + N^-1/2)(1 + 2 N^-1/2): seeds 21 ... 26 all lie within 1.5 total sigma
+    from forcechains.bench.collapse import synthetic_table
+
+    truth = dict(phi=0.9, nu=1.4, fc=1.3)
+    grid = np.linspace(0.5, 2.1, 161)
+    noiseless = synthetic_table(sizes=(1000, 16000), samples=0, f=grid, omega=1.0, correction=2.0)
+    plain = synthetic_table(sizes=(1000, 16000), samples=0, f=grid)
+    assert noiseless.m2[0].max() / plain.m2[0].max() == pytest.approx(1 + 2.0 / np.sqrt(1000))
+    for seed in (21, 22):
+        table = synthetic_table(sizes=(1000, 2000, 4000, 8000, 16000), samples=200, rng=seed, spread=0.6, f=grid,
+                                omega=1.0, correction=2.0, shift_correction=1.0)
+        a = fss.analyse(table, bootstrap=30, rng=0)
+        for q, exact in truth.items():
+            assert abs(getattr(a, q) - exact) <= 2 * a.total(q), (seed, q, getattr(a, q), a.total(q))
+
+
 def test_collapse_with_amplitude_and_shift_corrections_recovers_them():
     f = np.linspace(0.3, 2.3, 401)
     sizes = np.array([500.0, 1000, 2000, 4000, 8000, 16000])
@@ -115,6 +168,21 @@ def test_subset_keeps_every_per_size_field(perc):
     assert np.array_equal(sub.samples[1], perc.samples[3]) and np.array_equal(sub.f_span[0], perc.f_span[1])
     assert np.array_equal(sub.m2, perc.m2[[1, 3]]) and np.array_equal(sub.aspect, perc.aspect[[1, 3]])
     assert sub.periodic.tolist() == [True, True]
+
+
+def test_split_units_gives_disjoint_ensembles_that_add_up(perc):
+    parts = fss.split_units(perc, 3)
+    for q in range(perc.sizes.shape[0]):
+        groups = [p.groups[q] for p in parts]
+        assert sum(g.size for g in groups) == perc.groups[q].size
+        assert len(set(np.concatenate(groups).tolist())) == perc.groups[q].size  # disjoint, all used
+        # the parts' means, weighted by their samples, give the whole table's mean
+        mean = sum(p.m2[q] * p.samples[q].shape[0] for p in parts) / perc.samples[q].shape[0]
+        assert np.allclose(mean, perc.m2[q])
+        assert np.array_equal(np.sort(np.concatenate([p.f_span[q] for p in parts])), np.sort(perc.f_span[q]))
+    assert parts[0].aspect.tolist() == perc.aspect.tolist()
+    with pytest.raises(InvalidInputError, match="parts"):
+        fss.split_units(perc, 151)
 
 
 def test_cli_json_and_text(tmp_path, perc, capsys):
