@@ -203,9 +203,10 @@ StepColumns = namedtuple("StepColumns", ["thresholds", "m2", "m2_clusters", "s_m
 #: Per-piece results of _sweep_kernel, pieces in hierarchical order: start, n_steps (rows of
 #: the step outputs); m2_grid, m2_clusters_grid (P, G), the state of the last step whose
 #: threshold exceeds the grid value; mean_force (summed in bond order), n_bonds; span_force,
-#: the force of the first spanning step (nan if none).
+#: the force of the first spanning step (nan if none); span_size, the bonds of the piece's
+#: largest cluster at the end of that step (nan if none).
 PieceArrays = namedtuple("PieceArrays", ["start", "n_steps", "m2_grid", "m2_clusters_grid", "mean_force", "n_bonds",
-                                         "span_force"])
+                                         "span_force", "span_size"])
 
 # The state of the sweep, one record per role.
 # Per piece: n_bonds, mean force, start (first row of its step outputs), n_steps (rows so far).
@@ -221,8 +222,10 @@ _Groups = namedtuple("_Groups", ["slot", "next", "size", "sides", "count", "firs
 # per piece, what its groups change: s2_corr, n_clusters_corr, and group_max (largest group).
 _Sums = namedtuple("_Sums", ["s2", "n_clusters", "s_max", "s2_corr", "n_clusters_corr", "group_max"])
 # Spanning: known (F,), bit 4k set when the level-k piece holding this finest piece spans;
-# force (P,), the force at which each piece first spans.
-_Spans = namedtuple("_Spans", ["known", "force"])
+# force (P,), the force at which each piece first spans; size (P,), its largest cluster at the
+# end of that step; pending (P,) and n_pending (1,), the pieces that first span in the current
+# step (their size is read when the step's tied bonds are all in).
+_Spans = namedtuple("_Spans", ["known", "force", "size", "pending", "n_pending"])
 # Grid outputs: next (P,) grid point to fill, from the top; cutoff (P,) (_grid_cut); m2,
 # m2_clusters (P, G).
 _Grid = namedtuple("_Grid", ["next", "cutoff", "m2", "m2_clusters"])
@@ -283,9 +286,23 @@ def _span(k, h, top, f, spans):
     lo = q << (top - k)
     if (spans.known[lo] >> (4 * k)) & 1:
         return
-    spans.force[(1 << k) - 1 + q] = f
+    p = (1 << k) - 1 + q
+    spans.force[p] = f
+    spans.pending[spans.n_pending[0]] = p
+    spans.n_pending[0] += 1
     for fq in range(lo, (q + 1) << (top - k)):
         spans.known[fq] |= np.int64(1) << (4 * k)
+
+
+@njit_inline
+def _span_sizes(top, sums, spans):
+    """At the end of a step, the largest cluster of every piece that first spans in it."""
+    for i in range(spans.n_pending[0]):
+        p = spans.pending[i]
+        k = _level(p)
+        _, _, smax = _piece_state(k, p - ((1 << k) - 1), top, p, sums)
+        spans.size[p] = np.float64(smax)
+    spans.n_pending[0] = 0
 
 
 @njit_inline
@@ -358,7 +375,8 @@ def _new_state(masks, levels, n_cut, wrap0, grid, mean):
                      np.zeros((n if wrap0 else 0, 2), np.int64))
     sums = _Sums(np.zeros(F, np.int64), np.zeros(F, np.int64), np.zeros(F, np.int64), np.zeros(P, np.int64),
                  np.zeros(P, np.int64), np.zeros(P, np.int64))
-    spans = _Spans(np.zeros(F, np.int64), np.full(P, np.nan))
+    spans = _Spans(np.zeros(F, np.int64), np.full(P, np.nan), np.full(P, np.nan), np.empty(P, np.int64),
+                   np.zeros(1, np.int64))
     cutoff = np.empty(P, np.float64)
     for p in range(P):
         cutoff[p] = _grid_cut(grid, G - 1, mean[p])
@@ -646,6 +664,8 @@ def _add_bonds(order, bonds, hid, top, wrap0, grid, pieces, state, steps):
         if G == 0 and (t + 1 == m or bonds.force[order[t + 1]] != f):
             _write_steps(f, top, touched, touched_list, n_touched, pieces, sums, steps)
             n_touched = 0
+        if spans.n_pending[0] > 0 and (t + 1 == m or bonds.force[order[t + 1]] != f):
+            _span_sizes(top, sums, spans)
 
 
 @njit
@@ -679,7 +699,7 @@ def _sweep_kernel(order, bonds, hid, masks, levels, wrap0, grid, steps):
     if grid.shape[0] > 0:
         _grid_after_last(top, grid, pieces, state.sums, state.grid)
     return PieceArrays(pieces.start, pieces.n_steps, state.grid.m2, state.grid.m2_clusters, pieces.mean,
-                       pieces.n_bonds, state.spans.force)
+                       pieces.n_bonds, state.spans.force, state.spans.size)
 
 
 @njit

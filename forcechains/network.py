@@ -53,6 +53,8 @@ class Sweep:
     s_max, n_clusters : (k,) int64
     f_span : largest f at which a cluster spans or wraps, in units of <F> (nan if never or if
         the network carries no spanning information)
+    s_span : bonds of the largest cluster in the state of the first spanning step (the bonds
+        with F >= f_span <F> present), as a float; nan where f_span is nan
     n_bonds : N; mean_force : <F> in the source's force units (0 for an empty network)
     variant : the m2 definition that m2_on_grid and ensemble_table use for this sweep
     """
@@ -66,6 +68,7 @@ class Sweep:
     n_bonds: int
     mean_force: float
     variant: str = "sum_excl_largest_over_N"
+    s_span: float = float("nan")
 
     def observable(self) -> np.ndarray:
         """The per-threshold m2 of this sweep's variant."""
@@ -82,6 +85,7 @@ class GridSweep:
     m2 : (n_samples, k) float64 the variant's m2 at each grid value (state with the bonds F > f)
     n_bonds : (n_samples,) int64 N; f_span : (n_samples,) float64 (nan: never spans)
     mean_force : (n_samples,) float64 <F> in the source's force units; variant : the m2 definition
+    s_span : (n_samples,) float64 Sweep.s_span of each sample (nan: never spans)
     """
 
     f_grid: np.ndarray
@@ -90,6 +94,7 @@ class GridSweep:
     f_span: np.ndarray
     mean_force: np.ndarray
     variant: str = "sum_excl_largest_over_N"
+    s_span: np.ndarray | None = None
 
 
 def _readonly(a):
@@ -180,10 +185,15 @@ def _f_span(span, mean, n):
     return float(span / mean) if n and not np.isnan(span) else float("nan")
 
 
+def _s_span(size, n):
+    return float(size) if n else float("nan")
+
+
 def _sweeps_from(out, n_pieces, variant):
     """Per level, the list of Sweep records of _run_levels' per-step outputs (views, read-only)."""
     thresholds, m2, m2c, smax, ncl = out.thresholds, out.m2, out.m2_clusters, out.s_max, out.n_clusters
     start, n_steps, mean, nb, span = out.start, out.n_steps, out.mean_force, out.n_bonds, out.span_force
+    size = out.span_size
     for a in (thresholds, m2, m2c, smax, ncl):
         a.setflags(write=False)
     levels, p = [], 0
@@ -194,7 +204,7 @@ def _sweeps_from(out, n_pieces, variant):
             n = int(nb[p])
             level.append(Sweep(thresholds=thresholds[lo:hi], m2=m2[lo:hi], m2_clusters=m2c[lo:hi], s_max=smax[lo:hi],
                                n_clusters=ncl[lo:hi], f_span=_f_span(span[p], mean[p], n), n_bonds=n,
-                               mean_force=float(mean[p]), variant=variant))
+                               mean_force=float(mean[p]), variant=variant, s_span=_s_span(size[p], n)))
             p += 1
         levels.append(level)
     return levels
@@ -205,12 +215,14 @@ def _grids_from(out, n_pieces, f_grid, variant):
     mean, nb, span = out.mean_force, out.n_bonds, out.span_force
     values = out.m2_grid if variant == VARIANTS[0] else out.m2_clusters_grid
     f_span = np.array([_f_span(span[p], mean[p], int(nb[p])) for p in range(nb.shape[0])])
+    s_span = np.array([_s_span(out.span_size[p], int(nb[p])) for p in range(nb.shape[0])])
     f_grid = _readonly(f_grid)
     levels, lo = [], 0
     for count in n_pieces:
         hi = lo + count
         levels.append(GridSweep(f_grid=f_grid, m2=_readonly(values[lo:hi]), n_bonds=_readonly(nb[lo:hi]),
-                                f_span=_readonly(f_span[lo:hi]), mean_force=_readonly(mean[lo:hi]), variant=variant))
+                                f_span=_readonly(f_span[lo:hi]), mean_force=_readonly(mean[lo:hi]), variant=variant,
+                                s_span=_readonly(s_span[lo:hi])))
         lo = hi
     return levels
 
@@ -234,7 +246,7 @@ def sweep_on_grid(network: ContactNetwork, f_grid=None, *, variant: str = "sum_e
     """m2_on_grid(sweep(network), f_grid) without the per-step records (one-row GridSweep).
 
     f_grid : (k,) non-decreasing thresholds in units of <F>; default DEFAULT_F_GRID. The other
-    arguments are those of sweep; f_span and N come along.
+    arguments are those of sweep; f_span, s_span and N come along.
     """
     if not isinstance(network, ContactNetwork):
         raise InvalidInputError(f"network: expected a ContactNetwork, got {type(network).__name__}")
@@ -347,16 +359,19 @@ def ensemble_table(
     grids = [np.array([m2_on_grid(_with_variant(s, variant), f) for s in level]) for level in sweeps_per_size]
     n_bonds = [np.array([s.n_bonds for s in level]) for level in sweeps_per_size]
     f_span = [np.array([s.f_span for s in level]) for level in sweeps_per_size]
+    s_span = [np.array([s.s_span for s in level]) for level in sweeps_per_size]
     return table_from_grids(grids, n_bonds, f, groups=groups, f_span=f_span, set_name=set_name, variant=variant,
-                            aspect=aspect, periodic=periodic)
+                            aspect=aspect, periodic=periodic, s_span=s_span)
 
 
 def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=None, set_name="default",
-                     variant="sum_excl_largest_over_N", aspect=None, periodic=None) -> M2Table:
+                     variant="sum_excl_largest_over_N", aspect=None, periodic=None, s_span=None) -> M2Table:
     """The M2Table of per-sample m2 already on a common grid (see ensemble_table for the rules).
 
     m2_per_size : per size a (n_samples, k) array; n_bonds_per_size : per size (n_samples,) N;
-    f_span : per size (n_samples,) spanning thresholds or None; aspect, periodic : per size a
+    f_span : per size (n_samples,) spanning thresholds or None (nan: never spans); s_span : per
+    size (n_samples,) largest clusters at spanning (Sweep.s_span) or None, or None for a table
+    without them; aspect, periodic : per size a
     float and a bool (M2Table.aspect, M2Table.periodic) or None. Lets a caller drop each Sweep
     as soon as it is on the grid (large ensembles), or combine chunks computed elsewhere.
     """
@@ -375,7 +390,10 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
             if value.shape != (n_sizes,):
                 raise InvalidInputError(f"{name}: expected one value per size ({n_sizes}), got shape {value.shape}")
             shapes[name] = value
-    for name, value in (("groups", groups), ("f_span", f_span)):
+    has_s_span = s_span is not None
+    if s_span is None:
+        s_span = [None] * n_sizes
+    for name, value in (("groups", groups), ("f_span", f_span), ("s_span", s_span)):
         if len(value) != n_sizes:
             raise InvalidInputError(f"{name}: expected one array per size ({n_sizes}), got {len(value)}")
     rows = []
@@ -387,6 +405,7 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
         nb = _check.array(f"n_bonds_per_size[{q}]", n_bonds_per_size[q], np.float64, (n,))
         g = np.arange(n) if groups[q] is None else _check.array(f"groups[{q}]", groups[q], np.int64, (n,))
         span = np.full(n, np.nan) if f_span[q] is None else _check.array(f"f_span[{q}]", f_span[q], np.float64, (n,), finite=False)
+        size = np.full(n, np.nan) if s_span[q] is None else _check.array(f"s_span[{q}]", s_span[q], np.float64, (n,), finite=False)
         units, inverse = np.unique(g, return_inverse=True)
         unit_means = np.zeros((units.shape[0], f.shape[0]))
         np.add.at(unit_means, inverse, samples)
@@ -395,7 +414,7 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
             err = unit_means.std(axis=0, ddof=1) / np.sqrt(units.shape[0])
         else:
             err = np.zeros(f.shape[0])
-        rows.append((float(nb.mean()), samples.mean(axis=0), err, samples, g, span, q))
+        rows.append((float(nb.mean()), samples.mean(axis=0), err, samples, g, span, q, size))
     rows.sort(key=lambda r: r[0])
     sizes = np.array([r[0] for r in rows])
     if np.any(np.diff(sizes) <= 0):
@@ -411,13 +430,7 @@ def table_from_grids(m2_per_size, n_bonds_per_size, f_grid, groups=None, f_span=
         variant=variant,
         **{name: value[[r[6] for r in rows]] for name, value in shapes.items()},
     )
-    spans = tuple(r[5] for r in rows)
-    if all(np.all(np.isfinite(a)) for a in spans):
-        return M2Table(f_span=spans, **fields)
-    try:  # nan = a sample that never spans; kept where the record accepts it
-        return M2Table(f_span=spans, **fields)
-    except InvalidInputError:
-        return M2Table(f_span=None, **fields)
+    return M2Table(f_span=tuple(r[5] for r in rows), s_span=tuple(r[7] for r in rows) if has_s_span else None, **fields)
 
 
 def _with_variant(s, variant):

@@ -162,6 +162,8 @@ class M2Table:
         Force network and clusters)
     aspect : (s,) float64 long side / short side (>= 1) of each size's samples, or None (unknown)
     periodic : (s,) bool, True where a size's samples are periodic (torus), or None (unknown)
+    s_span : per size a (n_samples,) float64 number of bonds of the largest cluster at each
+        sample's spanning threshold (NaN: never spans), or None
 
     Each shape and boundary has its own scaling function: families() splits the sizes by them.
     """
@@ -177,6 +179,7 @@ class M2Table:
     variant: str = "sum_excl_largest_over_N"
     aspect: np.ndarray | None = None
     periodic: np.ndarray | None = None
+    s_span: tuple | None = None
 
     def __post_init__(self):
         f = _check.array("f", self.f, np.float64, (None,))
@@ -190,7 +193,7 @@ class M2Table:
         object.__setattr__(self, "sizes", sizes)
         object.__setattr__(self, "m2", _check.array("m2", self.m2, np.float64, (s, k)))
         object.__setattr__(self, "m2_err", _check.array("m2_err", self.m2_err, np.float64, (s, k)))
-        for name in ("samples", "groups", "f_span"):
+        for name in ("samples", "groups", "f_span", "s_span"):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -198,8 +201,8 @@ class M2Table:
                 raise InvalidInputError(f"{name}: expected one array per size ({s}), got {len(value)}")
             dtype = np.int64 if name == "groups" else np.float64
             shape = (None, k) if name == "samples" else (None,)
-            # f_span is NaN for a sample that never spans.
-            finite = name != "f_span"
+            # f_span and s_span are NaN for a sample that never spans.
+            finite = name not in ("f_span", "s_span")
             object.__setattr__(
                 self, name, tuple(_check.array(f"{name}[{q}]", a, dtype, shape, finite=finite) for q, a in enumerate(value))
             )
