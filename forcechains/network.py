@@ -17,7 +17,8 @@ Spanning: a periodic network with bond images (network.periodic and network.imag
 cluster wraps the torus in any direction (each grain's image relative to its root is tracked); an
 open network with network.boundary spans when one cluster touches left and right, or bottom and
 top (the virtual-boundary-node construction, done with side bit masks so cluster sizes are not
-altered). Otherwise f_span is nan.
+altered). Otherwise f_span is nan. s_span is the largest cluster (bonds) once the first spanning
+step is in (nan with f_span).
 """
 from __future__ import annotations
 

@@ -10,8 +10,8 @@ processes run the job or in which order tasks finish. The CLIs' sources run thei
 
 Every task returns the same row layout: one row per sample (a subsystem piece of a packing, or a
 sample of a chain or batch) with its level, piece, number of bonds N, mean force, spanning
-threshold f_span and m2 on the job's common grid, for both m2 definitions (docs/science.md,
-Force network and clusters).
+threshold f_span, largest cluster at spanning s_span (bonds; nan where f_span is) and m2 on the
+job's common grid, for both m2 definitions (docs/science.md, Force network and clusters).
 Units: f and f_span in units of the sample's own mean normal force; mean_force in the source's
 force units (forcechains.records).
 """
@@ -34,12 +34,13 @@ from .spec import JobSpec, table_key  # noqa: F401  (table_key: part of this mod
 
 #: Row arrays every task result carries (one row per sample). Frictional packings add
 #: MAGNITUDE_ARRAYS: the same with thresholds on |F| = sqrt(F_n^2 + F_t^2), in units of mean |F|.
-ROW_ARRAYS = ("level", "piece", "n_bonds", "mean_force", "f_span", "m2", "m2_clusters")
-MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "m2_magnitude", "m2_clusters_magnitude")
+ROW_ARRAYS = ("level", "piece", "n_bonds", "mean_force", "f_span", "s_span", "m2", "m2_clusters")
+MAGNITUDE_ARRAYS = ("mean_force_magnitude", "f_span_magnitude", "s_span_magnitude", "m2_magnitude",
+                    "m2_clusters_magnitude")
 #: Row array of each m2 definition (forcechains.network.VARIANTS).
 COLUMNS = {"sum_excl_largest_over_N": "m2", "mean_s2_over_clusters": "m2_clusters"}
 #: The arrays of a row that depend on the forces (the others: where the sample sits, its N).
-FORCE_ARRAYS = ("mean_force", "f_span", "m2", "m2_clusters")
+FORCE_ARRAYS = ("mean_force", "f_span", "s_span", "m2", "m2_clusters")
 
 
 def task_seed(root_seed: int, task_id: str) -> int:
@@ -174,7 +175,8 @@ def rows_from_levels(network, levels, f_grid, force="normal") -> dict:
         s = sweep(network, force=force)
         return {"level": np.zeros(1, np.int64), "piece": np.zeros(1, np.int64),
                 "n_bonds": np.array([s.n_bonds], np.int64), "mean_force": np.array([s.mean_force], np.float64),
-                "f_span": np.array([s.f_span], np.float64), "m2": m2_on_grid(s, f_grid)[None],
+                "f_span": np.array([s.f_span], np.float64), "s_span": np.array([s.s_span], np.float64),
+                "m2": m2_on_grid(s, f_grid)[None],
                 "m2_clusters": m2_on_grid(replace(s, variant=VARIANTS[1]), f_grid)[None]}
     from .subsystems import sweep_levels_on_grid
 
@@ -184,6 +186,7 @@ def rows_from_levels(network, levels, f_grid, force="normal") -> dict:
             "n_bonds": np.concatenate([g.n_bonds for g in plain]),
             "mean_force": np.concatenate([g.mean_force for g in plain]),
             "f_span": np.concatenate([g.f_span for g in plain]),
+            "s_span": np.concatenate([g.s_span for g in plain]),
             "m2": np.concatenate([g.m2 for g in plain]), "m2_clusters": np.concatenate([g.m2 for g in clusters])}
 
 
@@ -282,16 +285,19 @@ def sample_shape(kind: str, params: dict, level: int = 0) -> tuple[float, bool]:
 def m2_table(f_grid, rows, set_name, variant="sum_excl_largest_over_N", aspect=None, periodic=None) -> M2Table:
     """An M2Table from per-sample rows grouped into sizes, by forcechains.network.table_from_grids.
 
-    rows : list (one per size) of (m2 (n, k), n_bonds (n,), groups (n,), f_span (n,)); the error
+    rows : list (one per size) of (m2 (n, k), n_bonds (n,), groups (n,), f_span (n,)[, s_span (n,)]);
+        the table has s_span when any size gives it (nan for a size without). The error
         is the standard error of the mean over independent units (groups). Two sizes with the
         same mean N raise InvalidInputError (forcechains.spec rejects such specs up front).
     aspect, periodic : per size (sample_shape), or None.
     """
     from .network import table_from_grids
 
+    s_span = [r[4] if len(r) > 4 else None for r in rows]
     return table_from_grids([r[0] for r in rows], [np.asarray(r[1], np.float64) for r in rows], f_grid,
                             groups=[np.asarray(r[2], np.int64) for r in rows], f_span=[r[3] for r in rows],
-                            set_name=set_name, variant=variant, aspect=aspect, periodic=periodic)
+                            set_name=set_name, variant=variant, aspect=aspect, periodic=periodic,
+                            s_span=s_span if any(a is not None for a in s_span) else None)
 
 
 def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix="", name=None, block=None) -> dict:
@@ -299,7 +305,8 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
 
     entries : iterable of (kind, set name, index, params, rows), taken in the order of (kind,
         set, index) as in a job file, so the same tasks give the same tables wherever they ran;
-        rows without the column of `variant` + `suffix` are left out. suffix : '' (normal
+        rows without the column of `variant` + `suffix` are left out; rows without s_span (older
+        job files) give nan there. suffix : '' (normal
         forces), '_magnitude' (thresholds on |F|) or '_shuffled' (shuffled forces, task_rows).
     Tables are named by table_key (name : one table of that name instead): a packing set gives
     one table whose sizes are its subsystem levels, packing sets that name one `table` give one
@@ -315,7 +322,7 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
     if column is None:
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
     f_grid = np.asarray(f_grid, np.float64)
-    sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span)}
+    sizes = {}  # table name -> {size key -> list of (m2, n_bonds, (set, index), f_span, s_span)}
     kinds = {}  # table name -> the task kind of its rows
     shapes = {}  # (table name, size key) -> (aspect, periodic)
     for kind, set_, index, params, arrays in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
@@ -330,8 +337,11 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
             shape = KINDS[kind].shape(params, int(level))
             size = pool(params, int(level), shape) if pool is not None else (set_, int(level))
             shapes.setdefault((key, size), shape)
+            s_span = arrays.get("s_span" + suffix)
+            s_span = np.full(int(rows.sum()), np.nan) if s_span is None else np.asarray(s_span, np.float64)[rows]
             sizes.setdefault(key, {}).setdefault(size, []).append(
-                (arrays[column + suffix][rows], arrays["n_bonds"][rows], (set_, int(index)), arrays["f_span" + suffix][rows])
+                (arrays[column + suffix][rows], arrays["n_bonds"][rows], (set_, int(index)), arrays["f_span" + suffix][rows],
+                 s_span)
             )
     tables = {}
     for key, per_size in sorted(sizes.items()):
@@ -357,7 +367,8 @@ def tables_from_rows(f_grid, entries, variant="sum_excl_largest_over_N", suffix=
         rows = []
         for parts in per_size.values():
             rows.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                         np.concatenate([units(p) for p in parts]), np.concatenate([p[3] for p in parts])))
+                         np.concatenate([units(p) for p in parts]), np.concatenate([p[3] for p in parts]),
+                         np.concatenate([p[4] for p in parts])))
         aspect, periodic = zip(*(shapes[(key, size)] for size in per_size))
         tables[key] = m2_table(f_grid, rows, key, variant, aspect=aspect, periodic=periodic)
     return tables
@@ -378,7 +389,8 @@ def tables_of_spec(spec: JobSpec, f_grid=None, variant="sum_excl_largest_over_N"
     column = COLUMNS.get(variant)
     if column is None:  # before any work
         raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
-    keep = [column, "level", "n_bonds", "f_span"] + ([column + "_shuffled", "f_span_shuffled"] if shuffle else [])
+    keep = [column, "level", "n_bonds", "f_span", "s_span"] + ([column + "_shuffled", "f_span_shuffled", "s_span_shuffled"]
+                                                              if shuffle else [])
     entries = []
     for task in expand_tasks(spec):
         if extra:

@@ -145,7 +145,7 @@ def _tables_from_packings(path, args, f_grid):
         from ..contacts import find_contacts
     except ImportError as exc:
         raise InvalidInputError(f"INPUT: expected forcechains.contacts to build contact networks, got {exc}") from None
-    keep = ("level", "n_bonds", "f_span", "m2", "m2_clusters")  # all tables_from_rows reads
+    keep = ("level", "n_bonds", "f_span", "s_span", "m2", "m2_clusters")  # all tables_from_rows reads
     entries = []
     with open_store(path) as f:
         job = _job_tasks(f)

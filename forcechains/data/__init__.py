@@ -172,7 +172,7 @@ def build_default(source, path, *, packings_per_set=1, f_range=(0.5, 2.5), boots
         holds nothing the collapse or the estimators use), or None for all
     bootstrap : replicas of the stored estimates (fss.analyse, rng 0, the library's window)
 
-    Tables are stored on f_range in float32 (m2, errors, per-sample m2 and f_span; about 7 significant
+    Tables are stored on f_range in float32 (m2, errors, per-sample m2, f_span and s_span; about 7 significant
     digits; the per-sample m2 rounded to SAMPLE_BITS mantissa bits), so the file stays small; the estimates under /estimates/<table> (attributes phi, nu,
     f_c, x_max, S, converged, source) are computed from the stored float32 tables themselves, so
     the explorer's auto-fit with `bootstrap` replicas gives the same numbers.

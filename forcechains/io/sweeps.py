@@ -4,7 +4,7 @@ Units: f in units of each sample's own mean normal force; N = number of bonds (m
 
 HDF5 layout: /tables/<set>/ holds f (k,), sizes (s,), m2 and m2_err (s, k), aspect (s,) float64
 and periodic (s,) bool when known, and per size q the per-sample arrays samples_<q> (n_q, k),
-groups_<q> (n_q,), f_span_<q> (n_q,) when present; attributes set_name, variant, n_sizes,
+groups_<q> (n_q,), f_span_<q> (n_q,), s_span_<q> (n_q,) when present; attributes set_name, variant, n_sizes,
 provenance (JSON).
 CSV tables: header `N,f,m2,m2_err` (+ `set` when several sets, + `variant` naming the m2
 definition when it is not the default 'sum_excl_largest_over_N', + `aspect`, `periodic` when
@@ -34,7 +34,7 @@ VARIANTS = (DEFAULT_VARIANT, "mean_s2_over_clusters")
 def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool = False, dtype=None) -> str:
     """Write one M2Table atomically to /tables/<set_name>; returns the group path.
 
-    dtype : store m2, m2_err and the per-sample m2 and f_span in this float type (e.g. float32 for
+    dtype : store m2, m2_err and the per-sample m2, f_span and s_span in this float type (e.g. float32 for
         a compact file; read back as float64); None keeps float64.
     """
     if not isinstance(table, M2Table):
@@ -44,7 +44,7 @@ def write_table(f, table: M2Table, provenance: dict | None = None, replace: bool
     for name in ("aspect", "periodic"):
         if getattr(table, name) is not None:
             arrays[name] = getattr(table, name)
-    for name in ("samples", "groups", "f_span"):
+    for name in ("samples", "groups", "f_span", "s_span"):
         value = getattr(table, name)
         if value is not None:
             for q, a in enumerate(value):
@@ -73,7 +73,7 @@ def read_table(f, set_name: str) -> M2Table:
 
     return M2Table(
         f=arrays["f"], sizes=arrays["sizes"], m2=arrays["m2"], m2_err=arrays["m2_err"],
-        samples=per_size("samples"), groups=per_size("groups"), f_span=per_size("f_span"),
+        samples=per_size("samples"), groups=per_size("groups"), f_span=per_size("f_span"), s_span=per_size("s_span"),
         set_name=attrs.get("set_name", set_name), variant=attrs.get("variant", "sum_excl_largest_over_N"),
         aspect=arrays.get("aspect"), periodic=arrays.get("periodic"),
     )

@@ -6,10 +6,11 @@ Layout (docs/cluster.md):
   dataset ``f_grid``) and ``/runs/<n>`` (one group per invocation: ranks, times, counts);
 - ``/tasks/<kind>/<set>/<index>``: attrs ``task`` (JSON: kind, set, index, params, seeds),
   ``ok``, ``error`` (one line), ``traceback``, ``summary`` (JSON), ``wall_s``, ``cpu_s``, ``rank``; datasets
-  (ok tasks) ``level, piece, n_bonds, mean_force, f_span`` (rows,) and ``m2, m2_clusters``
+  (ok tasks) ``level, piece, n_bonds, mean_force, f_span, s_span`` (rows,) and ``m2, m2_clusters``
   (rows, n_f), one row per sample on the job's common grid ``/job/f_grid``; frictional packings
-  also ``mean_force_magnitude, f_span_magnitude, m2_magnitude, m2_clusters_magnitude`` (|F|
-  thresholds);
+  also ``mean_force_magnitude, f_span_magnitude, s_span_magnitude, m2_magnitude,
+  m2_clusters_magnitude`` (|F| thresholds); older files may lack ``s_span``
+  (read as nan);
 - ``/packings/<set>/<index>`` for packing tasks, written by forcechains.io.write_packing;
 - ``/tables/<name>``: the m2 tables (forcechains.io.sweeps layout) rebuilt from all task groups
   at the end of every run, so `forcechains collapse` and the app read a job file directly.
@@ -136,7 +137,7 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
         raise SchemaError(f"{f.filename}: expected an ensemble job file (with /job), got none")
 
     suffix = "_magnitude" if force == "magnitude" else ""
-    keep = ("level", "n_bonds", COLUMNS[variant] + suffix, "f_span" + suffix)  # all a table needs
+    keep = ("level", "n_bonds", COLUMNS[variant] + suffix, "f_span" + suffix, "s_span" + suffix)  # all a table needs
 
     def entries():
         for kind in group_names(f, "tasks"):
