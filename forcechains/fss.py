@@ -204,12 +204,12 @@ def split_units(table: M2Table, parts: int) -> list:
             if units.size < parts:
                 raise InvalidInputError(f"parts: expected at most {units.size} (the units at N={table.sizes[q]:g}), got {parts}")
             keep.append(np.isin(g, units[k::parts]))
-        per = lambda name: None if getattr(table, name, None) is None else [  # noqa: E731
+        per = lambda name: None if getattr(table, name) is None else [  # noqa: E731
             getattr(table, name)[q][m] for q, m in enumerate(keep)]
-        extra = {} if getattr(table, "s_span", None) is None else {"s_span": per("s_span")}
         out.append(table_from_grids(per("samples"), [np.full(m.sum(), table.sizes[q]) for q, m in enumerate(keep)],
-                                    table.f, groups=per("groups"), f_span=per("f_span"), set_name=table.set_name,
-                                    variant=table.variant, aspect=table.aspect, periodic=table.periodic, **extra))
+                                    table.f, groups=per("groups"), f_span=per("f_span"), s_span=per("s_span"),
+                                    set_name=table.set_name, variant=table.variant, aspect=table.aspect,
+                                    periodic=table.periodic))
     return out
 
 
@@ -251,7 +251,7 @@ def merge(tables, set_name: str) -> M2Table:
             pools[-1].append(entry)
         else:
             pools.append([entry])
-    m2, n_bonds, groups, spans, aspect, periodic = [], [], [], [], [], []
+    m2, n_bonds, groups, spans, masses, aspect, periodic = [], [], [], [], [], [], []
     for pool in pools:
         parts = [(tables[t], q) for _, _, t, q in pool]
         m2.append(np.concatenate([table.samples[q] for table, q in parts]))
@@ -261,6 +261,8 @@ def merge(tables, set_name: str) -> M2Table:
             for (table, q), (_, _, t, _) in zip(parts, pool)]))
         spans.append(np.concatenate([
             table.f_span[q] if table.f_span is not None else np.full(table.samples[q].shape[0], np.nan) for table, q in parts]))
+        masses.append(None if any(table.s_span is None for table, _ in parts) else
+                      np.concatenate([table.s_span[q] for table, q in parts]))
         key = pool[0][0]
         aspect.append(key[0])
         periodic.append(key[1])
@@ -269,7 +271,8 @@ def merge(tables, set_name: str) -> M2Table:
         shapes["aspect"] = np.asarray(aspect, np.float64)
     if all(p is not None for p in periodic):
         shapes["periodic"] = np.asarray(periodic, bool)
-    return table_from_grids(m2, n_bonds, f, groups=groups, f_span=spans, set_name=set_name,
+    return table_from_grids(m2, n_bonds, f, groups=groups, f_span=spans,
+                            s_span=None if any(m is None for m in masses) else masses, set_name=set_name,
                             variant=tables[0].variant, **shapes)
 
 
@@ -343,7 +346,7 @@ class _Observables:
         ms = [_wmean_std(table.f_span[q][spans[q]], w[q][spans[q]]) for q in range(s)]
         self.span_mean = np.array([m for m, _ in ms])
         self.span_width = np.array([sd for _, sd in ms])
-        s_span = getattr(table, "s_span", None)
+        s_span = table.s_span
         self.span_mass = None if s_span is None else np.array(
             [np.sum(w[q][spans[q]] * s_span[q][spans[q]]) / np.sum(w[q][spans[q]]) for q in range(s)])
         self._f = [table.f_span[q][spans[q]] for q in range(s)]

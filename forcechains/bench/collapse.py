@@ -240,7 +240,7 @@ def _read_tables(path):
 
 def _subsample(table, n_units, drop):
     """The table restricted to the first n_units independent units of each size (sizes drop..)."""
-    m2, err, samples, groups, spans = [], [], [], [], []
+    m2, err, samples, groups, spans, masses = [], [], [], [], [], []
     for q in range(drop, table.sizes.shape[0]):
         g = table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0])
         keep = np.isin(g, np.unique(g)[:n_units])
@@ -252,8 +252,11 @@ def _subsample(table, n_units, drop):
         groups.append(gk)
         if table.f_span is not None:
             spans.append(table.f_span[q][keep])
+        if table.s_span is not None:
+            masses.append(table.s_span[q][keep])
     return M2Table(f=table.f, sizes=table.sizes[drop:], m2=np.array(m2), m2_err=np.array(err), samples=tuple(samples),
-                   groups=tuple(groups), f_span=tuple(spans) if spans else None, set_name=table.set_name,
+                   groups=tuple(groups), f_span=tuple(spans) if spans else None,
+                   s_span=tuple(masses) if masses else None, set_name=table.set_name,
                    aspect=None if table.aspect is None else table.aspect[drop:],
                    periodic=None if table.periodic is None else table.periodic[drop:])
 

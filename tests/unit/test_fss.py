@@ -112,7 +112,8 @@ def test_analysis_reports_every_estimator(analysis):
     d = analysis.to_dict()
     names = {(e["name"], e["quantity"]) for e in d["estimators"]}
     assert {("span_width", "nu"), ("span_slope", "nu"), ("span_shift", "fc"), ("span_crossing", "fc"),
-            ("peak_height", "phi"), ("collapse", "nu"), ("collapse", "phi"), ("collapse", "fc")} <= names
+            ("peak_height", "phi"), ("span_mass", "phi"), ("collapse", "nu"), ("collapse", "phi"),
+            ("collapse", "fc")} <= names
     for e in d["estimators"]:
         assert (e["available"] and e["error"] > 0) or e["reason"], e
     for q in ("phi", "nu", "fc"):
@@ -144,6 +145,20 @@ def test_table_without_spanning_data_says_why(perc):
     span = [e for e in a.estimates if e.name.startswith("span_")]
     assert span and all(not e.ok and "spanning" in e.reason for e in span)
     assert any(e.ok for e in a.estimates if e.name == "peak_height")
+
+
+def test_span_mass_reads_phi_through_hyperscaling(perc, analysis):
+    (e,) = [e for e in analysis.estimates if e.name == "span_mass"]
+    assert e.ok and e.quantity == "phi"
+    # the spanning cluster's mean mass grows as N^{(1 + phi)/2}: on the table's own two largest sizes
+    mass = [np.nanmean(s) for s in perc.s_span[-2:]]
+    pair = 2 * np.log(mass[1] / mass[0]) / np.log(perc.sizes[-1] / perc.sizes[-2]) - 1
+    two = [r for r in e.drift if r.get("form") == "power law" and r["n_min"] == perc.sizes[-2]]
+    assert two[0]["value"] == pytest.approx(pair, rel=1e-6)
+    without = dataclasses.replace(perc, s_span=None)
+    a = fss.analyse(without, bootstrap=8, corrections=False)
+    (e,) = [e for e in a.estimates if e.name == "span_mass"]
+    assert not e.ok and "s_span" in e.reason
 
 
 def test_table_of_means_is_never_converged(perc):
@@ -180,6 +195,7 @@ def test_split_units_gives_disjoint_ensembles_that_add_up(perc):
         mean = sum(p.m2[q] * p.samples[q].shape[0] for p in parts) / perc.samples[q].shape[0]
         assert np.allclose(mean, perc.m2[q])
         assert np.array_equal(np.sort(np.concatenate([p.f_span[q] for p in parts])), np.sort(perc.f_span[q]))
+        assert np.array_equal(np.sort(np.concatenate([p.s_span[q] for p in parts])), np.sort(perc.s_span[q]))
     assert parts[0].aspect.tolist() == perc.aspect.tolist()
     with pytest.raises(InvalidInputError, match="parts"):
         fss.split_units(perc, 151)
