@@ -41,6 +41,7 @@ pn.extension(notifications=False)
 SIDEBAR_WIDTH = 330
 
 TIMING = os.environ.get("FORCECHAINS_APP_TIMING") == "1"  # `forcechains bench app` reads these lines
+TABS = ("packing", "m2", "collapse", "universal")  # the views' tabs, in order
 DEFAULT_BOOTSTRAP = 20
 
 
@@ -62,6 +63,8 @@ class Explorer:
         self.state = ExplorerState(root=root, preparer=self._prepare_in_background)
         s = self.state
         self._drawn = None  # the selection the packing and m2 views show
+        self._tabs = None  # the page's pn.Tabs (None before the page is built: every view is drawn)
+        self._stale = set()  # views whose redraw waits until their tab is shown (see _shown)
         self.alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["fc-error"],
                                    sizing_mode="stretch_width")
         self.file_input = pn.widgets.TextInput(label="Ensemble file (HDF5)", value=str(path or ""), width=280,
@@ -276,7 +279,8 @@ class Explorer:
         with pn.io.hold(self._doc):
             self._drawn = key
             self._guard(self._rebuild_packing)
-            self._guard(self._rebuild_m2)
+            if self._shown("m2"):  # the sample's 20k-step curve is sent when the tab is shown
+                self._guard(self._rebuild_m2)
             self._set_loading(False)
         _timing("selection", t0)
 
@@ -321,19 +325,61 @@ class Explorer:
         if self.bonds is None or not s.has_packing or self._bonds_of != self._selection_key():
             return  # nothing drawn, or drawn for another piece whose redraw is on its way
         t0 = time.perf_counter()
-        try:
-            colours, summary, kept = s.clusters_at()
-        except ForceChainsError as exc:
-            s.message = str(exc)
-            return
-        network = s.network()
         with pn.io.hold():
+            self._move_markers()
+            if not self._shown("packing"):
+                return
+            try:
+                colours, summary, kept = s.clusters_at()
+            except ForceChainsError as exc:
+                s.message = str(exc)
+                return
+            network = s.network()
             self.packing.set_colours(colours)
             self.info.object = views.info_html(summary, s.threshold, network.n_contacts, kept,
                                                self._f_span())
-            for span in self._marker_spans:
-                span.location = float(s.threshold)
         _timing("threshold", t0)
+
+    def _move_markers(self):
+        """The threshold markers of m2(f) and P(F), moved in place (when their tab is shown: a
+        hidden figure repaints too, in the browser, and delayed the packing's paint)."""
+        if self._shown("m2", "marker"):
+            for span in self._marker_spans:
+                span.location = float(self.state.threshold)
+
+    # ------------------------------------------------------------------ which views are drawn
+    def _shown(self, view, part=None):
+        """Whether `view` (one of TABS) is on screen; if not, `part` (default: the whole view) is
+        marked stale and redrawn when the tab is shown. Before the page exists (--check, tests
+        without a browser) every view is shown."""
+        if self._tabs is None or TABS[self._tabs.active] == view:
+            return True
+        self._stale.add(part or view)
+        return False
+
+    def _on_tab(self, event):
+        """A tab was shown: redraw what its view missed while hidden."""
+        view = TABS[event.new]
+        parts = {view, "marker"} & self._stale if view == "m2" else {view} & self._stale
+        if not parts:
+            return
+        self._stale -= parts
+        t0 = time.perf_counter()
+        with pn.io.hold(self._doc):
+            if view == "packing":
+                self._on_threshold()
+            elif view == "m2":
+                if "m2" in parts:
+                    if self.state.prepared and self._drawn == self._selection_key():
+                        self._guard(self._rebuild_m2)
+                    else:
+                        self._stale.add("m2")  # drawn with the selection once it is prepared
+                self._move_markers()
+            elif view == "collapse":
+                self._on_collapse()
+            else:
+                self._on_universal()
+        _timing(f"tab_{view}", t0)
 
     def _f_span(self):
         return float(self.state.sample_sweep().f_span)
@@ -434,7 +480,7 @@ class Explorer:
     def _on_collapse(self, *events):
         s = self.state
         table = s.table()
-        if table is None:
+        if table is None or not self._shown("collapse"):
             return
         if self._collapse_build is None or self._collapse_build[0] is not table:
             # another table (a set switch seeds the sliders before the selection watcher runs)
@@ -579,7 +625,7 @@ class Explorer:
 
     def _on_universal(self, *events):
         s = self.state
-        if self.u_build is None or s.ensemble is None:
+        if self.u_build is None or s.ensemble is None or not self._shown("universal"):
             return
         t0 = time.perf_counter()
         try:
@@ -683,8 +729,13 @@ class Explorer:
             pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_box,
             name="Universal collapse", sizing_mode="stretch_width",
         )
-        return pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False,
+        tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False,
                        sizing_mode="stretch_both")
+        # From now on a view whose tab is hidden is not redrawn until it is shown (_shown): a collapse
+        # step does not redraw the universal collapse, a threshold step does not repaint m2(f).
+        tabs.param.watch(self._on_tab, "active")
+        self._tabs = tabs
+        return tabs
 
     def layout(self):
         """The page without a template (a plain Column): for notebooks and embedding."""
@@ -699,7 +750,10 @@ class Explorer:
         """
         return pn.template.BootstrapTemplate(
             title=title, sidebar=self.sidebar(), main=[self.alert, self.tabs()], sidebar_width=SIDEBAR_WIDTH,
-            header_background="#3b528b")
+            header_background="#3b528b",
+            # no busy spinner: it sent two messages around every slider step and cost the server
+            # as much as the collapse update itself (measured, docs/app.md)
+            busy_indicator=None)
 
 
 def _in_background(name, doc, run, finish):

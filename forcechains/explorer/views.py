@@ -240,6 +240,9 @@ class Live:
 
     def __init__(self):
         self.figures, self.sources, self.glyphs = [], {}, {}
+        self._shared = {}  # (figure id, key) -> the shared source of that figure
+        self._sent = {}  # source id -> the columns it holds (what the browser has)
+        self._legend = {}  # figure id -> [(label, renderer)]: renderers to add to the legend entry `label`
 
     def _add(self, table, key, model):
         if model is not None:
@@ -256,6 +259,25 @@ class Live:
         for src in self.sources.get(key, ()):
             src.data = data
 
+    def shared_source(self, fig, key, columns):
+        """The source `key` of figure `fig`, made from `columns` when the first element asks for it."""
+        src = self._shared.get((fig.id, key))
+        if src is None:
+            src = self._shared[(fig.id, key)] = ColumnDataSource(dict(columns), name=key)
+            self._sent[src.id] = dict(columns)
+            self._add(self.sources, key, src)
+        return src
+
+    def set_columns(self, key, columns):
+        """Send only the columns of source `key` whose values changed (one ColumnDataChanged event
+        per source, naming those columns; nothing when none changed)."""
+        for src in self.sources.get(key, ()):
+            sent = self._sent.setdefault(src.id, {})
+            changed = {k: v for k, v in columns.items() if not _same_column(v, sent.get(k))}
+            if changed:
+                src.data.update(changed)
+                sent.update(changed)
+
     def set_ranges(self, x=None, y=None, reset=True):
         for fig in self.figures:
             for rng, v in ((fig.x_range, x), (fig.y_range, y)):
@@ -268,6 +290,16 @@ class Live:
     def set_glyph(self, key, **props):
         for g in self.glyphs.get(key, ()):
             g.update(**props)
+
+
+def _same_column(a, b):
+    if b is None:
+        return False
+    if isinstance(a, list) or isinstance(b, list):
+        return (isinstance(a, list) and isinstance(b, list) and len(a) == len(b)
+                and all(_same_column(u, v) for u, v in zip(a, b)))
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f")
 
 
 def figure_hook(name, backend="canvas", live=None):
@@ -283,6 +315,35 @@ def figure_hook(name, backend="canvas", live=None):
             tool.filename = f"forcechains_{name}"
         if live is not None and all(f is not fig for f in live.figures):
             live.figures.append(fig)
+        if live is not None:  # lines drawn from a shared source join their size's legend entry (shared_hook)
+            extra = live._legend.get(fig.id, ())
+            for legend in fig.legend:
+                for item in legend.items:
+                    label = getattr(item.label, "value", item.label)
+                    add = [r for lab, r in extra if lab == label and r not in item.renderers]
+                    if add:
+                        item.renderers = add + list(item.renderers)
+    return hook
+
+
+def shared_hook(key, columns, rows, live, legend=None):
+    """HoloViews hook: the element's glyph draws from its figure's shared source `key` (Live.shared_source,
+    made from `columns`), only the `rows` of this element (an IndexFilter); `legend`: the label of the
+    legend entry the glyph joins (HoloViews leaves Paths out of the legend).
+
+    Several elements then share one source, so an update sends one event per source, not per element.
+    """
+    rows = np.asarray(rows, dtype=np.int32)
+
+    def hook(plot, element):
+        renderer, fig = plot.handles.get("glyph_renderer"), plot.state
+        if renderer is None:
+            return
+        src = live.shared_source(fig, key, columns)
+        renderer.data_source = src
+        renderer.view = CDSView(filter=IndexFilter(indices=rows))
+        if legend is not None:
+            live._legend.setdefault(fig.id, []).append((legend, renderer))
     return hook
 
 
@@ -401,40 +462,71 @@ def _ranged(data, x_label, y_label):
     return hv.Dimension("x", label=x_label, range=(x0, x1)), hv.Dimension("y", label=y_label, range=(y0, y1))
 
 
+def error_path(x, lo, hi):
+    """Every error bar of the points as one path: (x, lo) -> (x, hi), NaN between bars (one stroke to paint)."""
+    n = len(x)
+    ex, ey = np.full(3 * n, np.nan), np.full(3 * n, np.nan)
+    ex[0::3] = ex[1::3] = x
+    ey[0::3], ey[1::3] = lo, hi
+    return ex, ey
+
+
+def collapse_columns(data):
+    """The two shared sources of a collapse frame: `lines` (one row per size, then one row holding
+    every error bar) and `points` (every point, the sizes one after another)."""
+    points, lines = data["points"], data["lines"]
+    ex, ey = error_path(points["x"], points["lo"], points["hi"])
+    return ({"xs": list(lines["xs"]) + [ex], "ys": list(lines["ys"]) + [ey]},
+            {"x": points["x"], "y": points["y"]})
+
+
+def _size_rows(points, n_sizes):
+    """Rows of each size in the points source (contiguous, as collapse_data orders them)."""
+    counts = np.bincount(np.asarray(points["size"], int), minlength=n_sizes)[:n_sizes]
+    ends = np.cumsum(counts)
+    return [np.arange(e - c, e, dtype=np.int32) for c, e in zip(counts, ends)]
+
+
 def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None):
     """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), per size a line
-    (Curve) and its points (Scatter), one colour and one legend entry per size, and the error bars
-    of all points (ErrorBars).
+    (Path) and its points (Scatter), one colour and one legend entry per size, and the error bars
+    of all points (one Path, NaN between bars).
 
-    Constant colours per element: a colour mapped through a dimension costs HoloViews a transform
-    per update (measured ~1.7x slower per slider step). `data`: collapse_frame's output.
+    All sizes draw from two Bokeh sources (`<name>_lines`, `<name>_points`, see shared_hook), each
+    element through an IndexFilter on its rows, so a slider step sends two column updates
+    whatever the number of sizes (one source per size made the browser wait for 11 updates).
+    Constant colours per element (a colour mapped through a dimension costs a transform per
+    update). `data`: collapse_frame's output.
     """
+    live = Live() if live is None else live
     xd, yd = _ranged(data, x_label, y_label)
     points, lines = data["points"], data["lines"]
+    n = len(sizes)
+    line_cols, point_cols = collapse_columns(data)
+    rows = _size_rows(points, n)
     layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0,
-                                                           hooks=[] if live is None else [glyph_hook("window", live)])]
-    for q, n in enumerate(sizes):
-        layers.append(hv.Curve((lines["xs"][q], lines["ys"][q]), xd, yd, label=f"N = {n:.0f}").opts(
+                                                           hooks=[glyph_hook("window", live)])]
+    for q, size in enumerate(sizes):
+        layers.append(hv.Path([{"x": lines["xs"][q], "y": lines["ys"][q]}], [xd, yd], label=f"N = {size:.0f}").opts(
             color=SIZE_COLOURS[q % len(SIZE_COLOURS)], line_width=1.2, framewise=True,
-            hooks=[source_hook(f"{name}_lines_{q}", live)]))
-    layers.append(hv.ErrorBars((points["x"], points["y"], points["hi"] - points["y"]), xd, [yd, "dy"]).opts(
-        color="#777777", line_alpha=0.45, framewise=True, hooks=[source_hook(f"{name}_errors", live)]))
-    for q, n in enumerate(sizes):
-        sel = points["size"] == q
-        layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {n:.0f}").opts(
+            hooks=[shared_hook(f"{name}_lines", line_cols, [q], live, legend=f"N = {size:.0f}")]))
+    layers.append(hv.Path([{"x": line_cols["xs"][n], "y": line_cols["ys"][n]}], [xd, yd]).opts(
+        color="#777777", line_alpha=0.45, line_width=1, framewise=True,
+        hooks=[shared_hook(f"{name}_lines", line_cols, [n], live)]))
+    for q, size in enumerate(sizes):
+        sel = rows[q]
+        layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {size:.0f}").opts(
             color=SIZE_COLOURS[q % len(SIZE_COLOURS)], size=3.5, line_alpha=0, framewise=True,
-            hooks=[source_hook(f"{name}_points_{q}", live)]))
+            hooks=[shared_hook(f"{name}_points", point_cols, sel, live)]))
     return hv.Overlay(layers)
 
 
 def collapse_update(live, data, n_sizes, name="collapse"):
-    """Assign a collapse_frame's columns to the sources collapse_element rendered (x/y only)."""
-    points, lines = data["points"], data["lines"]
-    for q in range(n_sizes):
-        live.set_data(f"{name}_lines_{q}", {"x": lines["xs"][q], "y": lines["ys"][q]})
-        sel = points["size"] == q
-        live.set_data(f"{name}_points_{q}", {"x": points["x"][sel], "y": points["y"][sel]})
-    live.set_data(f"{name}_errors", {"base": points["x"], "lower": points["lo"], "upper": points["hi"]})
+    """Send a collapse_frame's changed columns to the two shared sources (a phi step changes only
+    the y columns, a nu or f_c step only the x columns), move the window and set the view range."""
+    line_cols, point_cols = collapse_columns(data)
+    live.set_columns(f"{name}_lines", line_cols)
+    live.set_columns(f"{name}_points", point_cols)
     live.set_glyph("window", left=-data["x_max"], right=data["x_max"])
     x0, x1, y0, y1 = data["range"]
     live.set_ranges((x0, x1), (y0, y1))
@@ -452,32 +544,56 @@ def empty_collapse(n_sizes, x_max=1.0):
     return collapse_frame(e, e, e, np.empty(0, int), n_sizes, x_max)
 
 
+def universal_columns(data):
+    """The shared sources of a universal frame: `lines` (per table its lines, then one row of its
+    error bars) and `points` (every table's points, one table after another)."""
+    xs, ys, px, py = [], [], [], []
+    for points, lines in data["tables"]:
+        ex, ey = error_path(points["x"], points["lo"], points["hi"])
+        xs += list(lines["xs"]) + [ex]
+        ys += list(lines["ys"]) + [ey]
+        px.append(points["x"])
+        py.append(points["y"])
+    cat = (lambda v: np.concatenate(v) if v else np.empty(0))  # noqa: E731
+    return {"xs": xs, "ys": ys}, {"x": cat(px), "y": cat(py)}
+
+
 def universal_element(data, names, x_label, y_label, live=None):
     """B N^-phi m2 against A (f - f_c) N^(1/(2 nu)) for several tables, one colour per table (paper Fig. 3).
 
-    `data`: per table (points, lines) of collapse_data, x_max, the view range.
+    `data`: per table (points, lines) of collapse_data, x_max, the view range. As in the collapse,
+    every table draws from two shared sources (`universal_lines`, `universal_points`).
     """
+    live = Live() if live is None else live
     xd, yd = _ranged(data, x_label, y_label)
+    line_cols, point_cols = universal_columns(data)
     layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0,
-                                                           hooks=[] if live is None else [glyph_hook("window", live)])]
+                                                           hooks=[glyph_hook("window", live)])]
+    row = start = 0
     for q, (name, (points, lines)) in enumerate(zip(names, data["tables"])):
         c = SET_COLOURS[q % len(SET_COLOURS)]
+        k = len(lines["xs"])
+        line_rows = list(range(row, row + k))
         layers.append(hv.Path([{"x": a, "y": b} for a, b in zip(lines["xs"], lines["ys"])], [xd, yd]).opts(
-            color=c, line_width=1.0, alpha=0.8, framewise=True, hooks=[source_hook(f"universal_lines_{q}", live)]))
-        layers.append(hv.ErrorBars({"x": points["x"], "y": points["y"], "dy": points["hi"] - points["y"]},
-                                   xd, [yd, "dy"]).opts(color=c, line_alpha=0.35, framewise=True,
-                                                        hooks=[source_hook(f"universal_errors_{q}", live)]))
+            color=c, line_width=1.0, alpha=0.8, framewise=True,
+            hooks=[shared_hook("universal_lines", line_cols, line_rows, live)]))
+        layers.append(hv.Path([{"x": line_cols["xs"][row + k], "y": line_cols["ys"][row + k]}], [xd, yd]).opts(
+            color=c, line_alpha=0.35, line_width=1, framewise=True,
+            hooks=[shared_hook("universal_lines", line_cols, [row + k], live)]))
+        row += k + 1
+        sel = np.arange(start, start + len(points["x"]), dtype=np.int32)
+        start += len(points["x"])
         layers.append(hv.Scatter({"x": points["x"], "y": points["y"]}, xd, yd, label=name).opts(
-            color=c, size=3.5, line_alpha=0, framewise=True, hooks=[source_hook(f"universal_{q}", live)]))
+            color=c, size=3.5, line_alpha=0, framewise=True,
+            hooks=[shared_hook("universal_points", point_cols, sel, live)]))
     return hv.Overlay(layers)
 
 
 def universal_update(live, data):
-    """Assign a universal frame's columns to the sources universal_element rendered."""
-    for q, (points, lines) in enumerate(data["tables"]):
-        live.set_data(f"universal_lines_{q}", {"xs": list(lines["xs"]), "ys": list(lines["ys"])})
-        live.set_data(f"universal_errors_{q}", {"base": points["x"], "lower": points["lo"], "upper": points["hi"]})
-        live.set_data(f"universal_{q}", {"x": points["x"], "y": points["y"]})
+    """Send a universal frame's changed columns to the two shared sources."""
+    line_cols, point_cols = universal_columns(data)
+    live.set_columns("universal_lines", line_cols)
+    live.set_columns("universal_points", point_cols)
     live.set_glyph("window", left=-data["x_max"], right=data["x_max"])
     x0, x1, y0, y1 = data["range"]
     live.set_ranges((x0, x1), (y0, y1))

@@ -370,3 +370,38 @@ def test_stored_estimate_with_missing_attributes_is_reported(tmp_path):
     s = ExplorerState(str(path))
     assert s.ensemble is None
     assert "expected /estimates/hertz_p1e-02_d0.20_n2000 with finite float attributes" in s.message
+
+
+def test_a_collapse_step_sends_one_update_per_shared_source(small_ensemble):
+    """Every size of the collapse draws from two shared sources (lines with the error bars, and
+    points): a slider step sends one column update to each, only the columns it changes (a phi
+    step the y columns, a nu or f_c step the x columns), whatever the number of sizes; while the
+    tab is hidden nothing is sent, and showing the tab sends the missed update."""
+    from bokeh.document import Document
+    from bokeh.models import ColumnDataSource
+
+    from forcechains.explorer.app import TABS, Explorer
+
+    app = Explorer(str(small_ensemble))  # no server: the sample is prepared here
+    doc = Document()
+    app.template().server_doc(doc)  # renders the HoloViews panes into the document
+    assert len(app.state.table().sizes) >= 2  # more sizes than sources
+    events = []
+    doc.on_change(events.append)
+
+    def source_updates():
+        return [e for e in events if isinstance(getattr(e, "model", None), ColumnDataSource)]
+
+    app._tabs.active = TABS.index("collapse")
+    for name, step, columns in (("phi", 0.005, {"ys", "y"}), ("nu", 0.01, {"xs", "x"}), ("f_c", 0.005, {"xs", "x"})):
+        events.clear()
+        setattr(app.state, name, getattr(app.state, name) + step)
+        updates = source_updates()
+        assert sorted(e.model.name for e in updates) == ["collapse_lines", "collapse_points"], name
+        assert {c for e in updates for c in e.cols} == columns, name
+    app._tabs.active = TABS.index("packing")
+    events.clear()
+    app.state.phi += 0.005
+    assert source_updates() == []
+    app._tabs.active = TABS.index("collapse")
+    assert sorted(e.model.name for e in source_updates()) == ["collapse_lines", "collapse_points"]
