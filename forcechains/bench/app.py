@@ -7,7 +7,8 @@ presses ArrowRight on (a) the threshold slider of the packing view and (b) the p
 collapse view. For every press it records, in the page (epoch ms): the keydown, the arrival of
 the new data in the figure's sources, the end of the paint that follows, and the server-side
 callback time printed by the app. Medians are printed; what dominates is the split
-server / transfer+decode / paint.
+server / transfer+decode / paint. The `sizes` column gives the length of every timed source (the
+collapse: its two shared sources, 1 + sizes lines and every point).
 
 `--sessions N` (N >= 2) measures the app under several users instead: N browser sessions on one
 server, session 1 switching samples over and over while the others press ArrowRight/Left on
@@ -40,7 +41,8 @@ PROBE = r"""([figName, srcNames]) => {
   const doc = Bokeh.documents[0], now = () => performance.timeOrigin + performance.now();
   const models = [...doc.all_models];
   const fig = models.find(m => m.name == figName);
-  // a name matches the source of that name and those called name_<digits> (one per size in the collapse)
+  // a name matches the source of that name and those called name_<digits> (the collapse had one per size
+  // before its sizes shared two sources, collapse_lines and collapse_points)
   const named = (s) => srcNames.some(n => s.name == n || new RegExp('^' + n + '_[0-9]+$').test(s.name || ''));
   const srcs = [...new Set(fig.renderers.filter(r => r.data_source && named(r.data_source)).map(r => r.data_source))];
   const M = window.__m = {n_sources: srcs.length};
