@@ -518,7 +518,7 @@ def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None):
         layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {size:.0f}").opts(
             color=SIZE_COLOURS[q % len(SIZE_COLOURS)], size=3.5, line_alpha=0, framewise=True,
             hooks=[shared_hook(f"{name}_points", point_cols, sel, live)]))
-    return hv.Overlay(layers)
+    return hv.Overlay(layers).opts(xlabel=x_label, ylabel=y_label)  # a Path first: its kdims' labels are not used
 
 
 def collapse_update(live, data, n_sizes, name="collapse"):
@@ -586,7 +586,7 @@ def universal_element(data, names, x_label, y_label, live=None):
         layers.append(hv.Scatter({"x": points["x"], "y": points["y"]}, xd, yd, label=name).opts(
             color=c, size=3.5, line_alpha=0, framewise=True,
             hooks=[shared_hook("universal_points", point_cols, sel, live)]))
-    return hv.Overlay(layers)
+    return hv.Overlay(layers).opts(xlabel=x_label, ylabel=y_label)
 
 
 def universal_update(live, data):

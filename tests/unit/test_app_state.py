@@ -386,6 +386,10 @@ def test_a_collapse_step_sends_one_update_per_shared_source(small_ensemble):
     doc = Document()
     app.template().server_doc(doc)  # renders the HoloViews panes into the document
     assert len(app.state.table().sizes) >= 2  # more sizes than sources
+    fig = next(m for m in doc.models if getattr(m, "name", None) == "collapse" and hasattr(m, "legend"))
+    assert fig.xaxis[0].axis_label.startswith("x = (f − f_c)") and fig.yaxis[0].axis_label.startswith("y = N^(−φ)")
+    entries = [(item.label.value, {type(r.glyph).__name__ for r in item.renderers}) for item in fig.legend[0].items]
+    assert entries == [(f"N = {n:.0f}", {"MultiLine", "Scatter"}) for n in app.state.table().sizes]  # line and points
     events = []
     doc.on_change(events.append)
 
