@@ -16,9 +16,10 @@ this module read the same samples differently (docs/fss.md):
 - ``collapse``: the collapse of m2(f, N) itself (scaling.fit_collapse).
 
 Every estimator is fitted again with the smallest sizes dropped one by one (the drift). Its value
-is the fit on the largest sizes that still leave a degree of freedom to test it; its systematic
-error is the largest change to a neighbouring drift row together with that change's own
-uncertainty. The drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) and fits with a
+is the Akaike-weighted average of these fits (a law that describes all sizes uses all of them);
+its systematic error adds to their spread the change when one more small size is dropped, at
+least that change's own uncertainty. (The collapse: the fit on the largest sizes that keep three,
+with its window and drift systematics.) The drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) and fits with a
 correction to scaling (exponent omega profiled over OMEGAS, in the amplitude and, for the
 collapse, in the scaling variable) are reported beside it as cross-checks. Statistical errors come
 from one bootstrap over the table's independent units, shared by all estimators. The estimators
@@ -68,14 +69,14 @@ class Estimate:
     """One estimator's value of one quantity.
 
     name, quantity : e.g. 'span_width', 'nu'
-    value, stat, sys, total : the fit on the largest sizes that keep a degree of freedom, its
-        bootstrap error, the systematic error (largest change to a neighbouring drift row, with
-        that change's uncertainty) and their quadrature sum (NaN where unavailable)
-    sizes : N of the sizes the value uses; drift : rows {n_min, n_max, value, stat[, chi2, dof],
-        form}, with the extrapolation to 1/L_min -> 0 and the window slid one size down
+    value, stat, sys, total : the model average over the drift rows (collapse: the fit on the
+        largest sizes that keep three), its statistical and systematic errors (_run_spec) and
+        their quadrature sum (NaN where unavailable)
+    sizes : N of the best-supported row's sizes; drift : rows {n_min, n_max, value, stat[, chi2,
+        dof, weight], form}, with the extrapolation to 1/L_min -> 0
     corrections : cross-check fits with a correction to scaling {omega, value, ..., accepted}
     reason : why the estimator is unavailable ('' when it ran)
-    method : 'drift' (power laws and limits) or 'collapse'
+    method : 'model average' (power laws and limits) or 'collapse'
     """
 
     name: str
