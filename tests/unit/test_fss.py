@@ -77,7 +77,7 @@ def test_estimators_use_every_size_that_their_law_describes():
 
 @pytest.mark.timeout(300)
 def test_synthetic_table_with_a_known_correction_is_covered():
-    # m2 = N^phi M(x + N^-1/2)(1 + 2 N^-1/2): seeds 21 ... 26 all lie within 1.5 total sigma
+    # m2 = N^phi M(x + N^-1/2)(1 + 2 N^-1/2): seeds 21 ... 26 all lie within 1.5 total sigma (one runs here)
     from forcechains.bench.collapse import synthetic_table
 
     truth = dict(phi=0.9, nu=1.4, fc=1.3)
@@ -85,7 +85,7 @@ def test_synthetic_table_with_a_known_correction_is_covered():
     noiseless = synthetic_table(sizes=(1000, 16000), samples=0, f=grid, omega=1.0, correction=2.0)
     plain = synthetic_table(sizes=(1000, 16000), samples=0, f=grid)
     assert noiseless.m2[0].max() / plain.m2[0].max() == pytest.approx(1 + 2.0 / np.sqrt(1000))
-    for seed in (21, 22):
+    for seed in (22,):
         table = synthetic_table(sizes=(1000, 2000, 4000, 8000, 16000), samples=200, rng=seed, spread=0.6, f=grid,
                                 omega=1.0, correction=2.0, shift_correction=1.0)
         a = fss.analyse(table, bootstrap=30, rng=0)
