@@ -187,12 +187,25 @@ def subset(table: M2Table, index) -> M2Table:
     return dataclasses.replace(table, **changes)
 
 
+def select_units(table: M2Table, keep) -> M2Table:
+    """The table restricted to the samples `keep` (per size a boolean mask), means and errors
+    recomputed over what is kept. Needs per-sample data."""
+    from .network import table_from_grids
+
+    if table.samples is None:
+        raise InvalidInputError(f"table {table.set_name!r}: expected per-sample data, got a table of means")
+    per = lambda name: None if getattr(table, name) is None else [  # noqa: E731
+        getattr(table, name)[q][m] for q, m in enumerate(keep)]
+    return table_from_grids(per("samples"), [np.full(int(m.sum()), table.sizes[q]) for q, m in enumerate(keep)],
+                            table.f, groups=per("groups"), f_span=per("f_span"), s_span=per("s_span"),
+                            set_name=table.set_name, variant=table.variant, aspect=table.aspect,
+                            periodic=table.periodic)
+
+
 def split_units(table: M2Table, parts: int) -> list:
     """The table cut into `parts` tables of disjoint independent units (round robin over each
     size's units in order): independent ensembles of one run, e.g. to measure the coverage of
     the errors. Needs per-sample data and at least `parts` units per size."""
-    from .network import table_from_grids
-
     parts = _check.integer("parts", parts, minimum=2)
     if table.samples is None:
         raise InvalidInputError(f"table {table.set_name!r}: expected per-sample data to split, got a table of means")
@@ -205,12 +218,7 @@ def split_units(table: M2Table, parts: int) -> list:
             if units.size < parts:
                 raise InvalidInputError(f"parts: expected at most {units.size} (the units at N={table.sizes[q]:g}), got {parts}")
             keep.append(np.isin(g, units[k::parts]))
-        per = lambda name: None if getattr(table, name) is None else [  # noqa: E731
-            getattr(table, name)[q][m] for q, m in enumerate(keep)]
-        out.append(table_from_grids(per("samples"), [np.full(m.sum(), table.sizes[q]) for q, m in enumerate(keep)],
-                                    table.f, groups=per("groups"), f_span=per("f_span"), s_span=per("s_span"),
-                                    set_name=table.set_name, variant=table.variant, aspect=table.aspect,
-                                    periodic=table.periodic))
+        out.append(select_units(table, keep))
     return out
 
 
@@ -524,15 +532,15 @@ def _half_width(values):
 
 
 def _model_average(models):
-    """Akaike-weighted average of fits to different size ranges and forms (Jay & Neil, PRD 103,
-    114502 (2021)): weight ~ prior exp(-(chi2 + 2 k + 2 n_cut) / 2), k fitted parameters, n_cut
+    """Akaike-weighted average of fits to different size ranges (Jay & Neil, PRD 103,
+    114502 (2021)): weight ~ exp(-(chi2 + 2 k + 2 n_cut) / 2), k fitted parameters, n_cut
     sizes left out. Returns (value, stat, sys, weights): stat^2 = sum w stat_i^2 (the models' own
     errors), sys^2 = sum w (value_i - value)^2 (their spread)."""
     ok = [m for m in models if np.isfinite(m["value"]) and np.isfinite(m["stat"]) and np.isfinite(m["aic"])]
     if not ok:
         return np.nan, np.nan, np.nan, [0.0] * len(models)
     a = np.array([m["aic"] for m in ok])
-    w = np.array([m["prior"] for m in ok]) * np.exp(-0.5 * (a - a.min()))
+    w = np.exp(-0.5 * (a - a.min()))
     w /= w.sum()
     v = np.array([m["value"] for m in ok])
     mean = float(np.sum(w * v))
@@ -575,7 +583,7 @@ def _run_spec(spec, table, fam, central, replicas):
         corrections = [dict(omega=om, n_min=float(n[q0]), value=v[q], stat=_half_width(r[q]), chi2=c2, dof=dof,
                             correction_at_smallest=size, accepted=bool(np.isfinite(v[q]) and size <= MAX_CORRECTION))
                        for om, q0, v, r, c2, dof, size in corr]
-        models = [dict(value=r["value"], stat=r["stat"], prior=1.0,
+        models = [dict(value=r["value"], stat=r["stat"],
                        aic=r["chi2"] + 2 * (s - q0 - r["dof"]) + 2 * q0 if r["dof"] >= 1 else np.nan)
                   for q0, r in enumerate(rows)]
         if not any(np.isfinite(m["aic"]) for m in models):  # too few sizes for a degree of freedom: all sizes

@@ -240,25 +240,11 @@ def _read_tables(path):
 
 def _subsample(table, n_units, drop):
     """The table restricted to the first n_units independent units of each size (sizes drop..)."""
-    m2, err, samples, groups, spans, masses = [], [], [], [], [], []
-    for q in range(drop, table.sizes.shape[0]):
-        g = table.groups[q] if table.groups is not None else np.arange(table.samples[q].shape[0])
-        keep = np.isin(g, np.unique(g)[:n_units])
-        smp, gk = table.samples[q][keep], g[keep]
-        units = np.array([smp[gk == u].mean(axis=0) for u in np.unique(gk)])
-        m2.append(smp.mean(axis=0))
-        err.append(units.std(axis=0, ddof=1) / np.sqrt(units.shape[0]))
-        samples.append(smp)
-        groups.append(gk)
-        if table.f_span is not None:
-            spans.append(table.f_span[q][keep])
-        if table.s_span is not None:
-            masses.append(table.s_span[q][keep])
-    return M2Table(f=table.f, sizes=table.sizes[drop:], m2=np.array(m2), m2_err=np.array(err), samples=tuple(samples),
-                   groups=tuple(groups), f_span=tuple(spans) if spans else None,
-                   s_span=tuple(masses) if masses else None, set_name=table.set_name,
-                   aspect=None if table.aspect is None else table.aspect[drop:],
-                   periodic=None if table.periodic is None else table.periodic[drop:])
+    from ..fss import select_units, subset
+
+    groups = table.groups if table.groups is not None else [np.arange(smp.shape[0]) for smp in table.samples]
+    keep = [np.isin(g, np.unique(g)[:n_units]) for g in groups]
+    return subset(select_units(table, keep), np.arange(drop, table.sizes.shape[0]))
 
 
 def _percolation_samples(table):

@@ -41,13 +41,13 @@ def test_power_fits_recover_a_known_correction_to_scaling():
 
 
 def test_model_average_weighs_by_akaike_and_spreads_the_models():
-    models = [dict(value=1.0, stat=0.1, prior=1.0, aic=2.0), dict(value=2.0, stat=0.2, prior=1.0, aic=2.0 + 2 * np.log(3)),
-              dict(value=9.0, stat=0.1, prior=1.0, aic=np.nan)]  # the last one has no degree of freedom
+    models = [dict(value=1.0, stat=0.1, aic=2.0), dict(value=2.0, stat=0.2, aic=2.0 + 2 * np.log(3)),
+              dict(value=9.0, stat=0.1, aic=np.nan)]  # the last one has no degree of freedom
     value, stat, sys, w = fss._model_average(models)
     assert w == pytest.approx([0.75, 0.25, 0.0])
     assert value == pytest.approx(1.25) and stat == pytest.approx(np.sqrt(0.75 * 0.01 + 0.25 * 0.04))
     assert sys == pytest.approx(np.sqrt(0.75 * 0.25 ** 2 + 0.25 * 0.75 ** 2))
-    assert np.isnan(fss._model_average([dict(value=1.0, stat=np.nan, prior=1.0, aic=1.0)])[0])
+    assert np.isnan(fss._model_average([dict(value=1.0, stat=np.nan, aic=1.0)])[0])
 
 
 def test_estimators_use_every_size_that_their_law_describes():
