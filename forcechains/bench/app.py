@@ -8,7 +8,11 @@ collapse view. For every press it records, in the page (epoch ms): the keydown, 
 the new data in the figure's sources, the end of the paint that follows, and the server-side
 callback time printed by the app. Medians are printed; what dominates is the split
 server / transfer+decode / paint. The `sizes` column gives the length of every timed source (the
-collapse: its two shared sources, 1 + sizes lines and every point).
+collapse: its two shared sources, 1 + sizes lines and every point). A second table splits each
+press into stages (`breakdown`): from the page's websocket frames (WS_PROBE) and the app's `input`
+line (the slider change's whole server processing, start and end), the time until the browser
+sends the change, until the server starts on it, the server's work, until the reply's last frame
+has arrived, until BokehJS has applied the data, and the paint.
 
 `--sessions N` (N >= 2) measures the app under several users instead: N browser sessions on one
 server, session 1 switching samples over and over while the others press ArrowRight/Left on
@@ -60,10 +64,27 @@ PROBE = r"""([figName, srcNames]) => {
     const ts = Object.values(M.data);
     if (M.keydown == null || ts.length < need) return false;
     const last = Math.max(...ts), p = M.paints.find(t => t >= last);
-    return p == null ? false : {data_ms: last - M.keydown, paint_ms: p - M.keydown, keydown: M.keydown};
+    if (p == null) return false;
+    // websocket frames (WS_PROBE) between the key press and the new data: the first sent, those received
+    const ws = window.__ws || {out: [], in: []};
+    const out = ws.out.filter(([t]) => t >= M.keydown && t <= last), got = ws.in.filter(([t]) => t >= M.keydown && t <= last);
+    return {data_ms: last - M.keydown, paint_ms: p - M.keydown, keydown: M.keydown,
+            sent_ms: out.length ? out[0][0] - M.keydown : null, received_ms: got.length ? got[0][0] - M.keydown : null,
+            last_received_ms: got.length ? got[got.length - 1][0] - M.keydown : null,
+            frames_in: got.length, kb_in: got.reduce((a, [, n]) => a + n, 0) / 1024};
   };
   return {backend: fig.output_backend, sources: srcs.map(s => [s.name, s.get_length()])};
 }"""
+# Before the page's scripts run: every websocket frame sent and received, with its time (epoch ms) and bytes.
+WS_PROBE = r"""(() => {
+  const W = window.WebSocket, now = () => performance.timeOrigin + performance.now();
+  const log = window.__ws = {out: [], in: []};
+  const size = (d) => d.byteLength ?? d.size ?? d.length;
+  window.WebSocket = class extends W {
+    constructor(...a) { super(...a); this.addEventListener('message', (e) => log.in.push([now(), size(e.data)])); }
+    send(d) { log.out.push([now(), size(d)]); return super.send(d); }
+  };
+})()"""
 
 
 def bench_ensemble(n_particles, count=4):
@@ -123,6 +144,11 @@ class Server:
     def callback_ms(self, what, t0, t1):
         return [ms for w, ms, t in self.timings if w == what and t0 - 50 <= t <= t1 + 50]
 
+    def callback(self, what, t0, t1):
+        """(ms, end epoch ms) of the last `what` line whose end lies in [t0, t1], or None."""
+        hits = [(ms, t) for w, ms, t in self.timings if w == what and t0 <= t <= t1]
+        return hits[-1] if hits else None
+
     def stop(self):
         self.proc.terminate()
         try:
@@ -142,12 +168,32 @@ def run_slider(page, server, handle_css, fig, sources, what, presses):
         page.wait_for_function("n => window.__m.done(n)", arg=need, timeout=60_000, polling=10)
         m = page.evaluate(f"window.__m.done({need})")
         page.wait_for_timeout(250)
-        cb = server.callback_ms(what, m["keydown"], m["keydown"] + m["paint_ms"])
-        rows.append({"data_ms": m["data_ms"], "paint_ms": m["paint_ms"], "server_ms": cb[-1] if cb else None})
+        k, end = m["keydown"], m["keydown"] + m["paint_ms"]
+        cb = server.callback_ms(what, k, end)
+        row = {key: m[key] for key in ("data_ms", "paint_ms", "sent_ms", "received_ms", "last_received_ms",
+                                       "frames_in", "kb_in")}
+        row["server_ms"] = cb[-1] if cb else None
+        hit = server.callback("input", k, end)  # the slider change's whole server processing
+        row["input_ms"], row["input_start_ms"] = (None, None) if hit is None else (hit[0], hit[1] - hit[0] - k)
+        row.update(breakdown(row))
+        rows.append(row)
     med = {k: round(statistics.median([r[k] for r in rows if r[k] is not None]), 1) for k in rows[0]
            if any(r[k] is not None for r in rows)}
     return {"meta": meta, "median": med, "presses": rows}
 
+
+STAGES = ("to_send", "to_server", "server", "to_browser", "apply", "paint")
+
+
+def breakdown(row):
+    """One press's keydown -> painted split into stages (ms, None where a mark is missing): the
+    browser sends the change, it reaches the server's processing (network and Panel's wait), the
+    server processes it (every watcher), the reply's last websocket frame arrives, BokehJS applies
+    the new data, and paints."""
+    marks = [0.0, row["sent_ms"], row["input_start_ms"], None, row["last_received_ms"], row["data_ms"], row["paint_ms"]]
+    if row["input_start_ms"] is not None and row["input_ms"] is not None:
+        marks[3] = row["input_start_ms"] + row["input_ms"]
+    return {k: None if a is None or b is None else b - a for k, a, b in zip(STAGES, marks, marks[1:])}
 
 
 def register(topics):
@@ -212,8 +258,9 @@ def run(a):
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
             for backend in backends:
                 page = browser.new_page(viewport={"width": 1320, "height": 900})
+                page.add_init_script(WS_PROBE)
                 t0 = time.perf_counter()
-                page.goto(f"http://127.0.0.1:{server.port}/explorer?backend={backend}")
+                page.goto(f"http://127.0.0.1:{server.port}/explorer?backend={backend}", timeout=300_000)
                 page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0 && Bokeh.documents[0].is_idle",
                                        timeout=300_000)
                 load_s = time.perf_counter() - t0
@@ -235,6 +282,12 @@ def run(a):
             sizes = ",".join(str(n) for _, n in r[view]["meta"]["sources"])
             print(f"{r['backend']:8} {view:10} {sizes[:22]:>22} {m.get('server_ms', float('nan')):>10} "
                   f"{m['data_ms']:>8} {m['paint_ms']:>10}")
+    print(f"\nwhere keydown -> painted goes (medians over the presses, ms): {', '.join(STAGES)}; kB received")
+    for r in results:
+        for view in ("threshold", "collapse"):
+            m = r[view]["median"]
+            print(f"{r['backend']:8} {view:10} " + " ".join(f"{m.get(k, float('nan')):>9}" for k in STAGES)
+                  + f" {m.get('kb_in', float('nan')):>7}")
     if a.json_out:
         with open(a.json_out, "w") as fh:
             json.dump(results, fh, indent=1)

@@ -54,6 +54,18 @@ def _timing(what, t0):
         print(f"APP_TIMING {what} {1000 * (time.perf_counter() - t0):.2f} ms {time.time():.3f}", flush=True)
 
 
+class Slider(pn.widgets.FloatSlider):
+    """The explorer's FloatSlider: with FORCECHAINS_APP_TIMING=1 it prints how long the server
+    spent on a change from the browser (the `input` line: every watcher, the redraw included)."""
+
+    def _process_events(self, events):
+        t0 = time.perf_counter()
+        try:
+            super()._process_events(events)
+        finally:
+            _timing("input", t0)
+
+
 class Explorer:
     """One browser session: the state, its widgets, figures and callbacks."""
 
@@ -141,7 +153,7 @@ class Explorer:
         """A FloatSlider over a parameter: its range is the parameter's softbounds, its step the
         parameter's step, and it follows the softbounds when the state widens them (Panel follows
         only `bounds`)."""
-        widget = pn.widgets.FloatSlider.from_param(parameter, **kw)
+        widget = Slider.from_param(parameter, **kw)
         owner, name = parameter.owner, parameter.name
 
         def follow(event):
@@ -545,12 +557,12 @@ class Explorer:
         self.u_phi = self._slider(s.param.phi, label="φ (common)", width=240, css_classes=["uphi-slider"])
         self.u_nu = self._slider(s.param.nu, label="ν (common)", width=240, css_classes=["unu-slider"])
         self.u_adjust = pn.widgets.Select(label="Adjust the table", options=[], width=300, css_classes=["u-adjust"])
-        self.u_fc = pn.widgets.FloatSlider(label="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
-                                           css_classes=["ufc-slider"])
-        self.u_a = pn.widgets.FloatSlider(label="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
-                                          css_classes=["ua-slider"])
-        self.u_b = pn.widgets.FloatSlider(label="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
-                                          css_classes=["ub-slider"])
+        self.u_fc = Slider(label="its f_c / ⟨F⟩", start=0.0, end=4.0, step=0.005, value=1.0, width=240,
+                           css_classes=["ufc-slider"])
+        self.u_a = Slider(label="its A (x scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                          css_classes=["ua-slider"])
+        self.u_b = Slider(label="its B (y scale)", start=0.05, end=5.0, step=0.01, value=1.0, width=240,
+                          css_classes=["ub-slider"])
         self.u_fit_button = pn.widgets.Button(label="Universal fit (library, background)", button_type="success",
                                               width=280, css_classes=["ufit-button"])
         self.u_fit_button.on_click(self._start_universal_fit)
