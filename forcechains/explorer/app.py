@@ -55,15 +55,53 @@ def _timing(what, t0):
 
 
 class Slider(pn.widgets.FloatSlider):
-    """The explorer's FloatSlider: with FORCECHAINS_APP_TIMING=1 it prints how long the server
-    spent on a change from the browser (the `input` line: every watcher, the redraw included)."""
+    """The explorer's FloatSlider: a change from the browser is processed at once, as one message back.
+
+    Panel waits 50 ms (`_debounce`) before processing a change to gather the ones that follow;
+    a key press sends `value` and `value_throttled` in two messages, and the second then costs
+    one more cheap pass, while the wait was half of the collapse's 100 ms budget. A slider
+    change does not count as busy (`_busy__ignore`): the page has no busy indicator, and
+    updating the process-wide busy counter cost about a third of Panel's share of a step. All
+    that the change redraws (the redraw, the other tab's slider over the same parameter, the
+    text) goes to the browser in one message (`pn.io.hold`). With FORCECHAINS_APP_TIMING=1 it
+    prints the server's whole processing time (the `input` line read by `forcechains bench app`).
+    """
+
+    _debounce = 0
+    _busy__ignore = ["value", "value_throttled"]
 
     def _process_events(self, events):
         t0 = time.perf_counter()
         try:
-            super()._process_events(events)
+            with pn.io.hold():
+                super()._process_events(events)
         finally:
             _timing("input", t0)
+
+
+class LiveText:
+    """A line of HTML that a slider step rewrites (the S value, the packing's numbers): a Bokeh Div
+    in a Panel Bokeh pane, `object` its text as for a Panel HTML pane.
+
+    Setting the Div's text is one property change; a Panel HTML pane recomputes its styles and
+    properties at every update (~5 ms of a collapse step on the server, measured).
+    """
+
+    def __init__(self, css_class, height=None):
+        from bokeh.models import Div
+
+        size = {} if height is None else {"height": height}
+        self.div = Div(text="", css_classes=[css_class], sizing_mode="stretch_width", **size)
+        self.pane = pn.pane.Bokeh(self.div, sizing_mode="stretch_width", **size)
+
+    @property
+    def object(self):
+        return self.div.text
+
+    @object.setter
+    def object(self, text):
+        if text != self.div.text:
+            self.div.text = text
 
 
 class Explorer:
@@ -94,7 +132,7 @@ class Explorer:
                                      css_classes=["f-slider"])
         self.size_note = pn.pane.HTML("", width=280, css_classes=["size-note"])
         self.preparing = pn.pane.HTML("", width=280, height=22, css_classes=["fc-preparing"])
-        self.info = pn.pane.HTML("", css_classes=["info"], sizing_mode="stretch_width", height=48)  # fixed: a text change must not re-lay out the packing figure
+        self.info = LiveText("info", height=48)  # fixed: a text change must not re-lay out the packing figure
         self.packing = views.PackingFigure(backend=backend)
         # Visibility is toggled on a wrapper: toggling it on the Bokeh pane makes Panel copy the
         # figure's (template-styled) properties back into the pane, which fails on its stylesheets.
@@ -120,7 +158,7 @@ class Explorer:
         self.fc_slider = self._slider(s.param.f_c, label="f_c / ⟨F⟩", width=240, css_classes=["fc-slider"])
         self.xmax_slider = self._slider(s.param.x_max, label="window |x| ≤ x_max", width=240,
                                         css_classes=["xmax-slider"])
-        self.quality_pane = pn.pane.HTML("", css_classes=["quality"], sizing_mode="stretch_width")
+        self.quality_pane = LiveText("quality")
         self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
         self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
@@ -131,9 +169,11 @@ class Explorer:
                                                     label="Download collapsed table (CSV)", button_type="default",
                                                     width=260, css_classes=["csv-download"])
         self.collapse_pane = pn.pane.HoloViews(None, css_classes=["collapse-pane"], sizing_mode="stretch_width")
-        self.collapse_live = None  # the Bokeh models of the collapse shown (rendered once per table)
-        self._collapse_build = None  # (sizes, title) of the collapse shown
+        self.collapse_live = None  # the Bokeh models of the collapse shown (rendered once per table and sizes drawn)
+        self._collapse_build = None  # (table, indices of the sizes drawn) of the collapse shown
         self.collapse_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["collapse-note"])
+        self.all_sizes_box = pn.widgets.Checkbox.from_param(s.param.all_sizes, label="show all sizes (the others "
+                                                            "are not in S or the fit)", css_classes=["all-sizes"])
 
         self._build_universal_widgets()
 
@@ -141,7 +181,7 @@ class Explorer:
         s.param.watch(self._on_universal, ["phi", "nu", "f_c", "x_max", "amplitudes"])
         s.param.watch(self._rebuild_universal, ["universal_sets"])
         s.param.watch(self._on_threshold, ["threshold"])
-        s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max"])
+        s.param.watch(self._on_collapse, ["phi", "nu", "f_c", "x_max", "all_sizes"])
         s.param.watch(self._on_message, ["message"])
         s.param.watch(self._on_fit_reset, ["fit", "estimate"])
         s.param.watch(self._on_ready, ["ready"])
@@ -477,28 +517,58 @@ class Explorer:
 
     def _collapse_plot(self, frame):
         """The collapse overlay of `frame` (rendered once by the pane; self.collapse_live gets its models)."""
-        sizes, title = self._collapse_build[1:]
+        s = self.state
+        table, drawn = self._collapse_build
+        fam = s.family(table)
+        in_fit = np.isin(drawn, fam.index)
+        shown = "all sizes, families mixed" if fam.label is None else (
+            f"{fam.label} family" if in_fit.all() else f"all sizes, S of the {fam.label} family")
         live = self.collapse_live = views.Live()
-        return views.collapse_element(frame, sizes, "x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "y = N^(−φ) · m₂",
-                                      live=live).opts(hv.opts.Overlay(**views._common(
-                                          "collapse", self.backend, live, height=480, title=title,
-                                          legend_position="top_right")))
+        return views.collapse_element(
+            frame, table.sizes[drawn], "x = (f − f_c) · N^(1/(2ν))   [f in ⟨F⟩]", "y = N^(−φ) · m₂", live=live,
+            colours=[views.size_colour(q) for q in drawn], in_fit=in_fit).opts(hv.opts.Overlay(**views._common(
+                "collapse", self.backend, live, height=480, legend_position="top_right",
+                title=f"collapse · {table.set_name} · {shown} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))")))
+
+    def _family_html(self, table, drawn):
+        """The line above the collapse: which sizes are drawn and which of them S and the fit use."""
+        fam = self.state.family(table)
+        n = len(table.sizes)
+        self.all_sizes_box.disabled = fam.label is not None and len(fam.index) == n  # one family: nothing to add
+        ns = ", ".join(f"{v:.0f}" for v in table.sizes[fam.index])
+        if fam.label is None:
+            return (f"<b class='family'>{html.escape(fam.describe(n))}</b>: S mixes shape families whose scaling "
+                    "functions differ; the package's estimator needs 2 sizes of one family.")
+        head = f"<b class='family'>{html.escape(fam.describe(n))}</b> (N = {ns})"
+        why = ("the shape family the package's estimator collapses (<code>fss.collapse_family</code>); S, its "
+               "window and the auto-fit's collapse use these sizes")
+        if len(fam.index) == n:
+            return f"{head}: {why}."
+        if len(drawn) == len(fam.index):
+            return f"Shown: {head}, {why}."
+        others = "; ".join(f"{lab}: N = " + ", ".join(f"{v:.0f}" for v in table.sizes[idx])
+                           for lab, idx in fam.families if lab != fam.label)
+        return (f"Shown: all {n} sizes. In S and the fit: {head}, {why}. Dashed, open markers: the other "
+                f"families ({html.escape(others)}), not in S or the fit.")
 
     def _collapse_frame(self):
         s = self.state
         x, y, dy, idx = s.collapsed()
-        return views.collapse_frame(x, y, dy, idx, len(s.table().sizes), s.x_max)
+        drawn = s.drawn_sizes()
+        return views.collapse_frame(x, y, dy, np.searchsorted(drawn, idx), len(drawn), s.x_max)
 
     def _on_collapse(self, *events):
         s = self.state
         table = s.table()
         if table is None or not self._shown("collapse"):
             return
-        if self._collapse_build is None or self._collapse_build[0] is not table:
-            # another table (a set switch seeds the sliders before the selection watcher runs)
-            self._collapse_build = (table, table.sizes,
-                                    f"collapse · {table.set_name} · m₂ = N^φ M((f − f_c) N^(1/(2ν)))")
+        drawn = s.drawn_sizes()
+        build = self._collapse_build
+        if build is None or build[0] is not table or not np.array_equal(build[1], drawn):
+            # another table (a set switch seeds the sliders before the selection watcher runs) or other sizes
+            self._collapse_build = (table, drawn)
             self.collapse_live = None
+            self.collapse_note.object = self._family_html(table, drawn)
         t0 = time.perf_counter()
         try:
             frame = self._collapse_frame()
@@ -508,13 +578,16 @@ class Explorer:
         quality, why = s.quality()
         with pn.io.hold(self._doc):
             if self.collapse_live is not None and self.collapse_live.ready:
-                views.collapse_update(self.collapse_live, frame, len(table.sizes))
+                views.collapse_update(self.collapse_live, frame, len(drawn))
             else:  # not rendered yet: a new overlay holding the frame (HoloViews renders it once)
                 self.collapse_pane.object = self._collapse_plot(frame)
+            fam = s.family(table)
+            of = "every size" if fam.label is None else f"the {fam.label} family"
             text = f"S = {quality:.4g}" if math.isfinite(quality) else f"S undefined: {why}"
             self.quality_pane.object = (
-                f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality in the window |x| ≤ {s.x_max:.3g};"
-                f" S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, f_c = {s.f_c:.4f} ⟨F⟩"
+                f"<b class='s-value'>{text}</b> &nbsp; (Houdayer–Hartmann quality of {of} in the window "
+                f"|x| ≤ {s.x_max:.3g}; S ≈ 1 for a perfect collapse) &nbsp; φ = {s.phi:.4f}, ν = {s.nu:.4f}, "
+                f"f_c = {s.f_c:.4f} ⟨F⟩"
             )
         _timing("collapse", t0)
 
@@ -568,7 +641,7 @@ class Explorer:
         self.u_fit_button.on_click(self._start_universal_fit)
         self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                                width=140, css_classes=["ubootstrap-input"])
-        self.u_quality = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-quality"])
+        self.u_quality = LiveText("u-quality")
         self.u_fit_pane = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["ufit-result"])
         self.u_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-note"])
         self.u_pane = pn.pane.HoloViews(None, css_classes=["universal-pane"], sizing_mode="stretch_width")
@@ -631,7 +704,7 @@ class Explorer:
         s = self.state
         tables = []
         for (x, y, dy, idx), table in zip(s.universal_points(), s.universal_tables()):
-            tables.append(views.collapse_data(x, y, dy, idx, len(table.sizes)))
+            tables.append(views.collapse_data(x, y, dy, idx, len(s.family(table).index)))
         merged = {k: np.concatenate([p[k] for p, _ in tables]) for k in ("x", "lo", "hi")}
         return {"tables": tables, "x_max": s.x_max, "range": views.collapse_view_range(merged, s.x_max)}
 
@@ -653,11 +726,17 @@ class Explorer:
                 self.u_pane.object = self._universal_plot(frame)
             joint = s.universal_fit.quality if s.universal_fit is not None else math.nan
             self.u_quality.object = (
-                "live S per table (its own window |x| ≤ x_max / A): "
-                + ", ".join(f"{n}: <b>{v:.4g}</b>" for n, v in q.items())
+                "live S per table (of its shape family, in its own window |x| ≤ x_max / A): "
+                + ", ".join(f"{n} ({self._family_label(n)}): <b>{v:.4g}</b>" for n, v in q.items())
                 + (f"<br>joint S of the last universal fit: <b class='u-joint'>{joint:.4g}</b>" if math.isfinite(joint) else "")
             )
         _timing("universal", t0)
+
+    def _family_label(self, name):
+        """'open 2:1, 2 of 5 sizes' for table `name` of the open file."""
+        table = self.state.ensemble.tables[name]
+        fam = self.state.family(table)
+        return "all sizes, no family of 2" if fam.label is None else fam.describe(len(table.sizes))
 
     def _start_universal_fit(self, event):
         s = self.state
@@ -702,6 +781,7 @@ class Explorer:
                        done)
 
     def _collapsed_csv(self):
+        """The drawn collapse as CSV: N, f, x, y, dy per point; the comment line names the sizes in S."""
         s = self.state
         buf = io.StringIO()
         table = s.table()
@@ -709,8 +789,11 @@ class Explorer:
             return buf
         x, y, dy, idx = (np.asarray(a) for a in s.collapsed())
         k = len(table.f)
-        f = np.tile(table.f, len(table.sizes))[: len(x)] if len(x) == k * len(table.sizes) else np.full(len(x), np.nan)
-        buf.write(f"# set={table.set_name} phi={s.phi:.6g} nu={s.nu:.6g} f_c={s.f_c:.6g} x_max={s.x_max:.6g}\n")
+        f = np.tile(table.f, len(x) // k) if len(x) % k == 0 else np.full(len(x), np.nan)
+        fam = s.family(table)
+        in_s = "all sizes" if fam.label is None else f"{fam.label} family"
+        buf.write(f"# set={table.set_name} phi={s.phi:.6g} nu={s.nu:.6g} f_c={s.f_c:.6g} x_max={s.x_max:.6g} "
+                  f"S over the {in_s}: N=" + ";".join(f"{v:.6g}" for v in table.sizes[fam.index]) + "\n")
         buf.write("N,f,x,y,dy\n")
         for q, xv, yv, dv, fv in zip(idx, x, y, dy, f):
             buf.write(f"{table.sizes[int(q)]:.6g},{fv:.6g},{xv:.10g},{yv:.10g},{dv:.6g}\n")
@@ -726,19 +809,20 @@ class Explorer:
         ]
 
     def tabs(self):
-        packing_tab = pn.Column(self.info, self.packing_pane, name="Packing", sizing_mode="stretch_both")
+        packing_tab = pn.Column(self.info.pane, self.packing_pane, name="Packing", sizing_mode="stretch_both")
         m2_tab = pn.Column(self.m2_note, self.m2_pane, self.pf_pane, name="m2(f) and P(F)", sizing_mode="stretch_width")
         collapse_tab = pn.Column(
             pn.Row(pn.Column(self.phi_slider, self.nu_slider), pn.Column(self.fc_slider, self.xmax_slider)),
-            self.quality_pane,
+            self.quality_pane.pane,
             pn.Row(self.fit_button, self.bootstrap, self.csv_download),
-            self.fit_pane, self.collapse_note, self.collapse_pane, name="Collapse", sizing_mode="stretch_width",
+            self.fit_pane, self.collapse_note, self.all_sizes_box, self.collapse_pane, name="Collapse",
+            sizing_mode="stretch_width",
         )
         universal_tab = pn.Column(
             self.u_sets,
             pn.Row(pn.Column(self.u_phi, self.u_nu), pn.Column(self.u_adjust, self.u_fc),
                    pn.Column(self.u_a, self.u_b)),
-            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality, self.u_note, self.u_box,
+            pn.Row(self.u_fit_button, self.u_bootstrap), self.u_fit_pane, self.u_quality.pane, self.u_note, self.u_box,
             name="Universal collapse", sizing_mode="stretch_width",
         )
         tabs = pn.Tabs(packing_tab, m2_tab, collapse_tab, universal_tab, css_classes=["views"], dynamic=False,

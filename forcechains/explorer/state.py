@@ -3,21 +3,64 @@
 One ExplorerState per browser session. Selecting a file, a parameter set, a packing (sample), a
 subsystem level and piece picks one ContactNetwork; `threshold` is f in units of that network's
 own mean normal force <F>. The collapse parameters (phi, nu, f_c, x_max) act on the set's M2Table
-through the library (`forcechains.scaling`); the app never re-implements a sweep or a fit.
+through the library (`forcechains.scaling`); the app never re-implements a sweep or a fit. The
+collapse, its S and the universal collapse use each table's shape family that the package's
+estimator collapses (`Family`, fss.collapse_family); the auto-fit is fss.analyse of the whole table.
 
 Units: f, f_c in <F>; x_max in units of the scaling variable x = (f - f_c) N^(1/(2 nu)).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import param
 
-from ..errors import ForceChainsError
+from ..errors import ForceChainsError, InvalidInputError
 
 from . import ensemble as _ensemble
 from .colours import cluster_colours
+
+
+@dataclass(frozen=True)
+class Family:
+    """The sizes of a table that the collapse view fits and scores.
+
+    The package's estimator collapses one shape family of a table (fss.collapse_family: the
+    halving pieces of a packing are a periodic 1:1 cell and open 2:1 and 1:1 pieces, each family
+    with its own scaling function), so S and the drawn collapse use that family's sizes. A table
+    none of whose families holds two sizes has no such collapse: then every size is used
+    (`label` None) and the view says that the families are mixed.
+    """
+
+    label: str | None  # e.g. 'open 2:1'; None: no family holds 2 sizes, every size is used
+    index: np.ndarray  # indices into the full table's sizes, increasing
+    table: object  # the M2Table restricted to those sizes (the table itself when that is every size)
+    families: tuple  # ((label, indices), ...) of every family of the table
+
+    def describe(self, n_sizes) -> str:
+        """'open 2:1, 2 of 5 sizes', 'periodic 1:1, 4 sizes', or why every size is mixed."""
+        k = len(self.index)
+        if self.label is None:
+            return ("no shape family holds 2 sizes (" + ", ".join(f"{lab}: {len(i)}" for lab, i in self.families)
+                    + f"): all {n_sizes} sizes, families mixed")
+        return f"{self.label}, {k} sizes" if k == n_sizes else f"{self.label}, {k} of {n_sizes} sizes"
+
+
+def collapse_family(table) -> Family:
+    """The Family of `table` that the package's estimator collapses (fss.collapse_family)."""
+    from ..fss import collapse_family as family_of, subset
+    from ..records import family_label
+
+    families = tuple((family_label(key), idx) for key, idx in table.families())
+    n = len(table.sizes)
+    try:
+        label, idx = family_of(table)
+    except InvalidInputError:
+        return Family(None, np.arange(n), table, families)
+    idx = np.asarray(idx, dtype=np.int64)
+    return Family(label, idx, table if len(idx) == n else subset(table, idx), families)
 
 
 def _default_x_max():
@@ -46,6 +89,8 @@ class ExplorerState(param.Parameterized):
     f_c = param.Number(default=1.4, bounds=(0.0, 10.0), softbounds=(0.0, 4.0), step=0.005, doc="f_c in <F>")
     x_max = param.Number(default=1.0, bounds=(0.01, None), softbounds=(0.1, 10.0), step=0.05,
                          doc="fit window |x| <= x_max")
+    all_sizes = param.Boolean(default=False, doc="collapse view: draw every size of the table, not only the "
+                                                 "family in S and the fit (the others marked as not in it)")
     estimate = param.Dict(default=None, allow_None=True,
                           doc="the stored estimate of the selected set's table (file group /estimates/<table>), or None")
     fit = param.Parameter(default=None, doc="the last fss.Analysis of the auto-fit")
@@ -65,6 +110,7 @@ class ExplorerState(param.Parameterized):
         self.preparer = preparer
         self._pending = None  # the selection being prepared; a result for any other is stale
         self._held = None  # (selection, Sample, LabelIndex) shown: kept even if the shared cache drops it
+        self._families = {}  # id(M2Table) -> (M2Table, Family)
         if path:
             self.load(path)
 
@@ -278,18 +324,37 @@ class ExplorerState(param.Parameterized):
         n = max(self.network().n_contacts, 1)
         return int(np.argmin(np.abs(np.log(table.sizes) - math.log(n))))
 
+    def family(self, table=None) -> Family:
+        """The collapse Family of `table` (default: the selected set's), computed once per table."""
+        table = self.table() if table is None else table
+        hit = self._families.get(id(table))
+        if hit is None or hit[0] is not table:
+            if len(self._families) > 64:
+                self._families.clear()
+            hit = self._families[id(table)] = (table, collapse_family(table))
+        return hit[1]
+
+    def drawn_sizes(self) -> np.ndarray:
+        """Indices (into the table's sizes) of the sizes the collapse view draws: the family's, or all."""
+        table = self.table()
+        return np.arange(len(table.sizes)) if self.all_sizes else self.family(table).index
+
     def collapsed(self):
-        """(x, y, dy, size index) of the set's table at the current phi, nu, f_c (library)."""
+        """(x, y, dy, size index into the table's sizes) of the drawn sizes at phi, nu, f_c (library)."""
         from ..scaling import collapsed
 
-        return collapsed(self.table(), self.phi, self.nu, self.f_c)
+        table, fam = self.table(), self.family()
+        if self.all_sizes or len(fam.index) == len(table.sizes):
+            return collapsed(table, self.phi, self.nu, self.f_c)
+        x, y, dy, q = collapsed(fam.table, self.phi, self.nu, self.f_c)
+        return x, y, dy, fam.index[q]
 
     def quality(self):
-        """Houdayer-Hartmann S at the current parameters, or nan with the reason."""
+        """Houdayer-Hartmann S of the family's collapse at the current parameters, or nan with the reason."""
         from ..scaling import quality
 
         try:
-            return float(quality(self.table(), self.phi, self.nu, self.f_c, x_max=self.x_max)), ""
+            return float(quality(self.family().table, self.phi, self.nu, self.f_c, x_max=self.x_max)), ""
         except ForceChainsError as exc:
             return math.nan, str(exc)
 
@@ -333,18 +398,19 @@ class ExplorerState(param.Parameterized):
         self.amplitudes = new
 
     def universal_points(self):
-        """Per selected table: (x, y, dy, size index) of B N^-phi m2 against A (f - f_c) N^(1/(2 nu))."""
+        """Per selected table, its family's (x, y, dy, size position in the family) of B N^-phi m2
+        against A (f - f_c) N^(1/(2 nu)) (the joint collapse of the universal fit uses those families)."""
         from ..scaling import collapsed
 
         out = []
         for name in self.universal_sets:
             f_c, a, b = self.amplitude(name)
-            x, y, dy, idx = collapsed(self.ensemble.tables[name], self.phi, self.nu, f_c)
+            x, y, dy, idx = collapsed(self.family(self.ensemble.tables[name]).table, self.phi, self.nu, f_c)
             out.append((a * np.asarray(x), b * np.asarray(y), b * np.asarray(dy), np.asarray(idx)))
         return out
 
     def universal_quality(self):
-        """Per selected table, the library's S of its own collapse at phi, nu, its f_c, window x_max / A.
+        """Per selected table, the library's S of its family's collapse at phi, nu, its f_c, window x_max / A.
 
         (B rescales values and errors alike and leaves S unchanged.) The joint S over all tables is
         the universal fit's `quality`.
@@ -355,7 +421,8 @@ class ExplorerState(param.Parameterized):
         for name in self.universal_sets:
             f_c, a, _ = self.amplitude(name)
             try:
-                out[name] = float(quality(self.ensemble.tables[name], self.phi, self.nu, f_c, x_max=self.x_max / a))
+                out[name] = float(quality(self.family(self.ensemble.tables[name]).table, self.phi, self.nu, f_c,
+                                          x_max=self.x_max / a))
             except ForceChainsError:
                 out[name] = math.nan
         return out

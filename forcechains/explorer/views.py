@@ -183,8 +183,11 @@ def step_columns(thresholds, m2) -> dict:
 
 # ---------------------------------------------------------------------- the collapse
 def collapse_data(x, y, dy, size_index, n_sizes):
-    """(points columns, lines columns) of the library's `collapsed(...)` output, sorted in x per size."""
-    xs, ys, lo, hi, colour = [], [], [], [], []
+    """(points columns, lines columns) of the library's `collapsed(...)` output, sorted in x per size.
+
+    `size_index`: per point its size's position 0 .. n_sizes - 1 among the sizes drawn.
+    """
+    xs, ys, lo, hi = [], [], [], []
     for q in range(n_sizes):
         sel = size_index == q
         a, b, d = x[sel], y[sel], dy[sel]
@@ -195,10 +198,13 @@ def collapse_data(x, y, dy, size_index, n_sizes):
         ys.append(b)
         lo.append(b - d)
         hi.append(b + d)
-        colour.extend([SIZE_COLOURS[q % len(SIZE_COLOURS)]] * a.size)
     cat = (lambda v: np.concatenate(v) if v else np.empty(0))  # noqa: E731
-    return ({"x": cat(xs), "y": cat(ys), "lo": cat(lo), "hi": cat(hi), "colour": colour},
-            {"xs": xs, "ys": ys, "colour": [SIZE_COLOURS[q % len(SIZE_COLOURS)] for q in range(n_sizes)]})
+    return {"x": cat(xs), "y": cat(ys), "lo": cat(lo), "hi": cat(hi)}, {"xs": xs, "ys": ys}
+
+
+def size_colour(q):
+    """The colour of size q of a table (its index in table.sizes): a size keeps it whichever sizes are drawn."""
+    return SIZE_COLOURS[q % len(SIZE_COLOURS)]
 
 
 SET_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
@@ -487,10 +493,14 @@ def _size_rows(points, n_sizes):
     return [np.arange(e - c, e, dtype=np.int32) for c, e in zip(counts, ends)]
 
 
-def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None):
-    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for every size: the window (VSpan), per size a line
-    (Path) and its points (Scatter), one colour and one legend entry per size, and the error bars
-    of all points (one Path, NaN between bars).
+def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None, colours=None, in_fit=None):
+    """N^-phi m2 against (f - f_c) N^(1/(2 nu)) for the drawn sizes: the window (VSpan), per size a
+    line (Path) and its points (Scatter), one colour and one legend entry per size, and the error
+    bars of all points (one Path, NaN between bars).
+
+    `sizes`: N of each drawn size; `colours`: their colours (default: SIZE_COLOURS in order);
+    `in_fit`: per size whether it is in S and the fit (default all). A size outside it is drawn
+    dashed with open markers, its legend entry saying "not in fit".
 
     All sizes draw from two Bokeh sources (`<name>_lines`, `<name>_points`, see shared_hook), each
     element through an IndexFilter on its rows, so a slider step sends two column updates
@@ -502,22 +512,28 @@ def collapse_element(data, sizes, x_label, y_label, name="collapse", live=None):
     xd, yd = _ranged(data, x_label, y_label)
     points, lines = data["points"], data["lines"]
     n = len(sizes)
+    colours = [size_colour(q) for q in range(n)] if colours is None else list(colours)
+    in_fit = [True] * n if in_fit is None else [bool(v) for v in in_fit]
+    labels = [f"N = {size:.0f}" + ("" if fit else " (not in fit)") for size, fit in zip(sizes, in_fit)]
     line_cols, point_cols = collapse_columns(data)
     rows = _size_rows(points, n)
     layers = [hv.VSpan(-data["x_max"], data["x_max"]).opts(color="#ffe08a", alpha=0.25, line_alpha=0,
                                                            hooks=[glyph_hook("window", live)])]
-    for q, size in enumerate(sizes):
-        layers.append(hv.Path([{"x": lines["xs"][q], "y": lines["ys"][q]}], [xd, yd], label=f"N = {size:.0f}").opts(
-            color=SIZE_COLOURS[q % len(SIZE_COLOURS)], line_width=1.2, framewise=True,
-            hooks=[shared_hook(f"{name}_lines", line_cols, [q], live, legend=f"N = {size:.0f}")]))
+    for q in range(n):
+        style = {} if in_fit[q] else {"line_dash": "dashed", "alpha": 0.6}
+        layers.append(hv.Path([{"x": lines["xs"][q], "y": lines["ys"][q]}], [xd, yd], label=labels[q]).opts(
+            color=colours[q], line_width=1.2, framewise=True,
+            hooks=[shared_hook(f"{name}_lines", line_cols, [q], live, legend=labels[q])], **style))
     layers.append(hv.Path([{"x": line_cols["xs"][n], "y": line_cols["ys"][n]}], [xd, yd]).opts(
         color="#777777", line_alpha=0.45, line_width=1, framewise=True,
         hooks=[shared_hook(f"{name}_lines", line_cols, [n], live)]))
-    for q, size in enumerate(sizes):
+    for q in range(n):
         sel = rows[q]
-        layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=f"N = {size:.0f}").opts(
-            color=SIZE_COLOURS[q % len(SIZE_COLOURS)], size=3.5, line_alpha=0, framewise=True,
-            hooks=[shared_hook(f"{name}_points", point_cols, sel, live)]))
+        style = ({"line_alpha": 0} if in_fit[q] else
+                 {"fill_alpha": 0, "line_color": colours[q], "line_alpha": 0.8, "line_width": 1})
+        layers.append(hv.Scatter((points["x"][sel], points["y"][sel]), xd, yd, label=labels[q]).opts(
+            color=colours[q], size=3.5 if in_fit[q] else 4.5, framewise=True,
+            hooks=[shared_hook(f"{name}_points", point_cols, sel, live)], **style))
     return hv.Overlay(layers).opts(xlabel=x_label, ylabel=y_label)  # a Path first: its kdims' labels are not used
 
 
@@ -533,7 +549,8 @@ def collapse_update(live, data, n_sizes, name="collapse"):
 
 
 def collapse_frame(x, y, dy, size_index, n_sizes, x_max):
-    """What collapse_element draws, from the library's `collapsed(...)` output."""
+    """What collapse_element draws, from the library's `collapsed(...)` output (`size_index`: the
+    position 0 .. n_sizes - 1 of each point's size among those drawn)."""
     points, lines = collapse_data(np.asarray(x), np.asarray(y), np.asarray(dy), np.asarray(size_index), n_sizes)
     points["size"] = np.repeat(np.arange(n_sizes), [len(a) for a in lines["xs"]])
     return {"points": points, "lines": lines, "x_max": x_max, "range": collapse_view_range(points, x_max)}

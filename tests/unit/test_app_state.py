@@ -75,7 +75,6 @@ def test_step_and_collapse_columns():
     np.testing.assert_array_equal(points["x"], [0.1, 0.3, -1.0, 2.0])  # sorted in x within each size
     np.testing.assert_allclose(points["hi"] - points["lo"], [0.4, 0.2, 0.6, 0.8])
     np.testing.assert_array_equal(lines["ys"][1], [3.0, 4.0])
-    assert points["colour"][0] == points["colour"][1] != points["colour"][2]
 
 
 @pytest.fixture(scope="module")
@@ -409,3 +408,79 @@ def test_a_collapse_step_sends_one_update_per_shared_source(small_ensemble):
     assert source_updates() == []
     app._tabs.active = TABS.index("collapse")
     assert sorted(e.model.name for e in source_updates()) == ["collapse_lines", "collapse_points"]
+
+
+def _family_table_file(path):
+    """A tables-only file: one table whose halving sizes are three shape families (open 1:1, open
+    2:1, periodic 1:1), each m2 = N^phi g(x) with its own scaling function g."""
+    from forcechains.io.sweeps import write_m2_tables
+    from forcechains.records import M2Table
+
+    phi, nu, f_c = 0.9, 1.4, 1.3
+    f = np.linspace(0.5, 2.5, 81)
+    sizes = np.array([400.0, 800.0, 1600.0, 3200.0, 6400.0])
+    aspect, periodic = np.array([1.0, 2.0, 1.0, 2.0, 1.0]), np.array([False, False, False, False, True])
+    shape = {(1.0, False): (1.0, 0.0), (2.0, False): (1.6, 0.4), (1.0, True): (0.6, -0.3)}  # height, offset
+    m2 = np.empty((5, f.size))
+    for q, n in enumerate(sizes):
+        h, x0 = shape[(aspect[q], bool(periodic[q]))]
+        m2[q] = n ** phi * h * np.exp(-((f - f_c) * n ** (0.5 / nu) - x0) ** 2 / 8)
+    tables = [M2Table(f=f, sizes=sizes, m2=c * m2, m2_err=0.02 * c * m2 + 1e-9, set_name=name, aspect=aspect,
+                      periodic=periodic) for name, c in (("three_families", 1.0), ("three_families_b", 2.0))]
+    write_m2_tables(path, tables)
+    return path, (phi, nu, f_c)
+
+
+def test_collapse_draws_and_scores_the_estimators_family(tmp_path):
+    """S, the drawn collapse, the CSV and the universal collapse use fss.collapse_family's sizes;
+    'show all sizes' adds the others, marked, and leaves S alone."""
+    from bokeh.document import Document
+
+    from forcechains import fss, scaling
+    from forcechains.explorer.app import TABS, Explorer
+
+    path, (phi, nu, f_c) = _family_table_file(tmp_path / "families.h5")
+    app = Explorer(str(path))
+    s = app.state
+    s.param.update(phi=phi, nu=nu, f_c=f_c, x_max=2.0)
+    table = s.table()
+    label, idx = fss.collapse_family(table)
+    assert (s.family().label, s.family().index.tolist()) == (label, idx.tolist()) == ("open 2:1", [1, 3])
+    want = scaling.quality(fss.subset(table, idx), phi, nu, f_c, x_max=2.0)
+    assert s.quality()[0] == want < 0.1  # the family collapses
+    assert scaling.quality(table, phi, nu, f_c, x_max=2.0) > 10  # the families mixed do not
+    assert set(s.collapsed()[3].tolist()) == {1, 3}
+    doc = Document()
+    app.template().server_doc(doc)
+    app._tabs.active = TABS.index("collapse")
+
+    def legend():
+        fig = [m for m in doc.models if getattr(m, "name", None) == "collapse" and hasattr(m, "legend")][-1]
+        return [item.label.value for item in fig.legend[0].items]
+    assert legend() == ["N = 800", "N = 3200"]
+    assert "open 2:1, 2 of 5 sizes" in app.collapse_note.object
+    assert f"S = {want:.4g}" in app.quality_pane.object and "of the open 2:1 family" in app.quality_pane.object
+    assert len(app._collapsed_csv().getvalue().splitlines()) == 2 + 2 * len(table.f)
+    s.all_sizes = True
+    assert legend() == ["N = 400 (not in fit)", "N = 800", "N = 1600 (not in fit)", "N = 3200", "N = 6400 (not in fit)"]
+    assert s.quality()[0] == want and f"S = {want:.4g}" in app.quality_pane.object
+    assert "not in S or the fit" in app.collapse_note.object
+    assert len(app._collapsed_csv().getvalue().splitlines()) == 2 + table.m2.size
+    # the universal collapse draws and scores each table's family too
+    assert s.universal_sets == ["three_families", "three_families_b"]
+    assert [len(p[0]) for p in s.universal_points()] == [2 * len(table.f)] * 2
+    assert s.universal_quality() == {"three_families": want, "three_families_b": pytest.approx(want)}
+
+
+def test_a_table_without_a_family_of_two_sizes_shows_every_size(small_ensemble):
+    """Each halving level of a 2-level ensemble is its own shape family: every size is drawn and
+    in S (as scaling.quality of the whole table), and the page says the families are mixed."""
+    from forcechains import scaling
+    from forcechains.explorer.app import Explorer
+
+    app = Explorer(str(small_ensemble))
+    s = app.state
+    fam = s.family()
+    assert fam.label is None and fam.index.tolist() == list(range(len(s.table().sizes)))
+    assert s.quality()[0] == scaling.quality(s.table(), s.phi, s.nu, s.f_c, x_max=s.x_max)
+    assert "no shape family holds 2 sizes" in app.collapse_note.object
