@@ -141,13 +141,12 @@ class Server:
         except OSError:
             return False
 
-    def callback_ms(self, what, t0, t1):
-        return [ms for w, ms, t in self.timings if w == what and t0 - 50 <= t <= t1 + 50]
-
-    def callback(self, what, t0, t1):
-        """(ms, end epoch ms) of the last `what` line whose end lies in [t0, t1], or None."""
+    def enclosing(self, what, t0, t1, inner):
+        """(ms, end epoch ms) of the `what` line in [t0, t1] whose span holds the epoch ms `inner`
+        (else the first `what` line there), or None."""
         hits = [(ms, t) for w, ms, t in self.timings if w == what and t0 <= t <= t1]
-        return hits[-1] if hits else None
+        holding = [(ms, t) for ms, t in hits if inner is not None and t - ms - 1 <= inner <= t + 1]
+        return (holding or hits or [None])[0]
 
     def stop(self):
         self.proc.terminate()
@@ -162,18 +161,22 @@ def run_slider(page, server, handle_css, fig, sources, what, presses):
     need = len(meta["sources"])  # every matching source must have received its new data
     page.locator(f"{handle_css} .noUi-handle").focus()
     rows = []
-    for _ in range(presses):
+    for q in range(presses + 1):  # the first press is not timed: it also pays for first-use work in the page
         page.evaluate("window.__m.reset()")
         page.keyboard.press("ArrowRight")
         page.wait_for_function("n => window.__m.done(n)", arg=need, timeout=60_000, polling=10)
         m = page.evaluate(f"window.__m.done({need})")
         page.wait_for_timeout(250)
+        if q == 0:
+            continue
         k, end = m["keydown"], m["keydown"] + m["paint_ms"]
-        cb = server.callback_ms(what, k, end)
+        cb = [(ms, t) for w, ms, t in server.timings if w == what and k <= t <= end]
         row = {key: m[key] for key in ("data_ms", "paint_ms", "sent_ms", "received_ms", "last_received_ms",
                                        "frames_in", "kb_in")}
-        row["server_ms"] = cb[-1] if cb else None
-        hit = server.callback("input", k, end)  # the slider change's whole server processing
+        row["server_ms"] = cb[-1][0] if cb else None
+        # the slider change's whole server processing: the `input` line around the view's callback (a
+        # key press sends value and value_throttled; the second is processed apart, and cheaply)
+        hit = server.enclosing("input", k, end, cb[-1][1] if cb else None)
         row["input_ms"], row["input_start_ms"] = (None, None) if hit is None else (hit[0], hit[1] - hit[0] - k)
         row.update(breakdown(row))
         rows.append(row)

@@ -80,19 +80,22 @@ class Slider(pn.widgets.FloatSlider):
 
 
 class LiveText:
-    """A line of HTML that a slider step rewrites (the S value, the packing's numbers): a Bokeh Div
-    in a Panel Bokeh pane, `object` its text as for a Panel HTML pane.
+    """Text that a slider step rewrites (the S value, the packing's numbers): a Bokeh Div of fixed
+    height in a Panel Bokeh pane, `object` its HTML as for a Panel HTML pane.
 
     Setting the Div's text is one property change; a Panel HTML pane recomputes its styles and
-    properties at every update (~5 ms of a collapse step on the server, measured).
+    properties at every update (~5 ms of a collapse step on the server, measured). The height is
+    fixed (longer text scrolls) because a text that wraps onto another line changes the height of
+    the tab, which resizes and repaints every figure in the tabs, the hidden 10,000-grain packing
+    included (~2 s in headless Chromium, measured).
     """
 
-    def __init__(self, css_class, height=None):
+    def __init__(self, css_class, height):
         from bokeh.models import Div
 
-        size = {} if height is None else {"height": height}
-        self.div = Div(text="", css_classes=[css_class], sizing_mode="stretch_width", **size)
-        self.pane = pn.pane.Bokeh(self.div, sizing_mode="stretch_width", **size)
+        self.div = Div(text="", css_classes=[css_class], sizing_mode="stretch_width", height=height,
+                       styles={"overflow-y": "auto"})
+        self.pane = pn.pane.Bokeh(self.div, sizing_mode="stretch_width", height=height)
 
     @property
     def object(self):
@@ -158,7 +161,7 @@ class Explorer:
         self.fc_slider = self._slider(s.param.f_c, label="f_c / ⟨F⟩", width=240, css_classes=["fc-slider"])
         self.xmax_slider = self._slider(s.param.x_max, label="window |x| ≤ x_max", width=240,
                                         css_classes=["xmax-slider"])
-        self.quality_pane = LiveText("quality")
+        self.quality_pane = LiveText("quality", height=44)
         self.fit_button = pn.widgets.Button(label="Auto-fit (library fit + bootstrap)", button_type="success",
                                             css_classes=["fit-button"], width=260)
         self.bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
@@ -641,7 +644,7 @@ class Explorer:
         self.u_fit_button.on_click(self._start_universal_fit)
         self.u_bootstrap = pn.widgets.IntInput(label="bootstrap resamples", value=DEFAULT_BOOTSTRAP, start=2, end=1000,
                                                width=140, css_classes=["ubootstrap-input"])
-        self.u_quality = LiveText("u-quality")
+        self.u_quality = LiveText("u-quality", height=88)
         self.u_fit_pane = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["ufit-result"])
         self.u_note = pn.pane.HTML("", sizing_mode="stretch_width", css_classes=["u-note"])
         self.u_pane = pn.pane.HoloViews(None, css_classes=["universal-pane"], sizing_mode="stretch_width")
