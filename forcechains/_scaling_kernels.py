@@ -1,4 +1,5 @@
-"""Private numba kernels of the collapse quality (Houdayer & Hartmann, PRB 70, 014418 (2004)).
+"""Private numba kernels of the collapse quality (Houdayer & Hartmann, PRB 70, 014418 (2004)) and
+of its minimisation for one set (Nelder-Mead).
 
 Plain arrays in and out, no validation: forcechains.scaling validates, prepares and wraps.
 The data are `n_curves` curves laid end to end: curve c occupies [starts[c], starts[c + 1]) of
@@ -119,3 +120,155 @@ def _grid_kernel(f, m2, err, starts, logn, fcs, avals, phis, x_max, mask, use_ma
                 if count >= min_points:
                     out[i, j, k] = total / count
     return out
+
+
+@njit
+def _single_objective(p, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift, fc, ones, by):
+    """S of one set at p = (phi, a, f_c[, c[, d]]) on the frozen window mask; inf outside the box
+    (phi, a, f_c in box = (phi_lo, phi_hi, a_lo, a_hi, fc_lo, fc_hi)), where a correction factor
+    1 + c N^{-omega/2} (decay = N^{-omega/2}, len(p) > 3) is not positive, or where fewer than
+    min_count points count. fc, ones, by: work arrays of one entry per curve."""
+    phi = p[0]
+    a = p[1]
+    if not (box[2] <= a <= box[3] and box[0] <= phi <= box[1] and box[4] <= p[2] <= box[5]):
+        return np.inf
+    n_curves = logn.shape[0]
+    for c in range(n_curves):
+        by[c] = 1.0
+        fc[c] = p[2]
+    if p.shape[0] > 3:
+        for c in range(n_curves):
+            corr = 1.0 + p[3] * decay[c]
+            if corr <= 0.0:
+                return np.inf
+            by[c] = 1.0 / corr
+        if shift:  # the pseudo-critical point f_c - d N^{-1/(2 nu) - omega/2}
+            for c in range(n_curves):
+                fc[c] -= p[4] * math.exp(-(a + 0.5 * omega) * logn[c])
+    total, count = _quality_kernel(f, m2, err, starts, logn, fc, ones, by, phi, a, x_max, mask, True)
+    return total / count if count >= min_count and count > 0 else np.inf
+
+
+@njit
+def _sort_simplex(sim, fsim):
+    """Order the vertices by S, stably (ties keep their order; NaN last)."""
+    n = fsim.shape[0]
+    for i in range(1, n):
+        v = fsim[i]
+        row = sim[i].copy()
+        j = i
+        while j > 0 and (v < fsim[j - 1] or (fsim[j - 1] != fsim[j - 1] and v == v)):
+            fsim[j] = fsim[j - 1]
+            sim[j] = sim[j - 1]
+            j -= 1
+        fsim[j] = v
+        sim[j] = row
+
+
+@njit
+def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, starts, logn, x_max, mask, min_count,
+                        box, decay, omega, shift):
+    """Minimise _single_objective by Nelder-Mead from the simplex x0, x0 + steps[i] e_i.
+
+    The moves, stopping rules and evaluation budget are those of scipy.optimize.minimize
+    (method 'Nelder-Mead', adaptive False, no bounds), with a stable order of tied vertices.
+    Returns (x, S).
+    """
+    n = x0.shape[0]
+    n_curves = logn.shape[0]
+    fc = np.empty(n_curves)
+    ones = np.ones(n_curves)
+    by = np.empty(n_curves)
+    sim = np.empty((n + 1, n))
+    for i in range(n + 1):
+        sim[i] = x0
+    for i in range(n):
+        sim[i + 1, i] = x0[i] + steps[i]
+    fsim = np.full(n + 1, np.inf)
+    calls = 0
+    for k in range(n + 1):
+        if calls >= maxfev:
+            break
+        calls += 1
+        fsim[k] = _single_objective(sim[k], f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
+                                    shift, fc, ones, by)
+    _sort_simplex(sim, fsim)
+    xbar = np.empty(n)
+    iterations = 1
+    while calls < maxfev and iterations < maxiter:
+        done = True
+        for k in range(1, n + 1):
+            for i in range(n):
+                if not abs(sim[k, i] - sim[0, i]) <= xatol:
+                    done = False
+            if not abs(fsim[0] - fsim[k]) <= fatol:
+                done = False
+        if done:
+            break
+        xbar[:] = sim[0]
+        for k in range(1, n):
+            xbar += sim[k]
+        xbar /= n
+        # Each trial point costs one evaluation; an exhausted budget abandons the step
+        # (as scipy's budget exception does) and ends the loop.
+        if calls >= maxfev:
+            break
+        calls += 1
+        xr = 2.0 * xbar - sim[n]
+        fxr = _single_objective(xr, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                                fc, ones, by)
+        if fxr < fsim[0]:
+            if calls >= maxfev:
+                break
+            calls += 1
+            xe = 3.0 * xbar - 2.0 * sim[n]
+            fxe = _single_objective(xe, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
+                                    shift, fc, ones, by)
+            if fxe < fxr:
+                sim[n] = xe
+                fsim[n] = fxe
+            else:
+                sim[n] = xr
+                fsim[n] = fxr
+        elif fxr < fsim[n - 1]:
+            sim[n] = xr
+            fsim[n] = fxr
+        else:
+            shrink = False
+            if calls >= maxfev:
+                break
+            calls += 1
+            if fxr < fsim[n]:  # outside contraction
+                xc = 1.5 * xbar - 0.5 * sim[n]
+                fxc = _single_objective(xc, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
+                                        shift, fc, ones, by)
+                if fxc <= fxr:
+                    sim[n] = xc
+                    fsim[n] = fxc
+                else:
+                    shrink = True
+            else:  # inside contraction
+                xcc = 0.5 * xbar + 0.5 * sim[n]
+                fxcc = _single_objective(xcc, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
+                                         shift, fc, ones, by)
+                if fxcc < fsim[n]:
+                    sim[n] = xcc
+                    fsim[n] = fxcc
+                else:
+                    shrink = True
+            if shrink:
+                exhausted = False
+                for j in range(1, n + 1):
+                    sim[j] = sim[0] + 0.5 * (sim[j] - sim[0])
+                    if calls >= maxfev:
+                        exhausted = True
+                        break
+                    calls += 1
+                    fsim[j] = _single_objective(sim[j], f, m2, err, starts, logn, x_max, mask, min_count, box, decay,
+                                                omega, shift, fc, ones, by)
+                if exhausted:
+                    break
+        iterations += 1
+        _sort_simplex(sim, fsim)
+    _sort_simplex(sim, fsim)
+    return sim[0].copy(), np.min(fsim)

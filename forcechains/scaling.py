@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from . import _check
-from ._scaling_kernels import _grid_kernel, _quality_kernel
+from ._scaling_kernels import _grid_kernel, _nelder_mead_kernel, _quality_kernel, _single_objective
 from .errors import InvalidInputError
 from .records import M2Table
 
@@ -329,24 +329,40 @@ def collapsed(table: M2Table, phi: float, nu: float, f_c: float):
 # ---------------------------------------------------------------- single-set fit internals
 
 
-def _objective_single(data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf), shift=False):
-    ones = np.ones(data.logn.shape[0])
-    decay = None if omega is None else np.exp(-0.5 * omega * data.logn)
+class _SingleObjective:
+    """S of one set on a frozen window, as a function of (phi, a, f_c[, c[, d]]); inf where the
+    parameters leave the box or fewer than min_count points count. minimise() is Nelder-Mead in
+    a numba kernel (_scaling_kernels._nelder_mead_kernel): one call per polish, not per S."""
 
-    def fn(p):
-        phi, a, fc = p[:3]
-        if not (_A_BOX[0] <= a <= _A_BOX[1] and PHI_BOX[0] <= phi <= PHI_BOX[1] and fc_box[0] <= fc <= fc_box[1]):
-            return np.inf
-        by = ones
-        if decay is not None:
-            corr = 1.0 + p[3] * decay
-            if np.any(corr <= 0.0):
-                return np.inf
-            by = 1.0 / corr
-        total, count = data.sum_quality(m2, phi, a, _curve_fc(data, p, omega, shift), ones, by, x_max, mask)
-        return total / count if count >= min_count and count > 0 else np.inf
+    def __init__(self, data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf), shift=False):
+        self.args = (data.f, m2, data.err, data.starts, data.logn, float(x_max), mask, int(min_count),
+                     np.array([PHI_BOX[0], PHI_BOX[1], _A_BOX[0], _A_BOX[1], fc_box[0], fc_box[1]], dtype=np.float64),
+                     np.ones(data.logn.shape[0]) if omega is None else np.exp(-0.5 * omega * data.logn),
+                     0.0 if omega is None else float(omega), bool(shift))
+        self.n_curves = data.logn.shape[0]
 
-    return fn
+    def __call__(self, p):
+        work = [np.empty(self.n_curves), np.ones(self.n_curves), np.empty(self.n_curves)]
+        return float(_single_objective(np.asarray(p, dtype=np.float64), *self.args, *work))
+
+    def minimise(self, x0, steps):
+        n = len(x0)
+        x, s = _nelder_mead_kernel(np.asarray(x0, dtype=np.float64), np.asarray(steps, dtype=np.float64),
+                                   _NM_XATOL, _NM_FATOL, _NM_ITERATIONS * n, _NM_EVALUATIONS * n, *self.args)
+        return x, float(s)
+
+
+class _PythonObjective:
+    """A Python function of the parameters with scipy's Nelder-Mead as minimise() (the joint fit)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __call__(self, p):
+        return self.fn(p)
+
+    def minimise(self, x0, steps):
+        return _nelder_mead(self.fn, x0, steps)
 
 
 def _curve_fc(data, p, omega, shift):
@@ -390,7 +406,7 @@ def _polish(objective, window, x0, steps, starts):
         fn = objective(mask, int(np.ceil(_MIN_BRACKETED * mask.sum())))
         if not np.isfinite(fn(p)):
             break
-        p, s = _nelder_mead(fn, p, steps)
+        p, s = fn.minimise(p, steps)
         best = (p, s, mask)
         new = window(p)
         if np.array_equal(new, mask) or any(np.array_equal(new, m) for m in seen):
@@ -477,7 +493,7 @@ def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, 
     fixed = None if height is None else data.height_mask(height, m2)
 
     def objective(mask, min_count):
-        return _objective_single(data, m2, x_max, mask, min_count, omega, fc_box, shift)
+        return _SingleObjective(data, m2, x_max, mask, min_count, omega, fc_box, shift)
 
     def window(p):
         return _window_single(data, p, x_max, omega, shift) if fixed is None else fixed
@@ -767,7 +783,7 @@ def _fit_joint(data, m2, n, ref, x_max, height, p0, steps):
                 return np.inf
             total, count = data.sum_quality(m2, phi, a, fc[owner], ax[owner], by[owner], x_max, mask)
             return total / count if count >= min_count and count > 0 else np.inf
-        return fn
+        return _PythonObjective(fn)
 
     p, s, mask = _polish(objective, window, p0, steps, data.starts)
     # Nelder-Mead in 3n - 2 dimensions stalls easily: restart it once from its own result.

@@ -299,3 +299,18 @@ def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble(tmp_path):
     lo, hi, _ = _fc_range(table, 0)
     assert NU_BOX[0] <= fit.nu <= NU_BOX[1] and PHI_BOX[0] <= fit.phi <= PHI_BOX[1]
     assert lo <= fit.f_c <= hi
+
+
+@pytest.mark.parametrize("omega, shift", [(None, False), (1.5, False), (1.5, True)])
+def test_numba_nelder_mead_follows_scipy(noisy, omega, shift):
+    """The polish kernel takes scipy's Nelder-Mead steps: same minimum on the same objective."""
+    data = scaling._Curves([noisy], 0, scaling.ERR_FLOOR)
+    mask = data.height_mask(0.3)
+    obj = scaling._SingleObjective(data, data.m2, scaling.DEFAULT_X_MAX, mask, 10, omega, (0.5, 2.0), shift)
+    x0 = np.array([0.85, 0.33, 1.25] + ([0.1] if omega else []) + ([0.0] if shift else []))
+    steps = np.array([0.05, 0.02, 0.02] + ([0.5] if omega else []) + ([0.5] if shift else []))
+    x, s = obj.minimise(x0, steps)
+    x_ref, s_ref = scaling._nelder_mead(obj, x0, steps)
+    assert np.isfinite(s) and s < obj(x0)
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9)
+    assert s == pytest.approx(s_ref, rel=1e-12)
