@@ -404,3 +404,18 @@ def tables_of_spec(spec: JobSpec, f_grid=None, variant="sum_excl_largest_over_N"
         return tables
     shuffled = tables_from_rows(f, entries, variant, "_shuffled", name=name, block=block)
     return tables, {f"{k}_shuffled": replace(t, set_name=f"{k}_shuffled") for k, t in shuffled.items()}
+
+
+#: The control forces of `forcechains sweep --control` (forcechains.io.tasks.tables_from_store):
+#: shuffled over the bonds (P(F) kept, correlations destroyed) or i.i.d. U(0,1) (percolation on
+#: the real geometry).
+CONTROLS = ("shuffled", "iid")
+
+
+def control_forces(network, control, rng):
+    """`network` with its forces replaced by control `control` (CONTROLS), drawn from `rng`."""
+    from .sources.percolation import iid_forces, shuffled_forces
+
+    if control not in CONTROLS:
+        raise InvalidInputError(f"control: expected one of {CONTROLS}, got {control!r}")
+    return shuffled_forces(network, rng) if control == "shuffled" else iid_forces(network, rng)

@@ -1,15 +1,16 @@
 """`forcechains sweep INPUT...`: m2(f, N) tables from packings or bond lists.
 
 INPUT is a forcechains packings HDF5 file or one or more bond-list CSV files with header
-`i,j,force`. Packings: each becomes the rows of a job's packing task (contact network by
-forcechains.contacts, cut into --levels halving levels, forcechains.tasks.rows_from_levels),
-and the rows are pooled into tables by forcechains.tasks.tables_from_rows, the job's own rule: a
-set is its own table unless a job's spec names a `table`; within a table a size is (grains per
-piece, shape). For a batch job file the sets' levels, tables and grain counts are those of its
-tasks, and only packings with an ok task group count, so the sweep on the job's grid gives the
-job's /tables. Bond lists: one sample per file; files whose bond counts are within a factor
-1.25 of the smallest of a group form one size. Thresholds f are in units of each sample's own
-mean force. --control draws packing (set, index)'s forces from
+`i,j,force`. Packings (forcechains.io.tasks.tables_from_store, as reproduce's shuffled control):
+each becomes the rows of a job's packing task (contact network by forcechains.contacts, cut
+into --levels halving levels, forcechains.tasks.rows_from_levels), and the rows are pooled into
+tables by forcechains.tasks.tables_from_rows, the job's own rule: a set is its own table unless
+a job's spec names a `table`; within a table a size is (grains per piece, shape). For a batch
+job file the sets' levels, tables and grain counts are those of its tasks, and only packings
+with an ok task group count, so the sweep on the job's grid gives the job's /tables. Bond
+lists: one sample per file; files whose bond counts are within a factor 1.25 of the smallest of
+a group form one size. Thresholds f are in units of each sample's own mean force. --control
+draws packing (set, index)'s forces from
 forcechains.tasks.control_rng(task_seed(seed, 'packings/<set>/<index>')), draw after draw.
 """
 from __future__ import annotations
@@ -21,7 +22,6 @@ import time
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..io.store import group_names
 from ..io.sweeps import HDF5_MAGIC
 
 SIZE_GAP = 1.25
@@ -97,14 +97,6 @@ def _is_hdf5(path):
         raise InvalidInputError(f"INPUT: expected a readable file, got {path!r} ({exc.strerror})") from None
 
 
-def _control(net, control, rng):
-    from ..sources.percolation import iid_forces, shuffled_forces
-
-    if control == "none":
-        return net
-    return shuffled_forces(net, rng) if control == "shuffled" else iid_forces(net, rng)
-
-
 def _control_rng(args, root, task_id):
     """The generator of one sample's control forces: forcechains.tasks.control_rng of
     task_seed(root seed, task id), as for the shuffled rows of a job's tasks (None without --control)."""
@@ -113,77 +105,21 @@ def _control_rng(args, root, task_id):
     return None if args.control == "none" else control_rng(task_seed(root, task_id))
 
 
-def _job_tasks(f):
-    """(root seed, {(set, index): params}) of a job file's ok packing tasks; None for a plain
-    packings file (no /job)."""
-    import json
-
-    if "job" not in f or "spec" not in f["job"].attrs:
-        return None
-    spec = f["job"].attrs["spec"]
-    seed = int((json.loads(spec) if isinstance(spec, str) else spec)["seed"])
-    tasks = {}
-    for set_ in group_names(f, "tasks/packings"):
-        for index in group_names(f, f"tasks/packings/{set_}"):
-            attrs = f[f"tasks/packings/{set_}/{index}"].attrs
-            if bool(attrs["ok"]):
-                task = attrs["task"]
-                tasks[(set_, int(index))] = (json.loads(task) if isinstance(task, str) else task)["params"]
-    return seed, tasks
-
-
 def _tables_from_packings(path, args, f_grid):
-    """(tables, root seed): per packing the rows of a packing task (forcechains.tasks
-    rows_from_levels), pooled into tables by forcechains.tasks.tables_from_rows."""
-    from dataclasses import replace
+    """(tables, root seed): forcechains.io.tasks.tables_from_store with the command's options."""
+    from ..io.tasks import tables_from_store
 
-    from ..io.packings import read_packing
-    from ..io.store import open_store
-    from ..tasks import rows_from_levels, tables_from_rows
-
-    try:
-        from ..contacts import find_contacts
-    except ImportError as exc:
-        raise InvalidInputError(f"INPUT: expected forcechains.contacts to build contact networks, got {exc}") from None
-    keep = ("level", "n_bonds", "f_span", "s_span", "m2", "m2_clusters")  # all tables_from_rows reads
-    entries = []
-    with open_store(path) as f:
-        job = _job_tasks(f)
-        root = args.seed if args.seed is not None else job[0] if job is not None else 0
-        sets = group_names(f, "packings")
-        if args.set is not None:
-            if args.set not in sets:
-                raise InvalidInputError(f"set: expected one of {sets}, got {args.set!r}")
-            sets = [args.set]
-        if not sets:
-            raise InvalidInputError(f"INPUT: expected packings in {path!r}, got none")
-        for set_ in sets:
-            for name in group_names(f, f"packings/{set_}"):
-                index = int(name)
-                if job is not None and (set_, index) not in job[1]:
-                    continue  # no ok task group (an interrupted task): the job's tables leave it out too
-                packing = read_packing(f, f"packings/{set_}/{name}")
-                # a job's task parameters (table, levels, n_particles); a plain file's set is its own table
-                params = dict(job[1][(set_, index)]) if job is not None else {
-                    "name": set_, "table": None, "n_particles": packing.n_particles, "levels": 5}
-                levels = args.levels or params.get("levels", 5)
-                network = find_contacts(packing)
-                rng = _control_rng(args, root, f"packings/{set_}/{index:06d}")
-                draws = [rows_from_levels(_control(network, args.control, rng), levels, f_grid, force=args.force)
-                         for _ in range(args.repeat)]  # the draws on one geometry share its bootstrap unit
-                rows = {k: np.concatenate([d[k] for d in draws]) for k in keep}
-                if args.square_only:  # open square pieces only: not the periodic cell, not the 2:1 halves
-                    even = (rows["level"] > 0) & (rows["level"] % 2 == 0)
-                    rows = {k: v[even] for k, v in rows.items()}
-                entries.append(("packings", set_, index, dict(params, levels=levels), rows))
-    suffix = "" if args.control == "none" else f"_{args.control}"
-    tables = tables_from_rows(f_grid, entries, args.variant)
-    return [replace(t, set_name=key + suffix) for key, t in tables.items()], root
+    tables, root = tables_from_store(path, f_grid, sets=None if args.set is None else [args.set],
+                                     control=None if args.control == "none" else args.control, repeat=args.repeat,
+                                     levels=args.levels, force=args.force, square_only=args.square_only,
+                                     variant=args.variant, seed=args.seed)
+    return list(tables.values()), root
 
 
 def _tables_from_csv(paths, args, f_grid):
     from ..io.sweeps import read_bonds_csv
     from ..network import ensemble_table, sweep
+    from ..tasks import control_forces
 
     if args.levels not in (None, 1) or args.square_only:
         raise InvalidInputError(f"levels: expected 1 for bond-list CSV input (no grain positions), got {args.levels}")
@@ -196,7 +132,8 @@ def _tables_from_csv(paths, args, f_grid):
         network = read_bonds_csv(path)
         rng = _control_rng(args, root, f"csv/{name}/{q:06d}")
         for _ in range(args.repeat):
-            samples.append(sweep(_control(network, args.control, rng), variant=args.variant, force="normal"))
+            net = network if rng is None else control_forces(network, args.control, rng)
+            samples.append(sweep(net, variant=args.variant, force="normal"))
     samples.sort(key=lambda s: s.n_bonds)
     sizes = []
     for s in samples:

@@ -18,19 +18,34 @@ Layout (docs/cluster.md):
 A task group at its final name is the commit mark of a task: it is written last, atomically
 (forcechains.io.store.write_group), so a task counts as done only when everything it produced is
 in the file; a packing without its task group (a crash between the two writes) is replaced when
-the task is rerun. Units: forcechains.records and forcechains.tasks.
+the task is rerun. tables_from_store turns the packings of a store (a job file's, with their
+tasks' parameters, or a plain packings file's) into tables the way the job's tasks do. Units:
+forcechains.records and forcechains.tasks.
 """
 from __future__ import annotations
 
 import datetime
 import json
 import os
+from contextlib import nullcontext
+from dataclasses import replace
 
 import numpy as np
 
 from ..errors import InvalidInputError, SchemaError
-from ..tasks import COLUMNS, MAGNITUDE_ARRAYS, ROW_ARRAYS, TaskResult, tables_from_rows
-from .packings import write_packing
+from ..tasks import (
+    COLUMNS,
+    CONTROLS,
+    MAGNITUDE_ARRAYS,
+    ROW_ARRAYS,
+    TaskResult,
+    control_forces,
+    control_rng,
+    rows_from_levels,
+    tables_from_rows,
+    task_seed,
+)
+from .packings import read_packing, write_packing
 from .store import group_names, open_store, read_group, write_group
 
 JOB_KIND = "forcechains-ensemble"
@@ -148,6 +163,95 @@ def tables_from_tasks(f, variant="sum_excl_largest_over_N", force="normal") -> d
                         yield kind, set_, int(index), attrs["task"]["params"], {k: arrays[k] for k in keep if k in arrays}
 
     return tables_from_rows(f["job/f_grid"][()], entries(), variant, suffix)
+
+
+def _packing_tasks(f):
+    """(root seed, {(set, index): params}) of the ok packing tasks of an open job file; None for
+    a plain packings file (no /job)."""
+    if "job" not in f or "spec" not in f["job"].attrs:
+        return None
+    spec = f["job"].attrs["spec"]
+    seed = int((json.loads(spec) if isinstance(spec, str) else spec)["seed"])
+    tasks = {}
+    for set_ in group_names(f, "tasks/packings"):
+        for index in group_names(f, f"tasks/packings/{set_}"):
+            attrs = f[f"tasks/packings/{set_}/{index}"].attrs
+            if bool(attrs["ok"]):
+                task = attrs["task"]
+                tasks[(set_, int(index))] = (json.loads(task) if isinstance(task, str) else task)["params"]
+    return seed, tasks
+
+
+def tables_from_store(store, f_grid, *, sets=None, control=None, repeat=1, levels=None, force="normal",
+                      square_only=False, variant="sum_excl_largest_over_N", seed=None):
+    """m2 tables of the packings in an HDF5 store: ({name: M2Table}, root seed used).
+
+    The one way from stored packings to tables (`forcechains sweep`, reproduce's shuffled
+    control): each packing's contact network becomes the rows of a packing task
+    (forcechains.tasks.rows_from_levels on `f_grid`), pooled by tables_from_rows. In a batch job
+    file only packings with an ok task group count, each with its task's parameters (table,
+    levels, grains), so the result on the job's grid is the job's /tables; a plain packings
+    file's set is its own table with 5 levels.
+
+    store : path or open store; sets : names of packing sets to use (default all);
+    levels : halving levels instead of the task's; force : 'normal' or 'magnitude';
+    square_only : keep only the open square pieces (levels 2, 4, ...);
+    control : None, or one of CONTROLS: the forces of packing (set, index) are replaced `repeat`
+        times, drawn in order from control_rng(task_seed(seed, 'packings/<set>/<index:06d>')),
+        the stream of that job task's control, so a draw depends on (seed, set, index) only; the
+        draws of one packing share its bootstrap unit; tables are named '<table>_<control>'.
+    seed : root seed of the control, default the job's own (0 for a plain packings file).
+    """
+    if control is not None and control not in CONTROLS:
+        raise InvalidInputError(f"control: expected None or one of {CONTROLS}, got {control!r}")
+    if repeat != 1 and (control is None or repeat < 1):
+        raise InvalidInputError(f"repeat: expected 1, or >= 1 with a control, got {repeat}")
+    if variant not in COLUMNS:  # before any work
+        raise InvalidInputError(f"variant: expected 'sum_excl_largest_over_N' or 'mean_s2_over_clusters', got {variant!r}")
+    try:
+        from ..contacts import find_contacts
+    except ImportError as exc:
+        raise InvalidInputError(f"store: expected forcechains.contacts to build contact networks, got {exc}") from None
+    f_grid = np.asarray(f_grid, np.float64)
+    keep = ("level", "n_bonds", "f_span", "s_span", "m2", "m2_clusters")  # all tables_from_rows reads
+    entries = []
+    is_path = isinstance(store, (str, os.PathLike))
+    with open_store(store) if is_path else nullcontext(store) as f:
+        job = _packing_tasks(f)
+        root = seed if seed is not None else job[0] if job is not None else 0
+        names = group_names(f, "packings")
+        if sets is None:
+            if not names:
+                where = os.fspath(store) if is_path else f.filename
+                raise InvalidInputError(f"store: expected packings in {where!r}, got none")
+            sets = names
+        for set_ in sets:
+            if set_ not in names:
+                raise InvalidInputError(f"set: expected one of {names}, got {set_!r}")
+        for set_ in sets:
+            for name in group_names(f, f"packings/{set_}"):
+                index = int(name)
+                if job is not None and (set_, index) not in job[1]:
+                    continue  # no ok task group (an interrupted task): the job's tables leave it out too
+                packing = read_packing(f, f"packings/{set_}/{name}")
+                params = dict(job[1][(set_, index)]) if job is not None else {
+                    "name": set_, "table": None, "n_particles": packing.n_particles, "levels": 5}
+                n_levels = levels or params.get("levels", 5)
+                network = find_contacts(packing)
+                if control is None:
+                    draws = [rows_from_levels(network, n_levels, f_grid, force=force)]
+                else:
+                    rng = control_rng(task_seed(root, f"packings/{set_}/{index:06d}"))
+                    draws = [rows_from_levels(control_forces(network, control, rng), n_levels, f_grid, force=force)
+                             for _ in range(repeat)]
+                rows = {k: np.concatenate([d[k] for d in draws]) for k in keep}
+                if square_only:  # open square pieces only: not the periodic cell, not the 2:1 halves
+                    even = (rows["level"] > 0) & (rows["level"] % 2 == 0)
+                    rows = {k: v[even] for k, v in rows.items()}
+                entries.append(("packings", set_, index, dict(params, levels=n_levels), rows))
+    suffix = "" if control is None else f"_{control}"
+    tables = tables_from_rows(f_grid, entries, variant)
+    return {key + suffix: replace(t, set_name=key + suffix) for key, t in tables.items()}, root
 
 
 def read_tables(path, variant="sum_excl_largest_over_N", force="normal") -> dict:
