@@ -184,18 +184,15 @@ def control_tables(job, progress=True) -> dict:
 
     The snooker chains are run again from the job's spec (tasks.tables_of_spec with shuffle: the
     same seeds, so the unshuffled tables equal the job's, and the forces of every sample
-    shuffled over its bonds); the packings of the MD set CONTROL_SET get their forces shuffled
-    over their bonds (tasks.control_rng of each packing's task seed, as `forcechains sweep
-    --control shuffled`) and are swept at the job's levels. Returns {name: M2Table}.
+    shuffled over its bonds); the packings of the MD sets named CONTROL_SET... get their forces
+    shuffled over their bonds by io.tasks.tables_from_store on the job's grid: the path and seeds
+    of `forcechains sweep JOB --control shuffled`. Returns {name: M2Table}.
     """
-    from dataclasses import replace
-
-    from .contacts import find_contacts
-    from .io import open_store, read_packing
-    from .io.tasks import read_job
-    from .sources.percolation import shuffled_forces
+    from .io import open_store
+    from .io.store import group_names
+    from .io.tasks import read_job, tables_from_store
     from .spec import spec_from_dict
-    from .tasks import control_rng, expand_tasks, rows_from_levels, tables_from_rows, tables_of_spec
+    from .tasks import tables_of_spec
 
     t0 = time.perf_counter()
     recorded = read_job(job)["spec"]
@@ -205,20 +202,10 @@ def control_tables(job, progress=True) -> dict:
         only = spec_from_dict({k: v for k, v in recorded.items() if k not in ("packings", "qmodel", "percolation")})
         _, shuffled = tables_of_spec(only, shuffle=True)
         out.update(shuffled)
-    entries = []
     with open_store(job) as f:
-        for task in expand_tasks(spec):
-            if task.kind != "packings" or not task.set_name.startswith(CONTROL_SET):
-                continue
-            key = f"tasks/{task.task_id}"
-            if key not in f or not bool(f[key].attrs["ok"]):
-                continue  # a failed task: the job's table leaves it out too
-            packing = read_packing(f, f"packings/{task.set_name}/{task.index:06d}")
-            net = shuffled_forces(find_contacts(packing), control_rng(task.seed))
-            rows = rows_from_levels(net, task.params["levels"], task.f_grid)
-            entries.append(("packings", task.set_name, task.index, task.params, rows))
-    for name, t in tables_from_rows(spec.f_grid, entries).items():
-        out[f"{name}_shuffled"] = replace(t, set_name=f"{name}_shuffled")
+        sets = [s for s in group_names(f, "packings") if s.startswith(CONTROL_SET)]
+        if sets:
+            out.update(tables_from_store(f, spec.f_grid, sets=sets, control="shuffled", seed=spec.seed)[0])
     _say(progress, f"[data] shuffled-force controls {', '.join(sorted(out)) or 'none'} "
                    f"({time.perf_counter() - t0:.1f} s)")
     return out
