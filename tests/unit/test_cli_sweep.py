@@ -432,3 +432,23 @@ def test_sweep_of_a_frictional_job_file_gives_its_magnitude_tables(tmp_path, cap
     _assert_same_tables(magnitude, list(read_job_tables(job, force="magnitude").values()))
     assert not np.array_equal(magnitude[0].m2, read_m2_tables(str(job))[0].m2)
     capsys.readouterr()
+
+
+def test_sweep_control_of_a_job_file_equals_the_reproduce_control(job_file, tmp_path, capsys):
+    """`forcechains sweep JOB --control shuffled` on the job's grid and reproduce.control_tables
+    take one path (io.tasks.tables_from_store) and one seed derivation: the same shuffled tables
+    for the sets named CONTROL_SET..., bit for bit."""
+    from forcechains.reproduce import control_tables
+    from forcechains.io.tasks import tables_from_store
+
+    want = control_tables(str(job_file), progress=False)
+    assert sorted(want) == ["hertz_p1e-02_d0.20_n96_shuffled", "series_shuffled"]
+    assert main(["sweep", str(job_file), "--out", str(tmp_path / "s.h5"), "--control", "shuffled", *GRID]) == 0
+    got = {t.set_name: t for t in read_m2_tables(str(tmp_path / "s.h5"))}
+    _assert_same_tables([got[k] for k in sorted(want)], [want[k] for k in sorted(want)])
+    # an open store and a path give the same tables and the job's root seed
+    with open_store(job_file) as f:
+        tables, root = tables_from_store(f, np.linspace(0, 4, 81), control="shuffled")
+    assert root == JOB_SPEC["seed"]
+    _assert_same_tables(list(tables.values()), list(got.values()))
+    capsys.readouterr()
