@@ -438,8 +438,8 @@ def test_sweep_control_of_a_job_file_equals_the_reproduce_control(job_file, tmp_
     """`forcechains sweep JOB --control shuffled` on the job's grid and reproduce.control_tables
     take one path (io.tasks.tables_from_store) and one seed derivation: the same shuffled tables
     for the sets named CONTROL_SET..., bit for bit."""
-    from forcechains.reproduce import control_tables
     from forcechains.io.tasks import tables_from_store
+    from forcechains.reproduce import control_tables
 
     want = control_tables(str(job_file), progress=False)
     assert sorted(want) == ["hertz_p1e-02_d0.20_n96_shuffled", "series_shuffled"]
