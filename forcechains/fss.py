@@ -17,11 +17,12 @@ this module read the same samples differently (docs/fss.md):
 
 Every estimator is fitted again with the smallest sizes dropped one by one (the drift). Its value
 is the Akaike-weighted average of these fits (a law that describes all sizes uses all of them);
-its systematic error adds to their spread the change when one more small size is dropped, at
-least that change's own uncertainty. (The collapse: the fit on the largest sizes that keep three,
-with its window and drift systematics.) The drift extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) and fits with a
+its systematic error adds to their spread the change when one more small size is dropped (at
+least that change's own uncertainty) and the largest move among the accepted fits with a
 correction to scaling (exponent omega profiled over OMEGAS, in the amplitude and, for the
-collapse, in the scaling variable) are reported beside it as cross-checks. Statistical errors come
+collapse, in the scaling variable): the data accept those laws too. (The collapse: the fit on
+the largest sizes that keep three, with its window, drift and correction systematics.) The drift
+extrapolated linearly in 1 / L_min -> 0 (L = sqrt(N)) is reported beside it as a cross-check. Statistical errors come
 from one bootstrap over the table's independent units, shared by all estimators. The estimators
 are not independent (same samples), so the combination is an inverse-variance mean whose error is
 never below the best single total error, and is widened by the Birge ratio when they disagree.
@@ -550,14 +551,21 @@ def _model_average(models):
     return mean, stat, sys, [next(weights) if m in ok else 0.0 for m in models]
 
 
+def _correction_move(value, corrections):
+    """The largest move of the value among the accepted correction-to-scaling fits (NaN if none):
+    the data accept both laws, so they cannot decide between them; a systematic error."""
+    moves = [abs(c["value"] - value) for c in corrections if c["accepted"] and np.isfinite(c["value"])]
+    return float(max(moves)) if moves else np.nan
+
+
 def _run_spec(spec, table, fam, central, replicas):
     """The Estimates of one estimator (one per quantity): drift, corrections, value; replicas: _Observables.
 
     The value is the model average (_model_average) of the law fitted to every range of sizes
     N >= N_min with a degree of freedom; the systematic error adds to the models' spread the
     drift when one more small size is dropped from the best-supported range (at least that
-    drift's own bootstrap uncertainty). The fits with a correction to scaling (every omega of
-    OMEGAS) are cross-checks, reported beside it."""
+    drift's own bootstrap uncertainty) and the largest move among the accepted fits with a
+    correction to scaling (every omega of OMEGAS), which are reported beside it."""
     n = table.sizes
     s = n.shape[0]
     if s < spec.min_sizes:
@@ -599,6 +607,9 @@ def _run_spec(spec, table, fam, central, replicas):
             sys = float(np.hypot(sys, max(step, _half_width(drift[best][2][q] - drift[best + 1][2][q]))))
         elif len(rows) == 1:
             sys = np.nan
+        move = _correction_move(value, corrections)
+        if np.isfinite(sys) and np.isfinite(move):
+            sys = float(np.hypot(sys, move))
         nmins = [r["n_min"] for r in rows]
         extrap = _extrapolate(nmins, [r["value"] for r in rows])
         extrap_stat = _half_width([_extrapolate(nmins, [d[2][q][i] for d in drift]) for i in range(len(replicas))])
@@ -648,8 +659,8 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
     estimators, the estimate is the fit on the largest sizes that keep 3 sizes (all of them with
     fewer), refitted with `bootstrap` replicas and the window systematics. Its systematic error
     adds in quadrature the window scan, the largest change to a neighbouring size range (with
-    that change's uncertainty) and the spread of the accepted correction-to-scaling fits
-    (amplitude and shift, on all sizes).
+    that change's uncertainty) and the largest move among the accepted correction-to-scaling
+    fits (amplitude and shift, on all sizes).
     """
     n = table.sizes
     s = n.shape[0]
@@ -713,7 +724,6 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
         name = {"fc": "f_c"}.get(qn, qn)
         value = getattr(fit, name)
         stat = getattr(fit, f"{name}_err")
-        spread = [c[qn] - value for c in corr if c["accepted"]]
         # The drift to the neighbouring size ranges and its uncertainty: for nested ranges the
         # variance of the difference is about the difference of the variances; the slid window
         # shares only some sizes, so its variances are added.
@@ -722,7 +732,7 @@ def _collapse_estimates(table, weights, kwargs, omegas, bootstrap, rng):
             e2 = np.nan_to_num(r[f"{qn}_err"]) ** 2
             steps.append(float(np.hypot(r[qn] - value, np.sqrt(abs(stat ** 2 - e2) if nested else stat ** 2 + e2))))
         sys_parts = [getattr(fit, f"{name}_sys_window"), max(steps) if steps else np.nan,
-                     float(np.sqrt(np.mean(np.square(spread)))) if spread else np.nan]
+                     _correction_move(value, [dict(value=c.get(qn, np.nan), accepted=c["accepted"]) for c in corr])]
         sys = float(np.sqrt(np.nansum(np.square(sys_parts)))) if np.any(np.isfinite(sys_parts)) else np.nan
         drift = [dict(n_min=r["n_min"], n_max=r["n_max"], value=r.get(qn), stat=r.get(f"{qn}_err"),
                       quality=r.get("quality"), error=r.get("error")) for r in rows]

@@ -67,7 +67,10 @@ def test_estimators_use_every_size_that_their_law_describes():
     (est,) = fss._run_spec(spec, table, np.zeros(6, np.int64), central, reps)
     weights = [r["weight"] for r in est.drift if r.get("form") == "power law"]
     assert weights[0] == max(weights) and sum(weights) == pytest.approx(1.0)
-    assert est.value == pytest.approx(0.45, abs=3 * est.total) and est.total < 0.01
+    assert est.value == pytest.approx(0.45, abs=3 * est.total) and est.stat < 0.01
+    # a slow correction (small omega) mimics a change of exponent: its move is part of the error
+    moves = [abs(c["value"] - est.value) for c in est.corrections if c["accepted"]]
+    assert moves and est.sys >= max(moves) > est.stat
     # a size far off the law moves the weight to the ranges without it
     central.peak_height = central.peak_height * np.array([1.3, 1, 1, 1, 1, 1])
     (est,) = fss._run_spec(spec, table, np.zeros(6, np.int64), central, reps)
