@@ -123,29 +123,52 @@ def _grid_kernel(f, m2, err, starts, logn, fcs, avals, phis, x_max, mask, use_ma
 
 
 @njit
-def _single_objective(p, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift, fc, ones, by):
-    """S of one set at p = (phi, a, f_c[, c[, d]]) on the frozen window mask; inf outside the box
-    (phi, a, f_c in box = (phi_lo, phi_hi, a_lo, a_hi, fc_lo, fc_hi)), where a correction factor
-    1 + c N^{-omega/2} (decay = N^{-omega/2}, len(p) > 3) is not positive, or where fewer than
-    min_count points count. fc, ones, by: work arrays of one entry per curve."""
+def _objective(p, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift, owner, ref,
+               fc, ax, by):
+    """S on the frozen window mask, inf outside the box (phi, a, f_c in box = (phi_lo, phi_hi,
+    a_lo, a_hi, fc_lo, fc_hi); f_c unbounded in the joint fit) or where fewer than min_count
+    points count. fc, ax, by: work arrays of one entry per curve.
+
+    One set (joint False): p = (phi, a, f_c[, c[, d]]), with the correction factor
+    1 + c N^{-omega/2} (decay = N^{-omega/2}; inf where it is not positive) and, with shift, the
+    pseudo-critical point f_c - d N^{-1/(2 nu) - omega/2}.
+    Several sets (joint True; owner: the set of each curve): p = (phi, a, f_c of each set,
+    log A and log B of each set but the reference set ref, whose A = B = 1).
+    """
     phi = p[0]
     a = p[1]
-    if not (box[2] <= a <= box[3] and box[0] <= phi <= box[1] and box[4] <= p[2] <= box[5]):
+    if not (box[2] <= a <= box[3] and box[0] <= phi <= box[1]):
         return np.inf
     n_curves = logn.shape[0]
-    for c in range(n_curves):
-        by[c] = 1.0
-        fc[c] = p[2]
-    if p.shape[0] > 3:
+    if joint:
+        n_sets = p.shape[0] // 3
         for c in range(n_curves):
-            corr = 1.0 + p[3] * decay[c]
-            if corr <= 0.0:
-                return np.inf
-            by[c] = 1.0 / corr
-        if shift:  # the pseudo-critical point f_c - d N^{-1/(2 nu) - omega/2}
+            s = owner[c]
+            fc[c] = p[2 + s]
+            if s == ref:
+                ax[c] = 1.0
+                by[c] = 1.0
+            else:
+                k = s if s < ref else s - 1
+                ax[c] = math.exp(p[2 + n_sets + k])
+                by[c] = math.exp(p[2 + n_sets + (n_sets - 1) + k])
+    else:
+        if not box[4] <= p[2] <= box[5]:
+            return np.inf
+        for c in range(n_curves):
+            ax[c] = 1.0
+            by[c] = 1.0
+            fc[c] = p[2]
+        if p.shape[0] > 3:
             for c in range(n_curves):
-                fc[c] -= p[4] * math.exp(-(a + 0.5 * omega) * logn[c])
-    total, count = _quality_kernel(f, m2, err, starts, logn, fc, ones, by, phi, a, x_max, mask, True)
+                corr = 1.0 + p[3] * decay[c]
+                if corr <= 0.0:
+                    return np.inf
+                by[c] = 1.0 / corr
+            if shift:
+                for c in range(n_curves):
+                    fc[c] -= p[4] * math.exp(-(a + 0.5 * omega) * logn[c])
+    total, count = _quality_kernel(f, m2, err, starts, logn, fc, ax, by, phi, a, x_max, mask, True)
     return total / count if count >= min_count and count > 0 else np.inf
 
 
@@ -166,9 +189,9 @@ def _sort_simplex(sim, fsim):
 
 
 @njit
-def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, starts, logn, x_max, mask, min_count,
-                        box, decay, omega, shift):
-    """Minimise _single_objective by Nelder-Mead from the simplex x0, x0 + steps[i] e_i.
+def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, err, starts, logn, x_max, mask,
+                        min_count, box, decay, omega, shift, owner, ref):
+    """Minimise _objective by Nelder-Mead from the simplex x0, x0 + steps[i] e_i.
 
     The moves, stopping rules and evaluation budget are those of scipy.optimize.minimize
     (method 'Nelder-Mead', adaptive False, no bounds), with a stable order of tied vertices.
@@ -177,7 +200,7 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
     n = x0.shape[0]
     n_curves = logn.shape[0]
     fc = np.empty(n_curves)
-    ones = np.ones(n_curves)
+    ax = np.empty(n_curves)
     by = np.empty(n_curves)
     sim = np.empty((n + 1, n))
     for i in range(n + 1):
@@ -190,8 +213,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
         if calls >= maxfev:
             break
         calls += 1
-        fsim[k] = _single_objective(sim[k], f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
-                                    shift, fc, ones, by)
+        fsim[k] = _objective(sim[k], joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
     _sort_simplex(sim, fsim)
     xbar = np.empty(n)
     iterations = 1
@@ -215,15 +238,15 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
             break
         calls += 1
         xr = 2.0 * xbar - sim[n]
-        fxr = _single_objective(xr, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                                fc, ones, by)
+        fxr = _objective(xr, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
         if fxr < fsim[0]:
             if calls >= maxfev:
                 break
             calls += 1
             xe = 3.0 * xbar - 2.0 * sim[n]
-            fxe = _single_objective(xe, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
-                                    shift, fc, ones, by)
+            fxe = _objective(xe, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
             if fxe < fxr:
                 sim[n] = xe
                 fsim[n] = fxe
@@ -240,8 +263,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
             calls += 1
             if fxr < fsim[n]:  # outside contraction
                 xc = 1.5 * xbar - 0.5 * sim[n]
-                fxc = _single_objective(xc, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
-                                        shift, fc, ones, by)
+                fxc = _objective(xc, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
                 if fxc <= fxr:
                     sim[n] = xc
                     fsim[n] = fxc
@@ -249,8 +272,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
                     shrink = True
             else:  # inside contraction
                 xcc = 0.5 * xbar + 0.5 * sim[n]
-                fxcc = _single_objective(xcc, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
-                                         shift, fc, ones, by)
+                fxcc = _objective(xcc, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
                 if fxcc < fsim[n]:
                     sim[n] = xcc
                     fsim[n] = fxcc
@@ -264,8 +287,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, f, m2, err, st
                         exhausted = True
                         break
                     calls += 1
-                    fsim[j] = _single_objective(sim[j], f, m2, err, starts, logn, x_max, mask, min_count, box, decay,
-                                                omega, shift, fc, ones, by)
+                    fsim[j] = _objective(sim[j], joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
+                   owner, ref, fc, ax, by)
                 if exhausted:
                     break
         iterations += 1

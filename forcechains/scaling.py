@@ -25,10 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from . import _check
-from ._scaling_kernels import _grid_kernel, _nelder_mead_kernel, _quality_kernel, _single_objective
+from ._scaling_kernels import _grid_kernel, _nelder_mead_kernel, _objective, _quality_kernel
 from .errors import InvalidInputError
 from .records import M2Table
 
@@ -329,40 +328,30 @@ def collapsed(table: M2Table, phi: float, nu: float, f_c: float):
 # ---------------------------------------------------------------- single-set fit internals
 
 
-class _SingleObjective:
-    """S of one set on a frozen window, as a function of (phi, a, f_c[, c[, d]]); inf where the
-    parameters leave the box or fewer than min_count points count. minimise() is Nelder-Mead in
-    a numba kernel (_scaling_kernels._nelder_mead_kernel): one call per polish, not per S."""
+class _Objective:
+    """S on a frozen window as a function of the fit's parameters (see _scaling_kernels._objective:
+    one set, or several sets with owner and the reference set ref); inf where the parameters leave
+    the box or fewer than min_count points count. minimise() is Nelder-Mead in a numba kernel
+    (_scaling_kernels._nelder_mead_kernel): one call per polish, not one per S."""
 
-    def __init__(self, data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf), shift=False):
-        self.args = (data.f, m2, data.err, data.starts, data.logn, float(x_max), mask, int(min_count),
+    def __init__(self, data, m2, x_max, mask, min_count, omega=None, fc_box=(-np.inf, np.inf), shift=False,
+                 ref=None):
+        n = data.logn.shape[0]
+        self.args = (ref is not None, data.f, m2, data.err, data.starts, data.logn, float(x_max), mask, int(min_count),
                      np.array([PHI_BOX[0], PHI_BOX[1], _A_BOX[0], _A_BOX[1], fc_box[0], fc_box[1]], dtype=np.float64),
-                     np.ones(data.logn.shape[0]) if omega is None else np.exp(-0.5 * omega * data.logn),
-                     0.0 if omega is None else float(omega), bool(shift))
-        self.n_curves = data.logn.shape[0]
+                     np.ones(n) if omega is None else np.exp(-0.5 * omega * data.logn),
+                     0.0 if omega is None else float(omega), bool(shift), data.owner, -1 if ref is None else int(ref))
+        self.n_curves = n
 
     def __call__(self, p):
-        work = [np.empty(self.n_curves), np.ones(self.n_curves), np.empty(self.n_curves)]
-        return float(_single_objective(np.asarray(p, dtype=np.float64), *self.args, *work))
+        work = [np.empty(self.n_curves) for _ in range(3)]
+        return float(_objective(np.asarray(p, dtype=np.float64), *self.args, *work))
 
     def minimise(self, x0, steps):
         n = len(x0)
         x, s = _nelder_mead_kernel(np.asarray(x0, dtype=np.float64), np.asarray(steps, dtype=np.float64),
                                    _NM_XATOL, _NM_FATOL, _NM_ITERATIONS * n, _NM_EVALUATIONS * n, *self.args)
         return x, float(s)
-
-
-class _PythonObjective:
-    """A Python function of the parameters with scipy's Nelder-Mead as minimise() (the joint fit)."""
-
-    def __init__(self, fn):
-        self.fn = fn
-
-    def __call__(self, p):
-        return self.fn(p)
-
-    def minimise(self, x0, steps):
-        return _nelder_mead(self.fn, x0, steps)
 
 
 def _curve_fc(data, p, omega, shift):
@@ -376,14 +365,6 @@ def _curve_fc(data, p, omega, shift):
 def _window_single(data, p, x_max, omega=None, shift=False):
     ones = np.ones(data.logn.shape[0])
     return np.abs(data.x(p[1], _curve_fc(data, p, omega, shift), ones)) <= x_max
-
-
-def _nelder_mead(fn, x0, steps):
-    simplex = np.vstack([x0] + [x0 + np.eye(len(x0))[i] * steps[i] for i in range(len(x0))])
-    res = minimize(fn, x0, method="Nelder-Mead",
-                   options=dict(initial_simplex=simplex, xatol=_NM_XATOL, fatol=_NM_FATOL,
-                                maxiter=_NM_ITERATIONS * len(x0), maxfev=_NM_EVALUATIONS * len(x0)))
-    return np.asarray(res.x, dtype=np.float64), float(res.fun)
 
 
 def _polish(objective, window, x0, steps, starts):
@@ -493,7 +474,7 @@ def _fit_single(data, table, drop_smallest, x_max, start, m2=None, height=None, 
     fixed = None if height is None else data.height_mask(height, m2)
 
     def objective(mask, min_count):
-        return _SingleObjective(data, m2, x_max, mask, min_count, omega, fc_box, shift)
+        return _Objective(data, m2, x_max, mask, min_count, omega, fc_box, shift)
 
     def window(p):
         return _window_single(data, p, x_max, omega, shift) if fixed is None else fixed
@@ -777,13 +758,7 @@ def _fit_joint(data, m2, n, ref, x_max, height, p0, steps):
         return np.abs(data.x(a, fc[owner], ax[owner])) <= x_max
 
     def objective(mask, min_count):
-        def fn(p):
-            phi, a, fc, ax, by = _unpack(p, n, ref)
-            if not (_A_BOX[0] <= a <= _A_BOX[1] and PHI_BOX[0] <= phi <= PHI_BOX[1]):
-                return np.inf
-            total, count = data.sum_quality(m2, phi, a, fc[owner], ax[owner], by[owner], x_max, mask)
-            return total / count if count >= min_count and count > 0 else np.inf
-        return _PythonObjective(fn)
+        return _Objective(data, m2, x_max, mask, min_count, ref=ref)
 
     p, s, mask = _polish(objective, window, p0, steps, data.starts)
     # Nelder-Mead in 3n - 2 dimensions stalls easily: restart it once from its own result.

@@ -301,16 +301,33 @@ def test_fit_stays_in_the_search_boxes_on_a_small_noisy_ensemble(tmp_path):
     assert lo <= fit.f_c <= hi
 
 
-@pytest.mark.parametrize("omega, shift", [(None, False), (1.5, False), (1.5, True)])
+def _scipy_nelder_mead(fn, x0, steps):
+    """The reference: scipy's Nelder-Mead with the polish's simplex and stopping rules."""
+    from scipy.optimize import minimize
+
+    n = len(x0)
+    simplex = np.vstack([x0] + [x0 + np.eye(n)[i] * steps[i] for i in range(n)])
+    res = minimize(fn, x0, method="Nelder-Mead", options=dict(
+        initial_simplex=simplex, xatol=scaling._NM_XATOL, fatol=scaling._NM_FATOL,
+        maxiter=scaling._NM_ITERATIONS * n, maxfev=scaling._NM_EVALUATIONS * n))
+    return res.x, res.fun
+
+
+@pytest.mark.parametrize("omega, shift", [(None, False), (1.5, False), (1.5, True), ("joint", False)])
 def test_numba_nelder_mead_follows_scipy(noisy, omega, shift):
-    """The polish kernel takes scipy's Nelder-Mead steps: same minimum on the same objective."""
-    data = scaling._Curves([noisy], 0, scaling.ERR_FLOOR)
-    mask = data.height_mask(0.3)
-    obj = scaling._SingleObjective(data, data.m2, scaling.DEFAULT_X_MAX, mask, 10, omega, (0.5, 2.0), shift)
-    x0 = np.array([0.85, 0.33, 1.25] + ([0.1] if omega else []) + ([0.0] if shift else []))
-    steps = np.array([0.05, 0.02, 0.02] + ([0.5] if omega else []) + ([0.5] if shift else []))
+    """The polish kernel takes scipy's Nelder-Mead steps: the same minimum of the same objective."""
+    if omega == "joint":  # two sets: phi, a, two f_c, log A and log B of the second set
+        other = synthetic_table(samples=80, sizes=(1000, 4000, 16000), f=np.linspace(0.5, 2.1, 161), rng=4)
+        data = scaling._Curves([noisy, other], 0, scaling.ERR_FLOOR)
+        obj = scaling._Objective(data, data.m2, scaling.DEFAULT_X_MAX, data.height_mask(0.3), 10, ref=0)
+        x0, steps = np.array([0.85, 0.33, 1.25, 1.28, 0.1, -0.1]), np.array([0.05, 0.02, 0.02, 0.02, 0.1, 0.1])
+    else:
+        data = scaling._Curves([noisy], 0, scaling.ERR_FLOOR)
+        obj = scaling._Objective(data, data.m2, scaling.DEFAULT_X_MAX, data.height_mask(0.3), 10, omega, (0.5, 2.0), shift)
+        x0 = np.array([0.85, 0.33, 1.25] + ([0.1] if omega else []) + ([0.0] if shift else []))
+        steps = np.array([0.05, 0.02, 0.02] + ([0.5] if omega else []) + ([0.5] if shift else []))
     x, s = obj.minimise(x0, steps)
-    x_ref, s_ref = scaling._nelder_mead(obj, x0, steps)
+    x_ref, s_ref = _scipy_nelder_mead(obj, x0, steps)
     assert np.isfinite(s) and s < obj(x0)
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9)
     assert s == pytest.approx(s_ref, rel=1e-12)
