@@ -224,10 +224,13 @@ def test_png_export_of_collapse(page, served):
 
 def test_first_screen_of_the_shipped_default(page, served, artifacts, console):
     """The shipped default (the full study): the collapse starts at the stored estimate of the
-    package's analysis, with its S; screenshot first_screen.png."""
+    package's analysis and draws and scores the shape family that the estimator collapses
+    (fss.collapse_family), with its S; screenshot first_screen.png."""
     import h5py
 
+    from forcechains import fss, scaling
     from forcechains.data import SHIPPED
+    from forcechains.explorer.ensemble import load
 
     goto_app(page, served.url)
     page.locator(".file-input input").fill(str(SHIPPED))
@@ -239,7 +242,24 @@ def test_first_screen_of_the_shipped_default(page, served, artifacts, console):
     with h5py.File(SHIPPED, "r") as f:
         ests = {name: dict(g.attrs) for name, g in f["estimates"].items()}
     got = (slider_value(page, "phi-slider"), slider_value(page, "nu-slider"), slider_value(page, "fc-slider"))
-    assert any(got == pytest.approx((e["phi"], e["nu"], e["f_c"]), rel=1e-9) for e in ests.values()), got
+    names = [n for n, e in ests.items() if got == pytest.approx((e["phi"], e["nu"], e["f_c"]), rel=1e-9)]
+    assert names, got
+    # the collapse drawn and scored is that of the shape family the package's estimator collapses
+    table = load(SHIPPED).tables[names[0]]
+    label, idx = fss.collapse_family(table)
+    assert 2 <= len(idx) < len(table.sizes)  # the shipped halving tables mix families: the view must choose
+    est = ests[names[0]]
+    want = scaling.quality(fss.subset(table, idx), est["phi"], est["nu"], est["f_c"], x_max=est["x_max"])
+    expect(page.locator(".s-value")).to_have_text(f"S = {want:.4g}")
+    expect(page.locator(".quality")).to_contain_text(f"of the {label} family")
+    expect(page.locator(".family")).to_have_text(f"{label}, {len(idx)} of {len(table.sizes)} sizes")
+    legend = [f"N = {n:.0f}" for n in table.sizes[idx]]
+    page.wait_for_function("""([name, want, title]) => {
+        const p = [...Bokeh.documents[0].all_models].filter(m => m.name == name && m.center).pop();
+        const lg = p && p.center.find(c => 'items' in c && 'click_policy' in c);
+        return lg != null && JSON.stringify(lg.items.map(i => i.label.value)) == JSON.stringify(want)
+            && p.title.text.includes(title); }""", arg=["collapse", legend, f"{names[0]} · {label} family"],
+        timeout=60_000)
     page.wait_for_timeout(500)
     png = page.screenshot(path=artifacts / "first_screen.png", full_page=True)
     assert non_background_fraction(png) > 0.05
