@@ -91,7 +91,9 @@ def _check_app(explorer, path, backend):
               f"{summary['n_clusters']} clusters, largest {summary['s_max']} bonds, m2 = {summary['m2']:.4g}")
     if s.table() is not None:
         quality, why = s.quality()
-        print(f"  collapse of {s.set_name}: sizes N = {', '.join(f'{n:.0f}' for n in s.table().sizes)}; "
+        table, fam = s.table(), s.family()
+        print(f"  collapse of {s.set_name}: {fam.describe(len(table.sizes))}, N = "
+              f"{', '.join(f'{n:.0f}' for n in table.sizes[fam.index])}; "
               f"S = {quality:.4g} at phi = {s.phi:.3f}, nu = {s.nu:.3f}, f_c = {s.f_c:.3f}")
     else:
         print(f"  {s.ensemble.no_sweeps_message}")

@@ -157,6 +157,17 @@ def test_app_check_mode(capsys, tmp_path):
     assert main(["app", "--check"]) == 0
     out = capsys.readouterr().out
     assert "clusters" in out and "S = " in out
+    # the collapse line names the estimator's shape family and its S, as the page does
+    from forcechains import fss, scaling
+    from forcechains.data import SHIPPED
+    from forcechains.explorer.state import ExplorerState
+
+    s = ExplorerState(str(SHIPPED))
+    table = s.table()
+    label, idx = fss.collapse_family(table)
+    want = scaling.quality(fss.subset(table, idx), s.phi, s.nu, s.f_c, x_max=s.x_max)
+    ns = ", ".join(f"{n:.0f}" for n in table.sizes[idx])
+    assert f"{label}, {len(idx)} of {len(table.sizes)} sizes, N = {ns}; S = {want:.4g}" in out
     assert main(["app", str(tmp_path / "missing.h5"), "--check"]) == 2
     assert "expected an existing file" in capsys.readouterr().err
 
