@@ -19,9 +19,10 @@ periodic square cell.
 2. Newton on the load-bearing network (non-rattlers, one grain pinned), the cell coordinate
    through a Schur complement, once FIRE's residual is below `newton_below` (or FIRE has
    crawled for `newton_stall_steps` below `newton_stall_below`). The sparse Hessian is
-   factorised with symmetric diagonal pivoting, whose pivots give its inertia: a negative one
-   proves the state is not a stable minimum, and FIRE continues instead, so Newton never
-   converges onto a saddle. Steps are damped by a line search on the gradient norm; the
+   factorised as a block L D L^T without pivoting (_ldl.py, nested dissection), which exists
+   with positive pivots exactly when the Hessian is positive definite: a pivot <= 0 proves the
+   state is not a stable minimum, and FIRE continues instead, so Newton never converges onto
+   a saddle. Steps are damped by a line search on the gradient norm; the
    factorisation is reused while each step cuts that norm a hundredfold. Newton works on the
    absolute positions that are stored, so the residual a user recomputes from the file is the
    one reached here. Finally the rattlers (fewer than 3 contacts, iteratively) are moved
@@ -37,11 +38,10 @@ import math
 import time
 
 import numpy as np
-import scipy.sparse as sparse
-import scipy.sparse.linalg as splinalg
 
 from ..errors import ConvergenceError
 from . import _fire_kernels as _k
+from . import _ldl
 from .potentials import LAW_CODES, pressure_2d
 
 
@@ -254,63 +254,48 @@ def _residual_all_contacts(st, n):
     return fmax / float(st["force"][st["bond"]].mean())
 
 
-def _factor(st, n, box, target, c):
+def _factor(st, n, box, target, c, x):
     """Factorise the Hessian of the enthalpy on the load-bearing grains, or None if unstable.
 
     The Hessian over the non-rattler positions (one grain pinned, which removes the two
-    translations) is factorised with symmetric diagonal pivoting; then its pivots are its
-    inertia (Sylvester), so a negative pivot proves the state is not a stable minimum and no
-    step is taken. The cell coordinate enters through its Schur complement, which must be > 0.
+    translations) is factorised as L D L^T in 2x2 blocks without pivoting, in a nested-dissection
+    order from the positions x (_ldl.py; it stores only L, in blocks: 62 MB against 165 MB for
+    SuperLU's L and U at 40,000 grains). Such a factor has every pivot > 0 exactly when the
+    matrix is positive definite (Sylvester), so a pivot <= 0 proves the state is not a stable
+    minimum and no step is taken. The cell coordinate enters through its Schur complement,
+    which must be > 0.
     """
-    b = st["bond"]
     live = np.flatnonzero(~st["rattler"])
     if live.size < 2:
         return None
-    dof = -np.ones(n, dtype=np.int64)
-    dof[live[1:]] = np.arange(live.size - 1)
-    m = live.size - 1
+    sel = live[1:]
+    free = -np.ones(n, dtype=np.int64)
+    free[sel] = np.arange(sel.size)
+    ldl = _ldl.factor_bonds(x[sel], free, st["pi"], st["pj"], st["bond"], st["force"], st["stiff"],
+                            st["length"], st["normal"])
+    if ldl is None:
+        return None
+    b = st["bond"]
     i, j = st["pi"][b], st["pj"][b]
     f, k, ell = st["force"][b], st["stiff"][b], st["length"][b]
-    nx, ny = st["normal"][b, 0], st["normal"][b, 1]
-    t = f / ell
-    kxx = k * nx * nx - t * (1.0 - nx * nx)
-    kyy = k * ny * ny - t * (1.0 - ny * ny)
-    kxy = (k + t) * nx * ny
-    rows, cols, vals = [], [], []
-    for a, bb, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
-        da, db = dof[a], dof[bb]
-        ok = (da >= 0) & (db >= 0)
-        for (ra, cb, v) in ((0, 0, kxx), (1, 1, kyy), (0, 1, kxy), (1, 0, kxy)):
-            rows.append(2 * da[ok] + ra)
-            cols.append(2 * db[ok] + cb)
-            vals.append(sign * v[ok])
-    hess = sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * m, 2 * m))
     coupling = _scatter(n, i, j, ((k * ell - f) / c)[:, None] * st["normal"][b])
     area = box * box
     h = (np.sum(k * ell * ell - f * ell) + 4.0 * target * area) / (c * c)
-    sel = live[1:]
-    bvec = coupling[sel].ravel()
-    try:
-        lu = splinalg.splu(hess, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options={"SymmetricMode": True})
-    except RuntimeError:  # exactly singular
-        return None
-    if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(lu.U.diagonal() > 0.0):
-        return None
-    kb = lu.solve(bvec)
-    schur = h - bvec @ kb
+    bvec = coupling[sel]
+    kb = ldl.solve(bvec)
+    schur = h - np.sum(bvec * kb)
     if not schur > 0.0:
         return None
-    return {"lu": lu, "sel": sel, "bvec": bvec, "kb": kb, "schur": schur, "rattler": st["rattler"].copy()}
+    return {"ldl": ldl, "sel": sel, "bvec": bvec, "kb": kb, "schur": schur, "rattler": st["rattler"].copy()}
 
 
 def _solve(solver, st, n):
     """Newton direction (dx (n, 2), du) for the gradient in st with a factorised Hessian."""
     sel = solver["sel"]
-    kg = solver["lu"].solve(st["g_x"][sel].ravel())
-    du = (-st["g_u"] + solver["bvec"] @ kg) / solver["schur"]
+    kg = solver["ldl"].solve(st["g_x"][sel])
+    du = (-st["g_u"] + np.sum(solver["bvec"] * kg)) / solver["schur"]
     dx = np.zeros((n, 2))
-    dx[sel] = (-(kg + solver["kb"] * du)).reshape(-1, 2)
+    dx[sel] = -(kg + solver["kb"] * du)
     return dx, du
 
 
@@ -352,7 +337,7 @@ def _newton_polish(x, radii, box, code, target, c, skin, residual_tol, pressure_
                 break
         fresh = solver is None or not np.array_equal(solver["rattler"], st["rattler"])
         if fresh:
-            solver = _factor(st, n, box, target, c)
+            solver = _factor(st, n, box, target, c, x)
             if solver is None:
                 break
         dx, du = _solve(solver, st, n)
