@@ -76,14 +76,28 @@ def test_universal_rows_equal_the_universal_analysis_of_tables(quick):
 
 
 def test_from_reuses_tables(quick, tmp_path):
+    """--from: the tables and packings of a file are analysed as they are (the quick run's file,
+    cut to its two MD sets to keep the test short: their packings stay in the file)."""
+    import shutil
+
+    import h5py
+
+    kept = ("hertz_p1e-02_d0.20_n2000", "hertz_p1e-03_d0.20_n2000")
+    source = tmp_path / "tables.h5"
+    shutil.copy(quick / "tables.h5", source)
+    with h5py.File(source, "a") as f:
+        for name in [n for n in f["tables"] if n not in kept]:
+            del f["tables"][name]
     out = tmp_path / "again"
-    assert main(["reproduce", "--out", str(out), "--from", str(quick / "tables.h5"), "--quick",
+    assert main(["reproduce", "--out", str(out), "--from", str(source), "--quick",
                  "--bootstrap", str(BOOTSTRAP), "--quiet"]) == 0
     a = json.loads((quick / "results.json").read_text())["sets"]
     b = json.loads((out / "results.json").read_text())["sets"]
-    for name in a:
-        assert a[name]["nu"] == b[name]["nu"]
-    assert (out / "fig1_packing.png").exists()
+    assert set(b) == set(kept)
+    for name in kept:
+        for q in ("phi", "nu", "fc", "nu_total_err"):
+            assert a[name][q] == b[name][q]
+    assert (out / "fig1_packing.png").exists() and (out / "fig3_collapse.png").exists()
 
 
 def _bad(argv, capsys, out):
