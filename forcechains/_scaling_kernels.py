@@ -1,5 +1,5 @@
 """Private numba kernels of the collapse quality (Houdayer & Hartmann, PRB 70, 014418 (2004)) and
-of its minimisation for one set (Nelder-Mead).
+of its minimisation (Nelder-Mead) for one set or several.
 
 Plain arrays in and out, no validation: forcechains.scaling validates, prepares and wraps.
 The data are `n_curves` curves laid end to end: curve c occupies [starts[c], starts[c + 1]) of
@@ -214,7 +214,7 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, 
             break
         calls += 1
         fsim[k] = _objective(sim[k], joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                             owner, ref, fc, ax, by)
     _sort_simplex(sim, fsim)
     xbar = np.empty(n)
     iterations = 1
@@ -239,14 +239,14 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, 
         calls += 1
         xr = 2.0 * xbar - sim[n]
         fxr = _objective(xr, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                         owner, ref, fc, ax, by)
         if fxr < fsim[0]:
             if calls >= maxfev:
                 break
             calls += 1
             xe = 3.0 * xbar - 2.0 * sim[n]
             fxe = _objective(xe, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                             owner, ref, fc, ax, by)
             if fxe < fxr:
                 sim[n] = xe
                 fsim[n] = fxe
@@ -264,7 +264,7 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, 
             if fxr < fsim[n]:  # outside contraction
                 xc = 1.5 * xbar - 0.5 * sim[n]
                 fxc = _objective(xc, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                                 owner, ref, fc, ax, by)
                 if fxc <= fxr:
                     sim[n] = xc
                     fsim[n] = fxc
@@ -272,8 +272,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, 
                     shrink = True
             else:  # inside contraction
                 xcc = 0.5 * xbar + 0.5 * sim[n]
-                fxcc = _objective(xcc, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                fxcc = _objective(xcc, joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega,
+                                  shift, owner, ref, fc, ax, by)
                 if fxcc < fsim[n]:
                     sim[n] = xcc
                     fsim[n] = fxcc
@@ -287,8 +287,8 @@ def _nelder_mead_kernel(x0, steps, xatol, fatol, maxiter, maxfev, joint, f, m2, 
                         exhausted = True
                         break
                     calls += 1
-                    fsim[j] = _objective(sim[j], joint, f, m2, err, starts, logn, x_max, mask, min_count, box, decay, omega, shift,
-                   owner, ref, fc, ax, by)
+                    fsim[j] = _objective(sim[j], joint, f, m2, err, starts, logn, x_max, mask, min_count, box,
+                                         decay, omega, shift, owner, ref, fc, ax, by)
                 if exhausted:
                     break
         iterations += 1
