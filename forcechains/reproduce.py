@@ -321,26 +321,50 @@ def write_inputs(path, inputs: Inputs, provenance: dict):
 
 # --- analysis --------------------------------------------------------------------------------
 
-def analyse_all(tables, bootstrap, seed, progress=True):
-    """Every table through fss.analyse (rng=seed, COMPARE).
-
-    Returns ({name: Analysis.to_dict() or {'error': ...}}, {name: Analysis} of those that ran).
-    """
+def _analyse_one(name, table, bootstrap, seed):
+    """fss.analyse of one table: (name, to_dict or {'error': ...}, the Analysis or None, seconds)."""
     from . import fss
 
+    t0 = time.perf_counter()
+    try:
+        a = fss.analyse(table, bootstrap=bootstrap, rng=seed, compare=list(COMPARE))
+    except ForceChainsError as exc:
+        return name, {"error": str(exc)}, None, time.perf_counter() - t0
+    return name, a.to_dict(), a, time.perf_counter() - t0
+
+
+def analyse_all(tables, bootstrap, seed, progress=True, workers=1):
+    """Every table through fss.analyse (rng=seed, COMPARE), on `workers` processes.
+
+    Each analysis has its own seed, so the results do not depend on `workers`.
+    Returns ({name: Analysis.to_dict() or {'error': ...}}, {name: Analysis} of those that ran).
+    """
     out, objects = {}, {}
-    for name in sorted(tables):
-        t0 = time.perf_counter()
-        try:
-            objects[name] = fss.analyse(tables[name], bootstrap=bootstrap, rng=seed, compare=list(COMPARE))
-            out[name] = objects[name].to_dict()
-        except ForceChainsError as exc:
-            out[name] = {"error": str(exc)}
-        d = out[name]
+
+    def record(name, d, a, seconds):
+        out[name] = d
+        if a is not None:
+            objects[name] = a
         msg = d.get("error") or (f"phi {_fmt(d['phi'])}, nu {_fmt(d['nu'])}, f_c {_fmt(d['fc'])}, "
                                  f"converged {d['converged']}")
-        _say(progress, f"[analysis] {name}: {msg} ({time.perf_counter() - t0:.1f} s)")
-    return out, objects
+        _say(progress, f"[analysis] {name}: {msg} ({seconds:.1f} s)")
+
+    names = sorted(tables)
+    if workers <= 1 or len(names) <= 1:
+        for name in names:
+            record(*_analyse_one(name, tables[name], bootstrap, seed))
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        # fork: the workers inherit the loaded package and need no re-import of the caller's script
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with concurrent.futures.ProcessPoolExecutor(min(workers, len(names)),
+                                                    mp_context=multiprocessing.get_context(method)) as pool:
+            jobs = [pool.submit(_analyse_one, n, tables[n], bootstrap, seed) for n in names]
+            for job in concurrent.futures.as_completed(jobs):
+                record(*job.result())
+    return {n: out[n] for n in names}, {n: objects[n] for n in names if n in objects}
 
 
 def universal_names(results) -> list[str]:
@@ -775,7 +799,7 @@ def run(out, *, quick=False, from_file=None, force=False, bootstrap=None, seed=0
             _say(progress, f"[data] {len(inputs.tables)} tables from {job or from_file}")
         options = {"quick": bool(quick), "from": None if from_file is None else os.path.abspath(from_file),
                    "force": bool(force), "bootstrap": int(bootstrap), "seed": int(seed)}
-        results, analyses = analyse_all(inputs.tables, int(bootstrap), int(seed), progress)
+        results, analyses = analyse_all(inputs.tables, int(bootstrap), int(seed), progress, workers=ranks)
         universal, u_obj = analyse_universal(inputs.tables, analyses, results, int(bootstrap), int(seed), progress)
         rows = table_rows(inputs.tables, results) + universal_rows(universal)
         made, notes = make_figures(tmp, inputs, results, u_obj, progress)

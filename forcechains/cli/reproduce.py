@@ -22,7 +22,7 @@ def register(sub):
     p.add_argument("--bootstrap", type=int, metavar="K",
                    help="bootstrap replicas per analysis (default 40 with --quick, else 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed of the analyses (default 0)")
-    p.add_argument("--ranks", type=int, default=1, metavar="R", help="MPI ranks of the full study's batch job (default 1)")
+    p.add_argument("--ranks", type=int, default=1, metavar="R", help="MPI ranks of the full study's batch job, and processes of the analyses (default 1)")
     p.add_argument("--spec", metavar="SPEC.toml", help="the full study's job spec (default: the shipped study.toml)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(run=run)

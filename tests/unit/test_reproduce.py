@@ -149,7 +149,8 @@ levels = 3
 
 def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     """Full mode: the spec runs through the real batch job into DIR.job.h5; the report equals
-    fss.analyse of that file's tables; a second run finds every task done and computes none."""
+    fss.analyse of that file's tables; a second run, on 2 ranks, finds every task done, computes
+    none and reports the same numbers."""
     from forcechains import fss
     from forcechains.io.tasks import read_tables
 
@@ -188,7 +189,10 @@ def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     np.testing.assert_array_equal(ours.m2, cli.m2)
     np.testing.assert_array_equal(ours.sizes, cli.sizes)
     ctrl.unlink()
-    assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4", "--force"]) == 0
+    # again on 2 ranks: no task left to run, and the analyses on 2 processes give the same numbers
+    assert main(["reproduce", "--out", str(out), "--spec", str(spec), "--bootstrap", "4", "--force",
+                 "--ranks", "2"]) == 0
     assert "0 to run" in capsys.readouterr().out
+    assert json.loads((out / "results.json").read_text())["sets"] == doc["sets"]
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left in (["out", "out.job.h5", "study.toml"], ["out", "out.job.h5", "out.job.h5.lock", "study.toml"])
