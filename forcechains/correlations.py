@@ -388,6 +388,9 @@ def _fit_a(model: _Model, y, sel):
 # --- structure factor ------------------------------------------------------------------------
 
 
+_SK_CHUNK_VALUES = 1 << 24  # values per work array of structure_factor (128 MB of float64)
+
+
 def structure_factor(fields, r_min=DEFAULT_R_MIN, r_max=None):
     """Shell-averaged S(k) of the weights w_b = F_b/<F> - 1 on the cell's wavevectors.
 
@@ -425,14 +428,19 @@ def structure_factor(fields, r_min=DEFAULT_R_MIN, r_max=None):
         w = fld.force - 1.0
         p = fld.points
         # rescale each sample's wavevectors to its own cell (same n, slightly different L)
-        # sum_b w_b exp(i (kx x_b + ky y_b)) by separable real products (m, Ky+1)^T (m, 2Kx+1)
-        ax = np.outer(p[:, 0], 2 * math.pi * nx / fld.box[0])
-        ay = np.outer(p[:, 1], 2 * math.pi * ny / fld.box[1])
-        cx, sx = np.cos(ax), np.sin(ax)
-        cy = np.ascontiguousarray((np.cos(ay) * w[:, None]).T)
-        sy = np.ascontiguousarray((np.sin(ay) * w[:, None]).T)
-        re = cy @ cx - sy @ sx
-        im = cy @ sx + sy @ cx
+        # sum_b w_b exp(i (kx x_b + ky y_b)) by separable real products (m, Ky+1)^T (m, 2Kx+1),
+        # over chunks of bonds so that the work arrays stay near _SK_CHUNK_VALUES values each
+        re = np.zeros((ny.size, nx.size))
+        im = np.zeros((ny.size, nx.size))
+        step = max(1, _SK_CHUNK_VALUES // max(nx.size, ny.size))
+        for a in range(0, p.shape[0], step):
+            ax = np.outer(p[a:a + step, 0], 2 * math.pi * nx / fld.box[0])
+            ay = np.outer(p[a:a + step, 1], 2 * math.pi * ny / fld.box[1])
+            cx, sx = np.cos(ax), np.sin(ax)
+            cy = np.ascontiguousarray((np.cos(ay) * w[a:a + step, None]).T)
+            sy = np.ascontiguousarray((np.sin(ay) * w[a:a + step, None]).T)
+            re += cy @ cx - sy @ sx
+            im += cy @ sx + sy @ cx
         power = (re * re + im * im).ravel() / fld.n_bonds
         S[s] = np.bincount(flat[sel], weights=power[sel], minlength=nsh)
     good = n_modes > 0

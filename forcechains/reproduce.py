@@ -7,7 +7,7 @@ a packing with its force network, clusters at three thresholds, the collapse, P(
 report.md, report.html (self-contained), results.json and tables.h5 (the tables and packings the
 report used). The output directory is built in a temporary sibling and renamed at the end, so a
 failure leaves no partial directory. Full mode runs the study spec (forcechains/data/study.toml,
-or --spec) through the batch job mpi_jobs/ensemble.py into a job file next to DIR, which a rerun
+or --spec) through the batch job (forcechains.batch.ensemble) into a job file next to DIR, which a rerun
 resumes; --from analyses an existing file instead.
 """
 from __future__ import annotations
@@ -56,7 +56,7 @@ KIND_LABEL = {"md": "MD packings", "snooker": "snooker flat ensemble", "qmodel":
               "percolation": "bond percolation", "control": "shuffled forces"}
 QUANTITIES = (("phi", "φ"), ("nu", "ν"), ("fc", "f_c"))
 STUDY = os.path.join(os.path.dirname(__file__), "data", "study.toml")
-ENSEMBLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "mpi_jobs", "ensemble.py")
+ENSEMBLE = "forcechains.batch.ensemble"  # the batch job, run as `python -m`
 
 
 def kind_of(name: str) -> str:
@@ -143,7 +143,7 @@ def _check_job_complete(path):
     if missing:
         more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
         raise InvalidInputError(f"from: expected a finished job file, got {path!r} missing tasks of "
-                                f"{', '.join(missing[:3])}{more} (resume it: mpi_jobs/ensemble.py SPEC --out FILE)")
+                                f"{', '.join(missing[:3])}{more} (resume it: python -m forcechains.batch.ensemble SPEC --out FILE)")
 
 
 def read_inputs(path) -> Inputs:
@@ -706,11 +706,8 @@ def job_path(out) -> str:
 
 
 def job_command(spec, job, ranks) -> list:
-    """The batch-job command line: mpi_jobs/ensemble.py of the source checkout, under mpiexec for ranks > 1."""
-    if not os.path.isfile(ENSEMBLE):
-        raise InvalidInputError(f"full mode: expected the batch job {ENSEMBLE} of a source checkout, got no such file "
-                                "(run mpi_jobs/ensemble.py from a checkout and pass --from FILE.h5)")
-    cmd = [sys.executable, ENSEMBLE, spec, "--out", job, "--extend"]
+    """The batch-job command line (python -m ENSEMBLE), under mpiexec for ranks > 1."""
+    cmd = [sys.executable, "-m", ENSEMBLE, spec, "--out", job, "--extend"]
     if ranks == 1:
         return cmd
     mpiexec = shutil.which("mpiexec") or shutil.which("mpirun")

@@ -1,16 +1,13 @@
 """The job's writer process alone (no mpiexec): what it says when rank 0 is gone."""
-import os
 import subprocess
 import sys
 
-from mpi_helpers import ROOT
-
-WRITER = os.path.join(ROOT, "mpi_jobs", "writer.py")
+WRITER = ["-m", "forcechains.batch.writer"]  # as the job's rank 0 starts it
 
 
 def test_writer_says_in_one_line_that_rank_0_is_gone_and_exits_non_zero(tmp_path):
     out = tmp_path / "job.h5"
-    proc = subprocess.Popen([sys.executable, WRITER, str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, *WRITER, str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     proc.stdout.close()  # rank 0 died: nobody reads the statistics line...
     proc.stdin.close()  # ...and its end of the pipe closed
@@ -22,7 +19,7 @@ def test_writer_says_in_one_line_that_rank_0_is_gone_and_exits_non_zero(tmp_path
 
 
 def test_writer_prints_its_statistics_when_rank_0_reads_them(tmp_path):
-    proc = subprocess.run([sys.executable, WRITER, str(tmp_path / "job.h5")], input="", capture_output=True,
+    proc = subprocess.run([sys.executable, *WRITER, str(tmp_path / "job.h5")], input="", capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0 and proc.stderr == ""
     assert '"tasks": 0' in proc.stdout

@@ -253,7 +253,7 @@ GRID = ["--grid", "0", "4", "81"]  # the job's grid
 
 @pytest.fixture(scope="module")
 def job_file(tmp_path_factory):
-    """A job file as mpi_jobs/writer.py leaves it: /job, every task group, /packings and /tables."""
+    """A job file as the batch job's writer (forcechains.batch.writer) leaves it: /job, every task group, /packings and /tables."""
     from forcechains.io.tasks import record_job, write_tables, write_task
     from forcechains.spec import parse_spec
     from forcechains.tasks import expand_tasks, run_task

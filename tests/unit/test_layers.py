@@ -35,7 +35,8 @@ LAYERS = (
                                       "forcechains.tasks", "forcechains.warmup")),
     ("storage", ("forcechains.io",)),
     ("studies", ("forcechains.correlations", "forcechains.data", "forcechains.figures", "forcechains.reproduce")),
-    ("front ends", ("forcechains.cli", "forcechains.bench", "forcechains.explorer", "forcechains.__main__", "apps")),
+    ("front ends", ("forcechains.cli", "forcechains.bench", "forcechains.explorer", "forcechains.batch",
+                    "forcechains.__main__", "apps")),
 )
 
 

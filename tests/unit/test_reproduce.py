@@ -164,7 +164,7 @@ def test_full_mode_runs_the_study_job_and_resumes(tmp_path, capsys):
     out = tmp_path / "out"
     job = tmp_path / "out.job.h5"
     # an interrupted job: --from refuses it in one line; full mode resumes it
-    subprocess.run([sys.executable, ENSEMBLE, str(spec), "--out", str(job), "--max-tasks", "3", "--no-warmup"],
+    subprocess.run([sys.executable, "-m", ENSEMBLE, str(spec), "--out", str(job), "--max-tasks", "3", "--no-warmup"],
                    check=True, capture_output=True)
     err = _bad(["reproduce", "--out", str(out), "--from", str(job)], capsys, out)
     assert "expected a finished job file" in err and "of 4 tasks" in err

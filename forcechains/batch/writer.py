@@ -1,6 +1,6 @@
 """The output writer of an ensemble job: a plain process that owns the HDF5 file.
 
-Rank 0 of mpi_jobs/ensemble.py starts it in its own session and pipes it every finished task;
+Rank 0 of the ensemble job (forcechains.batch.ensemble) starts it in its own session and pipes it every finished task;
 it writes each into the store (forcechains.io.tasks) and flushes; at the end it rewrites the
 m2 tables (/tables) from all task groups. Because it is not an MPI rank,
 the cleanup of a failed job (mpiexec kills every rank with SIGKILL when one dies) never stops it
@@ -28,8 +28,8 @@ import struct
 import sys
 import time
 
-from forcechains.io.store import open_store
-from forcechains.io.tasks import record_job, write_run, write_tables, write_task
+from ..io.store import open_store
+from ..io.tasks import record_job, write_run, write_tables, write_task
 
 _HEADER = struct.Struct("<Q")
 _LOCK_WAIT_S = 120.0
