@@ -19,7 +19,7 @@ import sys
 
 from .. import io
 from ..errors import ConvergenceError, InvalidInputError
-from ..packing import check_parameters, make_packing
+from ..packing import STARTS, check_parameters, check_start, make_packing
 from ..records import FORCE_LAWS
 
 
@@ -42,6 +42,8 @@ def register(sub):
     p.add_argument("--max-steps", type=int, default=None, help="step budget per packing (default 1e6)")
     p.add_argument("--friction", type=float, default=0.5, help="Coulomb coefficient (hertz-mindlin only)")
     p.add_argument("--time-limit", type=float, default=None, help="wall-time budget per packing, seconds")
+    p.add_argument("--start", default="random", choices=STARTS,
+                   help="random centres, or a perturbed square lattice (N = k^2; set name ends in _lattice)")
     p.add_argument("--json", action="store_true", help="print one JSON object per packing on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -89,8 +91,9 @@ def run(args):
         raise InvalidInputError(f"count: expected an integer >= 1, got {args.count}")
     if law == "hertz-mindlin" and not (0.0 <= args.friction < float("inf")):
         raise InvalidInputError(f"friction: expected a finite number >= 0, got {args.friction}")
+    start = check_start(args.start, n, law)
     io.check_output(args.out)
-    set_ = io.set_name(law, pressure, d, n, args.friction if law == "hertz-mindlin" else None)
+    set_ = io.set_name(law, pressure, d, n, args.friction if law == "hertz-mindlin" else None, start)
     wanted = {"n_particles": n, "pressure": pressure, "polydispersity": d}
     index, top_seed, stored = _existing(args.out, set_, wanted)
     if args.seed is None:
@@ -115,7 +118,7 @@ def run(args):
             try:
                 packing = make_packing(n, pressure, d, law, seed, residual_tol=rtol, pressure_tol=ptol,
                                        max_steps=max_steps, friction=args.friction, progress=progress,
-                                       time_limit=args.time_limit)
+                                       time_limit=args.time_limit, start=start)
             except ConvergenceError as exc:
                 failed += 1
                 bar.write(f"forcechains: packing seed {seed} not converged, not written: {exc}", file=sys.stderr)

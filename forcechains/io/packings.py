@@ -5,11 +5,13 @@ from ..records import Packing
 from .store import group_names, read_group, write_group
 
 
-def set_name(law, pressure, polydispersity, n_particles, friction=None):
-    """Canonical parameter-set name, e.g. 'hertz_p1e-03_d0.20_n10000'."""
+def set_name(law, pressure, polydispersity, n_particles, friction=None, start="random"):
+    """Canonical parameter-set name, e.g. 'hertz_p1e-03_d0.20_n10000' ('..._lattice' for that start)."""
     name = f"{law}_p{pressure:.0e}_d{polydispersity:.2f}_n{n_particles}"
     if friction is not None:
         name += f"_mu{friction:g}"
+    if start != "random":
+        name += f"_{start}"
     return name
 
 

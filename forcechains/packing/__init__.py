@@ -17,27 +17,53 @@ from .. import _check
 from ..errors import ConvergenceError, InvalidInputError
 from ..records import FORCE_LAWS, Packing
 
-__all__ = ["make_packing", "check_parameters", "initial_state", "resolution_floor"]
+__all__ = ["make_packing", "check_parameters", "check_start", "initial_state", "resolution_floor", "STARTS"]
 
 DEFAULT_RESIDUAL_TOL = 1e-10
 DEFAULT_PRESSURE_TOL = 1e-8
 DEFAULT_MAX_STEPS = 1_000_000
 
 
-def initial_state(n_particles, polydispersity, seed, area_fraction=0.6):
-    """The random start: radii uniform in [1 - d, 1 + d], centres uniform in the cell.
+#: The starts of make_packing: 'random' centres (the default), or a perturbed square 'lattice'
+STARTS = ("random", "lattice")
 
-    Draws radii then positions from numpy's default_rng(seed); grains are then numbered in
-    cell order (rows of cells two radii wide), which keeps neighbours close in memory and does
-    not change the distribution. Returns (positions (n, 2), radii (n,), box_length).
+
+def initial_state(n_particles, polydispersity, seed, area_fraction=0.6, start="random"):
+    """The start: radii uniform in [1 - d, 1 + d] at area fraction `area_fraction`, and centres.
+
+    'random': centres uniform in the cell (Poisson: density fluctuations at every wavelength).
+    'lattice': a square lattice of k x k sites (N = k^2), each centre moved uniformly within
+    +-1/4 of the spacing; no long-wavelength density fluctuations, and the radii (i.i.d.) are
+    not ordered on it. Draws radii then positions from numpy's default_rng(seed); grains are
+    then numbered in cell order (rows of cells two radii wide), which keeps neighbours close in
+    memory and does not change the distribution. Returns (positions (n, 2), radii (n,), box_length).
     """
     rng = np.random.default_rng(seed)
     radii = rng.uniform(1.0 - polydispersity, 1.0 + polydispersity, n_particles)
     box = math.sqrt(math.pi * float(np.sum(radii * radii)) / area_fraction)
-    positions = rng.random((n_particles, 2)) * box
+    if start == "lattice":
+        k = math.isqrt(n_particles)
+        a = box / k
+        site = (np.arange(k) + 0.5) * a
+        x, y = np.meshgrid(site, site)
+        positions = np.column_stack([x.ravel(), y.ravel()]) + rng.uniform(-0.25 * a, 0.25 * a, (n_particles, 2))
+        positions = np.mod(positions, box)
+    else:
+        positions = rng.random((n_particles, 2)) * box
     cell = np.floor(positions / 2.0).astype(np.int64)
     order = np.lexsort((cell[:, 0], cell[:, 1]))
     return positions[order].copy(), radii[order].copy(), box
+
+
+def check_start(start, n_particles, law):
+    """Validate a start name for N grains and the law; returns it."""
+    _check.choice("start", start, STARTS)
+    if start == "lattice":
+        if law == "hertz-mindlin":
+            raise InvalidInputError("start: expected 'random' for hertz-mindlin (the DEM has its own start), got 'lattice'")
+        if math.isqrt(n_particles) ** 2 != n_particles:
+            raise InvalidInputError(f"start: expected N = k^2 grains for 'lattice', got N = {n_particles}")
+    return start
 
 
 def check_parameters(n_particles, pressure, polydispersity=0.2, law="hertz", seed=0, residual_tol=None,
@@ -89,6 +115,7 @@ def make_packing(
     progress=None,
     initial_area_fraction=0.6,
     time_limit=None,
+    start="random",
 ) -> Packing:
     """A static packing of `n_particles` disks at target pressure `pressure`.
 
@@ -106,8 +133,10 @@ def make_packing(
     max_steps : int, step budget (default 1e6 minimiser steps)
     friction : float, Coulomb coefficient, only for 'hertz-mindlin'
     progress : callable(steps, residual, pressure_error) or None, called every chunk of steps
-    initial_area_fraction : float in (0, 1), density of the random start (frictionless)
+    initial_area_fraction : float in (0, 1), density of the start (frictionless)
     time_limit : float seconds or None
+    start : 'random' or 'lattice' (frictionless; initial_state): 'lattice' removes the start's
+        long-wavelength density fluctuations, which the quench otherwise freezes into the forces
 
     Returns
     -------
@@ -125,6 +154,7 @@ def make_packing(
         time_limit = _check.real("time_limit", time_limit, 0.0, low_open=True)
     if progress is not None and not callable(progress):
         raise InvalidInputError(f"progress: expected a callable or None, got {type(progress).__name__}")
+    start = check_start(start, n_particles, law)
     if law == "hertz-mindlin":
         return _frictional(n_particles, pressure, polydispersity, seed, friction, residual_tol, pressure_tol,
                            max_steps, progress, time_limit)
@@ -137,7 +167,7 @@ def make_packing(
     from ..contacts import packing_stats
     from .fire import minimize_enthalpy
 
-    positions, radii, box = initial_state(n_particles, polydispersity, seed, initial_area_fraction)
+    positions, radii, box = initial_state(n_particles, polydispersity, seed, initial_area_fraction, start)
     params = {
         "n_particles": n_particles,
         "pressure": pressure,
@@ -150,6 +180,8 @@ def make_packing(
         "initial_area_fraction": initial_area_fraction,
         "generator": "numpy default_rng(seed): radii, then positions; grains renumbered in cell order",
     }
+    if start != "random":
+        params["start"] = start  # absent: the random start
     positions, box, info = minimize_enthalpy(
         positions, radii, box, law, pressure, residual_tol=residual_tol, pressure_tol=pressure_tol,
         max_steps=max_steps, progress=progress, time_limit=time_limit)

@@ -14,6 +14,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import urllib.request
@@ -90,7 +91,10 @@ class Server:
         self.port = port
         self.url = f"http://127.0.0.1:{port}/{path}"
         self.log: list[str] = []
-        self.proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        # not cwd=ROOT: `python -m` puts the cwd first on sys.path, and the server must import the
+        # installed package (the checkout's only for an editable install), as the tests do
+        self.proc = subprocess.Popen(argv, cwd=tempfile.gettempdir(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
         threading.Thread(target=lambda: self.log.extend(self.proc.stdout), daemon=True).start()
         wait_http(f"http://127.0.0.1:{port}/liveness", proc=self.proc)
@@ -131,7 +135,7 @@ def percolation_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("percolation") / "percolation.h5"
     subprocess.run([sys.executable, "-m", "forcechains", "percolation", "--lattice", "triangular", "--sizes", "8", "12",
                     "16", "24", "--samples", "150", "--seed", "3", "--out", str(path)],
-                   cwd=ROOT, check=True, capture_output=True, timeout=300)
+                   cwd=path.parent, check=True, capture_output=True, timeout=300)
     return path
 
 
@@ -139,7 +143,7 @@ def percolation_file(tmp_path_factory):
 def served(ensemble_file, tmp_path_factory):
     """`panel serve apps/explorer.py --args FILE --data-dir TMP`: the entry point over forcechains.explorer."""
     port = free_port()
-    server = Server([sys.executable, "-m", "panel", "serve", "apps/explorer.py", "--port", str(port),
+    server = Server([sys.executable, "-m", "panel", "serve", str(ROOT / "apps" / "explorer.py"), "--port", str(port),
                      "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
                      "--args", str(ensemble_file), "--data-dir", str(tmp_path_factory.getbasetemp())], port, "explorer")
     yield server

@@ -35,6 +35,7 @@ def _fails_cleanly(capsys, argv, match):
         (["--law", "yukawa"], "'yukawa'"),
         (["--count", "0"], "count"),
         (["--residual-tol", "0"], "residual_tol"),
+        (["--start", "lattice"], "N = k^2"),
     ],
 )
 def test_bad_parameters_exit_2_and_create_nothing(tmp_path, capsys, extra, match):

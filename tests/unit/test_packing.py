@@ -108,6 +108,9 @@ def test_looser_tolerances_are_honoured():
         ({"residual_tol": 0.0}, "residual_tol"),
         ({"max_steps": 0}, "max_steps"),
         ({"initial_area_fraction": 1.2}, "initial_area_fraction"),
+        ({"start": "hexagonal"}, "start"),
+        ({"n_particles": 10, "start": "lattice"}, "N = k\\^2"),
+        ({"n_particles": 16, "law": "hertz-mindlin", "start": "lattice"}, "start"),
     ],
 )
 def test_bad_input(kwargs, match):
@@ -147,3 +150,27 @@ def test_bit_identical_in_a_fresh_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     p = make_packing(120, 1e-3, seed=9)
     assert out == (p.positions.tobytes() + p.radii.tobytes()).hex()
+
+
+def _density_power(positions, box, modes=((1, 0), (0, 1), (1, 1), (1, -1), (2, 0), (0, 2))):
+    """|sum_p exp(i k.x_p)|^2 / N at the cell's smallest wavevectors (1 on average for a Poisson start)."""
+    k = 2 * np.pi * np.array(modes, dtype=float) / box
+    return np.abs(np.exp(1j * positions @ k.T).sum(axis=0)) ** 2 / len(positions)
+
+
+def test_lattice_start_has_no_long_wavelength_density_fluctuations():
+    """The two starts: same radii and cell; the lattice's density power at the smallest k is
+    orders below the random start's (which is about 1); a lattice packing converges and records
+    its start, a random one leaves params as before."""
+    from forcechains.packing import initial_state
+
+    x_r, r_r, box_r = initial_state(40_000, 0.2, 7)
+    x_l, r_l, box_l = initial_state(40_000, 0.2, 7, start="lattice")
+    assert box_l == box_r and np.array_equal(np.sort(r_l), np.sort(r_r))
+    assert np.all((x_l >= 0) & (x_l < box_l))
+    assert np.median(_density_power(x_r, box_r)) > 0.1
+    assert np.max(_density_power(x_l, box_l)) < 1e-2
+    p = make_packing(256, 1e-2, 0.2, seed=3, start="lattice")
+    _assert_converged(p)
+    assert p.params["start"] == "lattice"
+    assert "start" not in make_packing(64, 1e-2, 0.2, seed=3).params
