@@ -46,8 +46,8 @@ def initial_state(n_particles, polydispersity, seed, area_fraction=0.6, start="r
         a = box / k
         site = (np.arange(k) + 0.5) * a
         x, y = np.meshgrid(site, site)
+        # within [a/4, L - a/4]: inside the cell without wrapping
         positions = np.column_stack([x.ravel(), y.ravel()]) + rng.uniform(-0.25 * a, 0.25 * a, (n_particles, 2))
-        positions = np.mod(positions, box)
     else:
         positions = rng.random((n_particles, 2)) * box
     cell = np.floor(positions / 2.0).astype(np.int64)
